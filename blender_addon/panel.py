@@ -1,0 +1,35 @@
+"""The "Mocap" tab of the 3D View sidebar."""
+
+import bpy
+
+# (operator idname, label, icon); operators register themselves in their own modules.
+PANEL_OPERATORS = [
+    ("import_anim.acclaim", "Import Acclaim", "IMPORT"),
+    ("export_anim.acclaim", "Export Acclaim", "EXPORT"),
+]
+
+
+class MOCAP_PT_main(bpy.types.Panel):
+    bl_label = "Motion Capture"
+    bl_idname = "MOCAP_PT_main"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Mocap"
+
+    def draw(self, context):
+        column = self.layout.column(align=True)
+        for idname, label, icon in PANEL_OPERATORS:
+            column.operator(idname, text=label, icon=icon)
+
+
+classes = (MOCAP_PT_main,)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

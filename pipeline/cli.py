@@ -1,0 +1,54 @@
+"""``python -m pipeline VERB ...``: the command line of the pipeline.
+
+Each group of verbs lives in ``pipeline.commands.<group>`` and adds its parsers through
+``register(subparsers)``; a parser's ``func`` receives the parsed arguments and returns
+an exit code. Bad input surfaces as :class:`PipelineError` and is printed as one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .errors import PipelineError
+
+COMMAND_GROUPS = (
+    "motion",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m pipeline",
+        description="Markerless motion capture: motion files, actors, cameras, "
+        "training renders, the silhouette manifold and capture.",
+    )
+    subparsers = parser.add_subparsers(dest="verb", metavar="VERB")
+    subparsers.required = True
+    for group in COMMAND_GROUPS:
+        module = importlib.import_module(f".commands.{group}", __package__)
+        module.register(subparsers)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except PipelineError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as exc:
+        print(f"error: {exc.filename or exc}: no such file", file=sys.stderr)
+        return 2
+    except IsADirectoryError as exc:
+        print(f"error: {exc.filename or exc}: is a directory, expected a file", file=sys.stderr)
+        return 2
+    except PermissionError as exc:
+        print(f"error: {exc.filename or exc}: permission denied", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
