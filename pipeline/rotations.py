@@ -86,8 +86,13 @@ def _two_axis(matrix, order):
     # Exact when the matrix is reachable; otherwise start from the three-axis solution with
     # the missing axis appended last and refine the two angles by Gauss-Newton.
     missing = ({"X", "Y", "Z"} - set(order)).pop()
-    full = _tait_bryan(matrix, order + missing)[..., :2]
-    angles = full.copy()
+    first = _tait_bryan(matrix, order + missing)
+    # Every Tait-Bryan rotation has a twin solution (α+π, π−β, γ+π); the one whose
+    # unused third angle is nearer zero is the right start, or hinges past 90° flip.
+    second = _wrap(first + np.array([np.pi, 0.0, np.pi])) * np.array([1.0, -1.0, 1.0])
+    second[..., 1] = _wrap(np.pi - first[..., 1])
+    use_second = np.abs(_wrap(second[..., 2])) < np.abs(_wrap(first[..., 2]))
+    angles = np.where(use_second[..., None], second[..., :2], first[..., :2])
     for _ in range(8):
         r = euler_to_matrix(angles, order)
         residual = (r - matrix).reshape(r.shape[:-2] + (9,))
@@ -102,6 +107,10 @@ def _two_axis(matrix, order):
         jtr = np.einsum("...ki,...k->...i", jac, residual)
         angles = angles - np.linalg.solve(jtj, jtr[..., None])[..., 0]
     return angles
+
+
+def _wrap(angle):
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
 def matrix_to_quaternion(matrix) -> np.ndarray:
