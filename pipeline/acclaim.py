@@ -146,13 +146,13 @@ def _read_lines(path) -> list[tuple[int, str]]:
     return lines
 
 
-def _float(path, number, token, what):
+def _float(path, number, token, what, allow_inf=False):
     try:
         value = float(token)
     except ValueError:
         raise FileFormatError(path, f"{what}: {token!r} is not a number", number) from None
-    if math.isnan(value):
-        raise FileFormatError(path, f"{what}: NaN is not allowed", number)
+    if math.isnan(value) or (math.isinf(value) and not allow_inf):
+        raise FileFormatError(path, f"{what}: {token!r} is not a finite number", number)
     return value
 
 
@@ -291,7 +291,9 @@ def _parse_bonedata(path, lines, to_rad) -> dict[str, Bone]:
             raise FileFormatError(path, f"bone {block.get('name', '?')!r}: expected "
                                   f"{pending_limits} more limit(s)", number)
         if key == "id":
-            block["id"] = int(_float(path, number, tokens[1] if len(tokens) > 1 else "", "id"))
+            if len(tokens) != 2 or not tokens[1].lstrip("-").isdigit():
+                raise FileFormatError(path, "id: expected one whole number", number)
+            block["id"] = int(tokens[1])
         elif key == "name":
             if len(tokens) != 2:
                 raise FileFormatError(path, "name: expected one bone name", number)
@@ -299,7 +301,9 @@ def _parse_bonedata(path, lines, to_rad) -> dict[str, Bone]:
         elif key == "direction":
             direction = _floats(path, number, tokens[1:], 3, "direction")
             norm = float(np.linalg.norm(direction))
-            block["direction"] = direction / norm if norm > 0 else direction
+            if norm < 1e-12:
+                raise FileFormatError(path, "direction: the zero vector has no direction", number)
+            block["direction"] = direction / norm
             block["direction_line"] = number
         elif key == "length":
             block["length"] = _float(path, number, tokens[1] if len(tokens) > 1 else "", "length")
@@ -343,8 +347,11 @@ def _limit(path, number, text, block, to_rad):
     values = inner[1:-1].replace(",", " ").split()
     if len(values) != 2:
         raise FileFormatError(path, f"limits: {text!r} is not '(min max)'", number)
-    lo, hi = (_float(path, number, v, "limits") for v in values)
-    dof = block.get("dofs", [])[len(block["limits"])]
+    lo, hi = (_float(path, number, v, "limits", allow_inf=True) for v in values)
+    dofs = block.get("dofs", [])
+    if len(block["limits"]) >= len(dofs):
+        raise FileFormatError(path, f"limits: more limits than the {len(dofs)} dof of the bone", number)
+    dof = dofs[len(block["limits"])]
     if dof in ROTATION_DOFS:
         lo, hi = lo * to_rad, hi * to_rad
     if lo > hi:
@@ -526,8 +533,6 @@ def read_amc(path, skeleton: Skeleton) -> Motion:
             raise FileFormatError(path, f"bone {name!r} has {len(values)} values, its dof "
                                   f"({dofs}) needs {expected}", number)
         parsed = np.array([_float(path, number, v, f"bone {name!r}") for v in values])
-        if not np.all(np.isfinite(parsed)):
-            raise FileFormatError(path, f"bone {name!r}: infinite value", number)
         if degrees:
             parsed[rotation_mask[name]] *= math.pi / 180.0
         current[name] = parsed
