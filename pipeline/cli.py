@@ -15,6 +15,8 @@ from .errors import PipelineError
 
 COMMAND_GROUPS = (
     "motion",
+    "render",
+    "demo",
 )
 
 
