@@ -28,7 +28,7 @@ def emit(value):
 """
 
 
-def run_bpy(script: str, timeout: float = 300, args=()):
+def run_bpy(script: str, timeout: float = 300, args=(), env=None):
     """Run ``script`` with the real bpy module in a fresh interpreter.
 
     The script calls ``emit(obj)`` to hand back a JSON value, which is returned. A
@@ -42,7 +42,7 @@ def run_bpy(script: str, timeout: float = 300, args=()):
         capture_output=True,
         text=True,
         timeout=timeout,
-        env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"},
+        env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1", **(env or {})},
     )
     if proc.returncode != 0:
         pytest.fail(
