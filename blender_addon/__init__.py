@@ -8,6 +8,7 @@ import importlib
 
 _MODULES = (
     "ops_acclaim",
+    "ops_capture",
     "panel",
 )
 

@@ -6,6 +6,8 @@ import bpy
 PANEL_OPERATORS = [
     ("import_anim.acclaim", "Import Acclaim", "IMPORT"),
     ("export_anim.acclaim", "Export Acclaim", "EXPORT"),
+    ("mocap.capture", "Capture", "REC"),
+    ("mocap.apply_take", "Apply Take", "ACTION"),
 ]
 
 

@@ -1,0 +1,266 @@
+"""Capture from the Mocap panel: run the external pipeline, then apply the take.
+
+The pipeline needs scikit-learn and OpenCV, which Blender's own Python lacks, so
+"Capture" starts ``python -m pipeline capture …`` with the interpreter set in the add-on
+preferences (default: the project's ``.venv``), follows its progress lines without
+blocking the UI, can be cancelled with Esc, and finally keys the result on the armature.
+In background mode (``blender --background``) the same operator simply waits.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import bpy
+from bpy.props import EnumProperty, FloatProperty, StringProperty
+
+from ._core import pipeline_module
+
+_PROGRESS_RE = re.compile(r"(\d+)/(\d+)")
+
+
+def _package_root() -> Path:
+    """The folder holding ``pipeline`` and ``blender_addon`` (repo root or extension dir)."""
+    return Path(__file__).resolve().parents[1]
+
+
+def _addon_name() -> str:
+    return __package__.rpartition(".")[0] or __package__
+
+
+def default_python() -> str:
+    root = _package_root()
+    for candidate in (root / ".venv" / "bin" / "python", root / ".venv" / "Scripts" / "python.exe"):
+        if candidate.exists():
+            return str(candidate)
+    return sys.executable
+
+
+class MocapPreferences(bpy.types.AddonPreferences):
+    bl_idname = _addon_name()
+
+    python_path: StringProperty(
+        name="Pipeline Python", subtype="FILE_PATH", default="",
+        description="Interpreter with numpy, scipy, scikit-learn and OpenCV that runs the "
+                    "capture pipeline; empty: the project's .venv")
+
+    def draw(self, context):
+        self.layout.prop(self, "python_path")
+        self.layout.label(text=f"Default: {default_python()}")
+
+
+def pipeline_python(context) -> str:
+    addon = context.preferences.addons.get(_addon_name())
+    path = getattr(addon.preferences, "python_path", "") if addon else ""
+    return bpy.path.abspath(path) if path else default_python()
+
+
+def capture_command(python, model, cameras, input_kind, input_path, out, background="",
+                    smooth=1.0, fps=120.0, blend="") -> list[str]:
+    cmd = [python, "-m", "pipeline", "capture", model, "--cameras", cameras]
+    source = Path(input_path)
+    if input_kind == "VIDEOS":
+        videos = sorted(p for p in source.iterdir() if p.is_file()) if source.is_dir() else []
+        if not videos:
+            raise pipeline_module("errors").PipelineError(
+                f"{source}: expected a folder with one video per camera, named <camera>.<ext>")
+        cmd.append("--videos")
+        cmd += [f"{p.stem}={p}" for p in videos]
+    else:
+        cmd += ["--frames" if input_kind == "FRAMES" else "--masks", str(source)]
+    if background:
+        cmd += ["--background", background]
+    cmd += ["--out", out, "--smooth", str(smooth), "--fps", str(fps)]
+    if blend:
+        cmd += ["--blend", blend]
+    return cmd
+
+
+def apply_take(context, filepath, fps=None):
+    """Key a captured take (``capture.amc`` with ``actor.asf`` beside it) on the active
+    armature when it carries the same skeleton, else on a new armature."""
+    acclaim = pipeline_module("acclaim")
+    kinematics = pipeline_module("kinematics")
+    errors = pipeline_module("errors")
+    from . import acclaim_blender
+
+    amc = Path(filepath)
+    asf = amc.with_name("actor.asf")
+    if not asf.is_file():
+        found = acclaim.find_asf_for_amc(amc)
+        if found is None:
+            raise errors.FileFormatError(amc, "no actor.asf beside the take")
+        asf = found
+    skeleton = acclaim.read_asf(asf)
+    motion = acclaim.read_amc(amc, skeleton)
+    obj = context.active_object
+    target = None
+    if obj is not None and obj.type == "ARMATURE":
+        stored = acclaim_blender.stored_skeleton(obj)
+        if stored is not None and set(stored.bones) >= set(skeleton.bones):
+            target = stored
+    if target is None:
+        obj = acclaim_blender.build_armature(skeleton, name=amc.parent.name or "take", context=context)
+        target = skeleton
+    else:
+        motion = kinematics.retarget(skeleton, motion, target)
+    action = acclaim_blender.apply_motion(obj, target, motion, fps=fps, action_name=amc.parent.name or amc.stem,
+                                          scene=context.scene)
+    return obj, action
+
+
+class MOCAP_OT_apply_take(bpy.types.Operator):
+    """Load a captured take (capture.amc) onto the active armature"""
+
+    bl_idname = "mocap.apply_take"
+    bl_label = "Apply Take"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filepath: StringProperty(subtype="FILE_PATH")
+    filter_glob: StringProperty(default="*.amc", options={"HIDDEN"})
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        errors = pipeline_module("errors")
+        try:
+            obj, action = apply_take(context, self.filepath)
+        except (errors.PipelineError, OSError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Applied {action.name} to {obj.name}")
+        return {"FINISHED"}
+
+
+class MOCAP_OT_capture(bpy.types.Operator):
+    """Capture motion from calibrated footage with a trained actor model"""
+
+    bl_idname = "mocap.capture"
+    bl_label = "Capture"
+
+    model: StringProperty(name="Model", subtype="DIR_PATH", description="Trained MODEL folder")
+    cameras: StringProperty(name="Calibration", subtype="FILE_PATH",
+                            description="Calib.toml, EasyMocap folder or calibration JSON")
+    input_kind: EnumProperty(name="Input", items=[
+        ("FRAMES", "Image Folders", "DIR/<camera>/<frame>.png|jpg"),
+        ("VIDEOS", "Videos", "a folder with one video per camera, named <camera>.<ext>"),
+        ("MASKS", "Silhouette Masks", "DIR/<camera>/<frame>.png, white = person")], default="FRAMES")
+    input_path: StringProperty(name="Footage", subtype="DIR_PATH")
+    background: StringProperty(name="Clean Plates", subtype="DIR_PATH",
+                               description="Optional folder with <camera>.png background plates")
+    out: StringProperty(name="Take Folder", subtype="DIR_PATH", description="TAKE_DIR to write")
+    smooth: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=10.0)
+    fps: FloatProperty(name="Frame Rate", default=120.0, min=0.01)
+
+    _process = None
+    _timer = None
+    _lines = None
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self, width=420)
+
+    def _command(self, context):
+        return capture_command(pipeline_python(context), bpy.path.abspath(self.model),
+                               bpy.path.abspath(self.cameras), self.input_kind,
+                               bpy.path.abspath(self.input_path), bpy.path.abspath(self.out),
+                               bpy.path.abspath(self.background) if self.background else "",
+                               self.smooth, self.fps)
+
+    def _start(self, context):
+        env = dict(os.environ)
+        root = str(_package_root())
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
+        return subprocess.Popen(self._command(context), cwd=root, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True, bufsize=1)
+
+    def _finish(self, context, returncode, lines):
+        if returncode != 0:
+            errors = [ln for ln in lines if ln.startswith("error: ")]
+            message = errors[-1][len("error: "):] if errors else (lines[-1] if lines else f"exit code {returncode}")
+            self.report({"ERROR"}, f"Capture failed: {message}")
+            return {"CANCELLED"}
+        take = Path(bpy.path.abspath(self.out)) / "capture.amc"
+        try:
+            obj, action = apply_take(context, take, fps=self.fps)
+        except Exception as exc:  # noqa: BLE001 - reported to the user, never a traceback
+            self.report({"ERROR"}, f"Capture finished but the take could not be applied: {exc}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Captured {action.name} onto {obj.name}")
+        return {"FINISHED"}
+
+    def execute(self, context):
+        try:
+            process = self._start(context)
+        except Exception as exc:  # noqa: BLE001
+            self.report({"ERROR"}, f"Could not start the pipeline: {exc}")
+            return {"CANCELLED"}
+        if bpy.app.background or not context.window_manager.windows:
+            out, _ = process.communicate()
+            lines = [ln for ln in out.splitlines() if ln.strip()]
+            for line in lines:
+                print(line)
+            return self._finish(context, process.returncode, lines)
+        self._process = process
+        self._lines = []
+        self._queue = queue.Queue()
+        threading.Thread(target=self._pump, args=(process, self._queue), daemon=True).start()
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.25, window=context.window)
+        wm.progress_begin(0, 100)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    @staticmethod
+    def _pump(process, lines_queue):
+        for line in process.stdout:
+            lines_queue.put(line.rstrip("\n"))
+
+    def modal(self, context, event):
+        wm = context.window_manager
+        if event.type == "ESC":
+            self._process.terminate()
+            self._cleanup(context)
+            self.report({"WARNING"}, "Capture cancelled")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        while not self._queue.empty():
+            line = self._queue.get()
+            self._lines.append(line)
+            match = _PROGRESS_RE.search(line)
+            if match and int(match.group(2)) > 0:
+                wm.progress_update(int(100 * int(match.group(1)) / int(match.group(2))))
+            context.workspace.status_text_set(f"Capture: {line[-120:]}")
+        if self._process.poll() is None:
+            return {"RUNNING_MODAL"}
+        self._cleanup(context)
+        return self._finish(context, self._process.returncode, self._lines)
+
+    def _cleanup(self, context):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+
+
+classes = (MocapPreferences, MOCAP_OT_apply_take, MOCAP_OT_capture)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,61 @@
+"""The Capture panel's operators in real bpy (the capture pipeline itself is tested elsewhere)."""
+
+import numpy as np
+
+from conftest import ASSETS, run_bpy
+from pipeline.acclaim import read_amc, read_asf, write_amc, write_asf
+
+
+def _take(tmp_path):
+    skel = read_asf(ASSETS / "cmu" / "02.asf")
+    motion = read_amc(ASSETS / "cmu" / "02_01.amc", skel).select(np.arange(20))
+    take = tmp_path / "take1"
+    take.mkdir()
+    write_asf(skel, take / "actor.asf")
+    write_amc(motion, skel, take / "capture.amc")
+    return take
+
+
+def test_apply_take_keys_the_active_armature(tmp_path):
+    take = _take(tmp_path)
+    result = run_bpy(f"""
+import blender_addon
+blender_addon.register()
+bpy.ops.import_anim.acclaim(filepath={str(ASSETS / 'cmu' / '02.asf')!r})
+arm = bpy.context.active_object
+r = bpy.ops.mocap.apply_take(filepath={str(take / 'capture.amc')!r})
+emit({{"result": list(r), "same": bpy.context.active_object == arm,
+      "action": arm.animation_data.action.name, "end": bpy.context.scene.frame_end,
+      "armatures": len([o for o in bpy.data.objects if o.type == 'ARMATURE'])}})
+""")
+    assert result["result"] == ["FINISHED"] and result["same"]
+    assert result["action"] == "take1" and result["end"] == 20 and result["armatures"] == 1
+
+
+def test_apply_take_without_skeleton_reports_an_error(tmp_path):
+    (tmp_path / "capture.amc").write_text("1\nroot 0 0 0 0 0 0\n")
+    result = run_bpy(f"""
+import blender_addon
+blender_addon.register()
+try:
+    bpy.ops.mocap.apply_take(filepath={str(tmp_path / 'capture.amc')!r})
+    emit({{"raised": False}})
+except RuntimeError as exc:
+    emit({{"raised": True, "message": str(exc)}})
+""")
+    assert result["raised"] and "actor.asf" in result["message"]
+
+
+def test_capture_reports_pipeline_errors_in_blender(tmp_path):
+    result = run_bpy(f"""
+import blender_addon
+blender_addon.register()
+try:
+    bpy.ops.mocap.capture(model={str(tmp_path / 'no_model')!r}, cameras={str(ASSETS / 'calib' / 'pose2sim_Calib_scene.toml')!r},
+                          input_kind='MASKS', input_path={str(tmp_path)!r}, out={str(tmp_path / 'take')!r})
+    emit({{"raised": False}})
+except RuntimeError as exc:
+    emit({{"raised": True, "message": str(exc)}})
+""")
+    assert result["raised"] and "Capture failed" in result["message"]
+    assert "Traceback" not in result["message"]
