@@ -31,7 +31,7 @@ import numpy as np
 
 from .acclaim import ROTATION_DOFS, TRANSLATION_DOFS, Motion, Skeleton
 from .kinematics import axis_matrix, forward_kinematics
-from .rotations import matrix_to_quaternion, quaternion_to_matrix, rotation_angle
+from .rotations import matrix_to_quaternion, quaternion_to_matrix
 
 # Columns are the images of ASF x, y, z: the mapping of Blender's BVH importer for Y-up data.
 ASF_TO_BLENDER = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -79,17 +79,19 @@ def rest_motion(skeleton: Skeleton) -> Motion:
 def bone_rest_matrix(direction, axis) -> np.ndarray:
     """Rest rotation B (Blender axes) of a bone pointing along ASF ``direction``.
 
-    Y is the bone direction (Blender's rule); X is the joint axis (column of ``axis``) that
-    follows the one nearest the direction in cyclic order, made orthogonal to Y. When the
-    direction lies along a joint axis the bone's axes are exactly the joint axes, permuted.
+    Y is the bone direction (Blender's rule); X is the joint axis (column of ``axis``) most
+    nearly perpendicular to it among the two not nearest the direction, made orthogonal to
+    Y. When the direction lies along a joint axis the bone's axes are exactly the joint
+    axes, permuted; when it is merely perpendicular to one, that one stays exact.
     """
     direction = np.asarray(direction, dtype=float)
     norm = np.linalg.norm(direction)
     direction = direction / norm if norm > 1e-12 else _UP
     local = axis.T @ direction
     k = int(np.argmax(np.abs(local)))
+    first, second = (k + 1) % 3, (k + 2) % 3
     x_local = np.zeros(3)
-    x_local[(k + 1) % 3] = 1.0
+    x_local[second if abs(local[second]) < abs(local[first]) - 1e-9 else first] = 1.0
     x_local -= (x_local @ local) * local
     x_local /= np.linalg.norm(x_local)
     y = ASF_TO_BLENDER @ direction
@@ -205,8 +207,8 @@ _LETTERS = "XYZ"
 class LimitSettings:
     """Keyword values for a Blender Limit Rotation constraint in the bone's local space.
 
-    ``misalignment`` is the angle (radians) between the joint axes and the bone axes the
-    constraint acts on: 0 means the mapping is exact.
+    ``misalignment`` is the largest angle (radians) between a joint axis the constraint
+    acts on (limited or locked) and the bone axis standing in for it: 0 means exact.
     """
 
     euler_order: str
@@ -243,9 +245,8 @@ def limit_rotation_settings(skeleton: Skeleton, name: str, rest_matrix) -> Limit
     if len(set(target.tolist())) < 3:  # ties in a badly tilted frame: fall back to identity
         target = np.arange(3)
     sign = np.sign(k[target, np.arange(3)])
-    permutation = np.zeros((3, 3))
-    permutation[target, np.arange(3)] = sign
-    misalignment = float(rotation_angle(k @ permutation.T))
+    # Angle between each joint axis (as seen in bone axes, column of K) and its stand-in.
+    tilt = np.arccos(np.clip(np.abs(k[target, np.arange(3)]), 0.0, 1.0))
     use = [True, True, True]
     lo, hi = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
     order = []
@@ -262,4 +263,8 @@ def limit_rotation_settings(skeleton: Skeleton, name: str, rest_matrix) -> Limit
         else:
             use[b] = False
     order += [axis for axis in _LETTERS if axis not in order]
+    # Locking all three axes means "no rotation" in any frame, so it is always exact.
+    acting = [a for a in range(3) if use[int(target[a])]] if not all(
+        lo[b] == hi[b] == 0.0 for b in range(3)) else []
+    misalignment = float(max((tilt[a] for a in acting), default=0.0))
     return LimitSettings("".join(order), tuple(use), tuple(lo), tuple(hi), misalignment)
