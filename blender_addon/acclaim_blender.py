@@ -257,7 +257,8 @@ def read_motion(obj, frame_range: tuple[int, int] | None = None):
     Reads the active action's fcurves (not the evaluated pose: constraints and drivers are
     not baked) at every integer frame of ``frame_range`` (default: the keyed range), in
     any rotation mode. Pose locations count only on the root and on bones with tx/ty/tz
-    dofs; pose scale is ignored.
+    dofs; pose scale and the object's own transform are not part of the motion (it is
+    read in armature space, as it was written).
     """
     skeleton = stored_skeleton(obj)
     rest = rest_from_armature(obj, skeleton)
