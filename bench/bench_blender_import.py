@@ -63,8 +63,7 @@ def main():
         t_apply, _ = best_of(lambda: ab.apply_motion(obj, skel, motion), repeat=3)
         t_read, _ = best_of(lambda: ab.read_motion(obj), repeat=3)
         t_export, _ = best_of(lambda: ab.export_acclaim(obj, tmp / "out.amc"), repeat=3)
-        fresh_scene()
-        t_limits, _ = best_of(lambda: ab.import_acclaim(amc, use_limits=True), repeat=1)
+        t_limits, _ = best_of(lambda: ab.import_acclaim(amc, use_limits=True), setup=fresh_scene)
 
     keys = motion.n_frames * (4 * (len(skel.bones) + 1) + 3)
     print(f"take: {args.take} looped to {motion.n_frames} frames, {len(skel.bones)} bones, "
