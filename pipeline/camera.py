@@ -12,7 +12,6 @@ and the bpy renderer share it without either importing bpy here.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -372,36 +371,3 @@ def extrinsics_from_blender(matrix_world) -> tuple[np.ndarray, np.ndarray]:
     R = r_t.T
     t = -R @ m[:3, 3]
     return R, t
-
-
-def covering_pinhole(camera: Camera, oversample: float = 1.0, margin_px: float = 1.0) -> Camera:
-    """An undistorted camera whose image covers every pixel of ``camera``'s distorted image.
-
-    Same rotation, translation and focal lengths × ``oversample``; its size and principal
-    point are grown so that the undistorted position of each distorted border pixel lies
-    inside, with ``margin_px`` (in ``camera`` pixels) to spare for resampling.
-    """
-    if oversample <= 0:
-        raise PipelineError("oversample must be positive")
-    w, h = camera.size
-    edge = np.concatenate([
-        np.stack([np.arange(w), np.zeros(w)], 1), np.stack([np.arange(w), np.full(w, h - 1)], 1),
-        np.stack([np.zeros(h), np.arange(h)], 1), np.stack([np.full(h, w - 1), np.arange(h)], 1),
-    ]).astype(float)
-    # Pixel corners too, so the whole footprint of a border pixel is covered.
-    corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
-    xy = camera.undistort_pixels(np.concatenate([edge, corners]))
-    fx, fy, cx, cy = camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2]
-    u = fx * xy[:, 0] + cx
-    v = fy * xy[:, 1] + cy
-    u0 = math.floor(min(u.min(), -0.5) - margin_px)
-    v0 = math.floor(min(v.min(), -0.5) - margin_px)
-    u1 = math.ceil(max(u.max(), w - 0.5) + margin_px)
-    v1 = math.ceil(max(v.max(), h - 0.5) + margin_px)
-    # The window [u0, u1] x [v0, v1] (pixel edges) resampled by `oversample`.
-    width = int(math.ceil((u1 - u0) * oversample))
-    height = int(math.ceil((v1 - v0) * oversample))
-    K = np.array([[fx * oversample, 0.0, (cx - u0) * oversample - 0.5],
-                  [0.0, fy * oversample, (cy - v0) * oversample - 0.5],
-                  [0.0, 0.0, 1.0]])
-    return Camera(camera.name, (width, height), K, np.zeros(0), camera.R, camera.t)

@@ -8,7 +8,6 @@ from pipeline.camera import (
     asf_to_world,
     blender_camera_parameters,
     blender_matrix_world,
-    covering_pinhole,
     extrinsics_from_blender,
     intrinsics_from_blender,
     radial_validity_limit,
@@ -128,20 +127,6 @@ def test_blender_matrix_world_round_trip():
     R2, t2 = extrinsics_from_blender(m)
     np.testing.assert_allclose(R2, R, atol=1e-12)
     np.testing.assert_allclose(t2, t, atol=1e-12)
-
-
-def test_covering_pinhole_sees_every_distorted_pixel():
-    rng = np.random.default_rng(8)
-    cam = Camera("c", (200, 150), [[180, 0, 96], [0, 175, 80], [0, 0, 1]],
-                 [-0.35, 0.12, 0.002, -0.001, 0.0], cv2.Rodrigues(rng.normal(size=3))[0],
-                 rng.normal(size=3))
-    cover = covering_pinhole(cam, oversample=2)
-    xy = cam.undistort_pixels(cam.pixel_grid().reshape(-1, 2))
-    pts = np.concatenate([xy, np.ones((len(xy), 1))], 1)
-    world = (pts * 3 - cam.t) @ cam.R
-    assert cover.in_image(cover.project(world)).all()
-    # Barrel distortion: the undistorted view is wider than the distorted image.
-    assert cover.width > 2 * cam.width
 
 
 def test_radial_validity_limit():
