@@ -326,3 +326,38 @@ def iou(a, b) -> float:
     b = np.asarray(b) != 0
     union = np.count_nonzero(a | b)
     return 1.0 if union == 0 else np.count_nonzero(a & b) / union
+
+
+def silhouette_stream(footage, plates: dict | None = None, background_frames: int | None = None,
+                      segmenter: BackgroundSegmenter | None = None):
+    """(frame_number, {camera: mask or None}) for a whole take, whatever the input kind.
+
+    ``footage`` is a :class:`pipeline.footage.Footage`. Ready-made masks pass through
+    and are only checked; colour footage is segmented against ``plates`` ({camera:
+    image}, see :func:`pipeline.footage.read_background_plates`) or against a background
+    learned from the first ``background_frames`` frames (after which the take is read
+    again from its start). Flags go into ``footage.quality``.
+    """
+    if footage.is_mask:
+        checker = segmenter or BackgroundSegmenter()
+        for frame, masks in footage:
+            for cam, mask in masks.items():
+                if mask is not None:
+                    for flag, detail in checker.flags(mask):
+                        footage.quality.add(frame, cam, flag, detail)
+            yield frame, masks
+        return
+    segmenter = segmenter or BackgroundSegmenter()
+    if plates is not None:
+        segmenter.fit_plates(plates)
+    elif background_frames:
+        segmenter.fit_frames(footage.frames(limit=background_frames), background_frames)
+    else:
+        raise PipelineError("colour footage needs a background: clean plates (--background "
+                            "DIR) or a number of frames to learn it from (--background-frames N)")
+    missing = [n for n in footage.names if n not in segmenter.backgrounds_]
+    if missing:
+        raise PipelineError(f"camera {missing[0]!r}: no background (no readable frame among "
+                            "the frames it was to be learned from)")
+    for frame, images in footage:
+        yield frame, segmenter.segment_frame(frame, images, footage.quality)

@@ -243,3 +243,29 @@ def rotation_error(estimate, truth) -> np.ndarray:
     """Angle in degrees between two sets of rotations (..., 3, 3)."""
     rel = np.asarray(estimate) @ np.swapaxes(np.asarray(truth), -1, -2)
     return np.degrees(rotation_angle(rel))
+
+
+def confidence_from_quality(quality, frame_numbers, camera_names,
+                            bad_flags=("missing", "unreadable", "empty", "too_large",
+                                       "outlier_view"),
+                            doubtful_flags=("touches_border",)) -> np.ndarray:
+    """Per-frame confidence weights for the smoother from a capture's quality record.
+
+    A view with a ``bad_flags`` flag counts 0, one with only ``doubtful_flags`` counts ½,
+    a clean view 1; the weight is the squared mean over the cameras (a frame seen well
+    by half the cameras is much less certain), 0 when no view is usable (the frame is
+    then filled in by the smoother).
+    """
+    names = list(camera_names)
+    if not names:
+        raise PipelineError("no cameras to judge the frames by")
+    out = np.empty(len(frame_numbers))
+    for i, frame in enumerate(frame_numbers):
+        score = 0.0
+        for cam in names:
+            flags = quality.camera_flags(frame, cam)
+            if any(f in bad_flags for f in flags):
+                continue
+            score += 0.5 if any(f in doubtful_flags for f in flags) else 1.0
+        out[i] = (score / len(names)) ** 2
+    return out

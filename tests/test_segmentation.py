@@ -188,3 +188,39 @@ def test_mask_flags_for_ready_made_masks():
     m[:] = 0
     m[20:80, 30:60] = 255
     assert mask_flags(m) == []
+
+
+def test_silhouette_stream_for_each_input_kind(tmp_path, scene):
+    from pipeline.camera import Camera
+    from pipeline.footage import open_image_folders
+    from pipeline.segmentation import silhouette_stream
+
+    bg, _ = scene
+    K = [[500.0, 0, W / 2 - 0.5], [0, 500.0, H / 2 - 0.5], [0, 0, 1]]
+    cams = [Camera(n, (W, H), K, np.zeros(4), np.eye(3), [0, 0, 4.0]) for n in ("a", "b")]
+    truths = {}
+    for f in range(8):
+        truth = person_mask(80 + 60 * f, 100)
+        truths[f] = truth
+        for cam in ("a", "b"):
+            (tmp_path / "img" / cam).mkdir(parents=True, exist_ok=True)
+            (tmp_path / "msk" / cam).mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(tmp_path / "img" / cam / f"{f:03d}.png"), render_frame(bg, truth, f))
+            cv2.imwrite(str(tmp_path / "msk" / cam / f"{f:03d}.png"), truth.astype(np.uint8) * 255)
+    (tmp_path / "img" / "b" / "005.png").unlink()
+
+    footage = open_image_folders(cams, tmp_path / "img")
+    with pytest.raises(PipelineError, match="needs a background"):
+        list(silhouette_stream(footage))
+    out = dict(silhouette_stream(footage, background_frames=8))
+    assert sorted(out) == list(range(8))
+    assert out[5]["b"] is None and footage.quality.has(5, "b", "missing")
+    assert np.mean([iou(out[f]["a"], truths[f]) for f in range(8)]) >= 0.95
+    plates = {"a": bg.astype(np.uint8), "b": bg.astype(np.uint8)}
+    out = dict(silhouette_stream(footage, plates=plates))
+    assert min(iou(out[f]["a"], truths[f]) for f in range(8)) >= 0.95
+
+    masks = open_image_folders(cams, tmp_path / "msk", kind="masks")
+    out = dict(silhouette_stream(masks))
+    assert iou(out[3]["b"], truths[3]) == 1.0
+    assert masks.quality.counts() == {}

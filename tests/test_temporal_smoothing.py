@@ -174,3 +174,17 @@ def test_bad_arguments():
         kalman_smooth(np.zeros((5, 1)), 3, model="spline")
     with pytest.raises(PipelineError, match="frames, bones"):
         smooth_rotations(np.zeros((5, 3, 3)), 3)
+
+
+def test_confidence_from_quality():
+    from pipeline.footage import QualityRecord
+    from pipeline.temporal_smoothing import confidence_from_quality
+
+    q = QualityRecord()
+    q.add(2, "a", "missing")
+    q.add(3, "a", "touches_border")
+    q.add(4, "a", "empty")
+    q.add(4, "b", "unreadable")
+    q.add(5, "b", "rescaled")  # not a problem for the pose
+    w = confidence_from_quality(q, [1, 2, 3, 4, 5], ["a", "b"])
+    assert w.tolist() == [1.0, 0.25, 0.5625, 0.0, 1.0]
