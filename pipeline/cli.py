@@ -16,6 +16,7 @@ from .errors import PipelineError
 COMMAND_GROUPS = (
     "motion",
     "render",
+    "actor",
     "demo",
 )
 

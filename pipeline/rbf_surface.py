@@ -41,6 +41,8 @@ from scipy.spatial.distance import cdist
 from .errors import PipelineError
 
 MIN_FIT_POINTS = 50
+_DOP_DIRECTIONS = np.array([d for d in np.ndindex(3, 3, 3) if d > (1, 1, 1)], float) - 1.0
+_DOP_DIRECTIONS /= np.linalg.norm(_DOP_DIRECTIONS, axis=1, keepdims=True)
 
 
 def _single_thread_blas():
@@ -53,11 +55,13 @@ def _single_thread_blas():
 
 # --------------------------------------------------------------------------- point cleaning
 
-def remove_outliers(points, k: int = 16, ratio: float = 3.0, min_cluster: float = 0.002):
+def remove_outliers(points, k: int = 16, ratio: float = 3.0, plane_ratio: float = 2.5,
+                    min_cluster: float = 0.002):
     """Boolean mask of points to keep.
 
     A point is an outlier when its mean distance to its k nearest neighbours is more than
-    ``ratio`` times the median one, or when it belongs to a cluster (neighbours closer
+    ``ratio`` times the median one, when it lies more than ``plane_ratio`` spacings off
+    the plane through those neighbours, or when it belongs to a cluster (neighbours closer
     than 4 × the typical spacing) holding less than ``min_cluster`` of the points. The
     test is a ratio, not a deviation: a scan's density legitimately varies a few times
     (grazing views), while stray returns sit far from everything.
@@ -70,6 +74,13 @@ def remove_outliers(points, k: int = 16, ratio: float = 3.0, min_cluster: float 
     mean = dist[:, 1:].mean(axis=1)
     keep = mean <= ratio * np.median(mean)
     spacing = np.median(dist[:, 1])
+    # Off the surface yet close to it: far from the plane through its neighbours.
+    nbrs = points[idx[:, 1:]]
+    centroid = nbrs.mean(axis=1)
+    centred = nbrs - centroid[:, None]
+    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred))
+    height = np.abs(np.einsum("ij,ij->i", vecs[:, :, 0], points - centroid))
+    keep &= height <= max(plane_ratio * spacing, 5.0 * np.median(height))
     rows = np.repeat(np.arange(n), k)
     cols = idx[:, 1:].ravel()
     close = (dist[:, 1:].ravel() <= 4.0 * spacing) & keep[rows] & keep[cols]
@@ -296,6 +307,12 @@ class RBFSurface:
         tree = cKDTree(x)
         spacing = float(np.median(tree.query(x, 2, workers=-1)[0][:, 1]))
         self.spacing_ = spacing * self.scale_
+        # Where the scanner saw nothing (soles, the top of the head) the fit is free to
+        # bulge; nothing may reach beyond the data's 26-sided bounding polytope.
+        self.cap_directions_ = _DOP_DIRECTIONS
+        extent = x @ _DOP_DIRECTIONS.T
+        self.cap_low_ = extent.min(axis=0) - spacing
+        self.cap_high_ = extent.max(axis=0) + spacing
         self.points_ = x * self.scale_ + self.centre_
         self.normals_ = nrm
 
@@ -429,7 +446,15 @@ class RBFSurface:
                 w = _wendland(np.linalg.norm(q - centre, axis=1) / self.cell_radius_)
                 num[idx] += w * _eval_rbf(q, c, gamma, poly)
                 den[idx] += w
-        return value + num / np.maximum(den, self._weight_floor)
+        return np.maximum(value + num / np.maximum(den, self._weight_floor), self._cap_scaled(x))
+
+    def _cap_scaled(self, x):
+        """Positive outside the bounding polytope (a lower bound of the distance to it)."""
+        out = np.full(len(x), -np.inf)
+        for d, lo, hi in zip(self.cap_directions_, self.cap_low_, self.cap_high_):
+            t = x @ d
+            out = np.maximum(out, np.maximum(t - hi, lo - t))
+        return out
 
     _weight_floor = 0.05
 
@@ -474,6 +499,9 @@ class RBFSurface:
                 num[gi] += w * _eval_rbf(q, c, gamma, poly)
                 den[gi] += w
         values += num / np.maximum(den, self._weight_floor)
+        for i in range(shape[0]):
+            plane = np.stack(np.meshgrid(axes[0][i:i + 1], axes[1], axes[2], indexing="ij"), -1)
+            values[i] = np.maximum(values[i], self._cap_scaled(plane.reshape(-1, 3)).reshape(values[i].shape))
         values[values == 0] = 1e-12  # no grid value exactly on the level: no degenerate triangles
         # The grid's outer layer is outside by definition, so every extracted surface closes.
         for axis in range(3):
