@@ -232,36 +232,18 @@ def test_track_without_pose_and_lost_frames():
     assert np.linalg.norm(track.positions[0] - root) < 0.01
 
 
-def read_obj_quads(path):
-    verts, faces = [], []
-    for line in open(path):
-        if line.startswith("v "):
-            verts.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("f "):
-            idx = [int(tok.split("/")[0]) - 1 for tok in line.split()[1:]]
-            faces.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
-    return np.array(verts), np.array(faces)
-
-
-def rasterise(cam, vertices, faces):
-    """Filled silhouette of a mesh: every projected triangle drawn (8× sub-pixel precision)."""
-    import cv2
-
-    uv = cam.project(vertices)
-    tris = np.round((uv[faces] + 0.5) * 8 - 0.5).astype(np.int32)  # pixel centres at integers
-    mask = np.zeros((cam.height, cam.width), np.uint8)
-    cv2.fillPoly(mask, list(tris), 255, lineType=cv2.LINE_8, shift=3)
-    return mask
-
-
 @pytest.mark.parametrize("rig", ["bundled", 61])
 def test_refinement_on_rasterised_mesh_silhouettes(rig):
-    """A real body mesh (A-pose, turned and moved), its silhouettes filled in every camera,
-    then the root found from the masks alone with the mesh's vertices: within 1 cm."""
-    verts, faces = read_obj_quads(ASSETS / "actors" / "male.obj")
+    """A real body mesh (A-pose, turned and moved) rendered by the project's rasteriser at
+    1/4 resolution, then the root found from the masks and the mesh's vertices: < 1 cm."""
+    from pipeline.pointcloud import read_mesh
+    from pipeline.raster import RasterRenderer
+
+    verts, faces = read_mesh(ASSETS / "actors" / "male.obj")
     body = asf_to_world(verts - verts.mean(axis=0))  # +Y up → Z up; root = vertex mean
     cams = load_calibration(BUNDLED) if rig == "bundled" else random_rig(rig, n=4)
-    cams = [c.scaled(0.5) for c in cams]
+    renderer = RasterRenderer(cams, scale=0.25)
+    cams = renderer.cameras
     base = BUNDLED_CENTRE if rig == "bundled" else np.zeros(3)
     rng = np.random.default_rng(3)
     tracker = RootTracker()
@@ -270,7 +252,7 @@ def test_refinement_on_rasterised_mesh_silhouettes(rig):
         c, s = np.cos(yaw), np.sin(yaw)
         posed = body @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T
         root = base + [*rng.uniform(-0.3, 0.3, 2), -posed[:, 2].min()]
-        masks = {cam.name: rasterise(cam, posed + root, faces) for cam in cams}
+        masks = dict(zip([c.name for c in cams], renderer.render(posed + root, faces)))
         position, _, fit, how = tracker.locate(cams, masks, posed)
         assert how == "refined" and fit.dropped == []
         assert np.linalg.norm(position - root) < 0.01
