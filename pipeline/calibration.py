@@ -60,6 +60,8 @@ def load_calibration(path, image_size=None) -> list[Camera]:
 
     ``image_size`` (W, H) is used only for EasyMocap files that do not store the size.
     """
+    if not Path(path).exists():
+        raise FileFormatError(path, "no such file or directory")
     kind = detect_format(path)
     if kind == "toml":
         return read_toml(path)

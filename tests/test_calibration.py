@@ -168,6 +168,7 @@ def test_detect_format_and_unknown_suffix(tmp_path):
     assert detect_format(tmp_path) == "easymocap"
     assert detect_format(tmp_path / "Calib.toml") == "toml"
     assert detect_format(tmp_path / "a.json") == "json"
+    (tmp_path / "calib.txt").write_text("fx = 1")
     with pytest.raises(FileFormatError, match="unknown calibration format"):
         load_calibration(tmp_path / "calib.txt")
 
@@ -179,3 +180,8 @@ def test_toml_quotes_names_that_are_not_bare_keys(tmp_path):
     path = tmp_path / "q.toml"
     path.write_text(text)
     assert [c.name for c in load_calibration(path)] == ["cam 1", "cam.2"]
+
+
+def test_missing_file_is_a_file_format_error(tmp_path):
+    with pytest.raises(FileFormatError, match="missing.toml: no such file"):
+        load_calibration(tmp_path / "missing.toml")
