@@ -9,6 +9,7 @@ import importlib
 _MODULES = (
     "ops_acclaim",
     "ops_capture",
+    "ops_cameras",
     "panel",
 )
 

@@ -8,6 +8,9 @@ PANEL_OPERATORS = [
     ("export_anim.acclaim", "Export Acclaim", "EXPORT"),
     ("mocap.capture", "Capture", "REC"),
     ("mocap.apply_take", "Apply Take", "ACTION"),
+    ("mocap.add_calibrated_cameras", "Add Calibrated Cameras", "CAMERA_DATA"),
+    ("mocap.export_calibrated_cameras", "Export Calibrated Cameras", "EXPORT"),
+    ("mocap.use_calibrated_camera", "Use Calibrated Camera", "VIEW_CAMERA"),
 ]
 
 
