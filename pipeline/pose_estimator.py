@@ -207,8 +207,9 @@ class PoseEstimatorBase(BaseEstimator):
         return self.predict_with_quality(images, mode)[0]
 
     def predict_with_quality(self, images, mode=None):
-        """Poses (N, B, 3, 3) and a dict of per-frame arrays (distance_ratio, residual_ratio,
-        off_manifold, empty_views, placed_exact)."""
+        """Poses (N, B, 3, 3) and a dict of per-frame arrays: distance_ratio,
+        residual_ratio, off_manifold, empty_views (N, V) and, for the aligned method,
+        placed_exact, new_neighbor_fraction and take_distance_ratio."""
         self._check_fitted()
         features, empty = self._features(images)
         if features.shape[1] != self.n_features_in_:
@@ -314,15 +315,21 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
     (N / batch)-th frame so that near-identical consecutive video frames do not end up
     as each other's neighbours. Off-manifold frames always go the fast way, and so do
     frames more than ``exact_max_new_neighbors`` of whose k_lle image neighbours would be
-    other new frames (a cluster of their own: where the exact mode collapses). Small
-    batches are more faithful to the report's one-frame-per-solve (N + 1) problem and
-    collapse less; large ones are faster.
+    other new frames (a cluster of their own: where the exact mode collapses). And when
+    the frames of one ``predict`` call lie, as a whole, off the training manifold —
+    median distance ratio above ``exact_max_median_ratio`` (in-distribution frames sit
+    at ≈ 0.95) — every frame goes the fast way: on the synthetic arm a body only 10%
+    thicker than the training one already doubles the exact mode's error while the fast
+    mode loses 1°, so the exact mode is only for footage that looks like the renders
+    (another body, segmentation noise: fast). Small batches are more faithful to the
+    report's one-frame-per-solve (N + 1) problem and collapse less; large ones are
+    faster.
     """ + _COMMON_DOC
 
     method = "aligned"
 
     def __init__(self, k_lle=20, k_gen=5, ratio=None, n_components=12, mu=100.0, mode="fast",
-                 scaling="kpca", k_lle_pose=None, exact_batch_size=50, exact_max_new_neighbors=0.5, size=60, margin=0.05,
+                 scaling="kpca", k_lle_pose=None, exact_batch_size=50, exact_max_new_neighbors=0.5, exact_max_median_ratio=1.1, size=60, margin=0.05,
                  aspect="pad", pca_components=200, pca_tol=1e-6, pose_feature="auto", parents=None,
                  bone_weights=None, reg=1e-3, k_quality=10, off_manifold_threshold=2.0, random_state=0):
         self.k_lle = k_lle
@@ -335,6 +342,7 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
         self.k_lle_pose = k_lle_pose
         self.exact_batch_size = exact_batch_size
         self.exact_max_new_neighbors = exact_max_new_neighbors
+        self.exact_max_median_ratio = exact_max_median_ratio
         _init_common(self, size, margin, aspect, pca_components, pca_tol, pose_feature, parents,
                      bone_weights, reg, k_quality, off_manifold_threshold, random_state)
 
@@ -418,7 +426,8 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
             raise PipelineError(f"mode must be 'fast' or 'exact', got {mode!r}")
         out = np.empty((x.shape[0], self.n_bones_, 3, 3))
         exact = np.zeros(x.shape[0], bool)
-        if mode == "exact":
+        take_ratio = float(np.median(quality["distance_ratio"])) if x.shape[0] else 0.0
+        if mode == "exact" and take_ratio <= self.exact_max_median_ratio:
             exact = ~quality["off_manifold"]
         fast_idx = np.flatnonzero(~exact)
         for start in range(0, fast_idx.size, _PREDICT_CHUNK):
@@ -442,7 +451,8 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
                 if sel.size:
                     y, nodes = self.place_exact(x[sel])
                     out[sel] = self._poses_at(y, nodes)
-        return out, {"placed_exact": exact, "new_neighbor_fraction": new_fraction}
+        return out, {"placed_exact": exact, "new_neighbor_fraction": new_fraction,
+                     "take_distance_ratio": np.full(x.shape[0], take_ratio)}
 
     def _method_state(self):
         m = self.m_pose_

@@ -166,6 +166,16 @@ def test_quality_flags_off_manifold_frames_and_exact_falls_back(arm, aligned):
     np.testing.assert_allclose(np.linalg.det(poses), 1.0)
 
 
+def test_exact_mode_refuses_a_take_from_another_body(aligned):
+    rng = np.random.default_rng(6)
+    poses = random_arm_poses(30, rng)
+    thick = extract_features(render_arm(poses, thickness=1.4), size=20).features
+    exact, quality = aligned.predict_with_quality(thick, mode="exact")
+    assert quality["take_distance_ratio"][0] > aligned.exact_max_median_ratio
+    assert not quality["placed_exact"].any()
+    np.testing.assert_allclose(exact, aligned.predict(thick, mode="fast"))
+
+
 def test_extra_poses_and_ratio(arm):
     x, p, x_test, p_test = arm
     extra = random_arm_poses(800, np.random.default_rng(9))
