@@ -78,10 +78,14 @@ class _CameraRaster:
             [0.0, 1.0, -lo[1], 0.0], [0.0, -1.0, hi[1], 0.0],
         ])
 
-    def outcodes(self, cam_points) -> np.ndarray:
-        """Bit k of each point's code is set when it lies outside frustum plane k."""
+    def outcodes(self, cam_points):
+        """Bit k of each point's code is set when it lies outside frustum plane k; None
+        when every point is inside (the common case, kept cheap)."""
         outside = cam_points @ self.planes[:, :3].T + self.planes[:, 3] < 0
-        return outside.astype(np.uint8) @ (1 << np.arange(len(self.planes), dtype=np.uint8))
+        if not outside.any():
+            return None
+        bits = (1 << np.arange(len(self.planes))).astype(np.int64)
+        return (outside * bits).sum(axis=1)
 
 
 def _distortion_bend(camera, lo, hi, n=33):
@@ -282,7 +286,7 @@ class RasterRenderer:
         cam = raster.camera
         p = cam.to_camera(vertices)
         codes = raster.outcodes(p)
-        if codes.any():
+        if codes is not None:
             c = codes[faces]
             culled = (c[:, 0] & c[:, 1] & c[:, 2]) != 0
             partial = ~culled & ((c[:, 0] | c[:, 1] | c[:, 2]) != 0)

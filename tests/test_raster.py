@@ -7,29 +7,21 @@ import pytest
 from pipeline.calibration import load_calibration
 from pipeline.camera import Camera, asf_to_world
 from pipeline.errors import PipelineError
+from pipeline.pointcloud import read_obj
 from pipeline.raster import RasterRenderer, fill_triangles, triangulate
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
 
 
-def load_obj(path):
-    """Vertices and faces (as written, quads stay quads) of a plain OBJ file."""
-    lines = Path(path).read_text().splitlines()
-    v = np.array([ln.split()[1:4] for ln in lines if ln.startswith("v ")], float)
-    f = np.array([[int(t.split("/")[0]) - 1 for t in ln.split()[1:]]
-                  for ln in lines if ln.startswith("f ")])
-    return v, f
-
-
 def actor_on_floor(name="male", turn_deg=0.0):
     """A bundled actor in the calibration world: ASF→world, turned about z, feet at z = 0."""
-    v, f = load_obj(ASSETS / "actors" / f"{name}.obj")
+    v, f = read_obj(ASSETS / "actors" / f"{name}.obj")
     world = asf_to_world(v)
     a = np.radians(turn_deg)
     rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
     world = world @ rz.T
     world[:, 2] -= world[:, 2].min()
-    return world, triangulate(f)
+    return world, f
 
 
 def box_mesh(lo, hi):
