@@ -89,7 +89,11 @@ def _quiet_stdout(enabled=True):
     import sys
 
     sys.stdout.flush()
-    saved = os.dup(1)
+    try:
+        saved = os.dup(1)
+    except OSError:  # no usable file descriptor 1 (e.g. a GUI session on Windows)
+        yield
+        return
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, 1)
@@ -189,10 +193,13 @@ class BpyRenderer:
     ``bpy.data`` (the user's scenes are untouched) and a temporary directory; use it as a
     context manager or call :meth:`close`. ``oversample`` is an odd integer, or "auto" to
     render finer only when the lens bends the view more than ``edge_tolerance`` pixels.
+    ``crop=False`` renders the undistorted cover of the whole frame instead of the region
+    the mesh can reach (slower, and the single fitted pinhole is then further off).
     """
 
     def __init__(self, cameras, scale: float = 1.0, oversample="auto",
-                 edge_tolerance: float = EDGE_TOLERANCE, quiet: bool = True):
+                 edge_tolerance: float = EDGE_TOLERANCE, crop: bool = True,
+                 quiet: bool = True):
         import bpy
 
         cameras = list(cameras)
@@ -207,6 +214,7 @@ class BpyRenderer:
         self.scale = scale
         self.oversample = oversample
         self.edge_tolerance = edge_tolerance
+        self.crop = crop
         self.last_oversample = [None] * len(cameras)
         self.quiet = quiet
         self.cameras = [c.scaled(scale) for c in cameras]
@@ -322,6 +330,8 @@ class BpyRenderer:
         box = _bounding_box(camera, self._vertices)
         if box is None:
             return mask
+        if not self.crop:
+            box = (0, 0, camera.width - 1, camera.height - 1)
         xy = self._undistorted[index]
         k = 1 if self.oversample == "auto" else self.oversample
         virtual, map_x, map_y = fit_view(camera, xy, box, k)

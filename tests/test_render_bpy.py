@@ -46,6 +46,10 @@ with BpyRenderer(RIG, scale=1 / 8) as bp:
             out["outside"].append(int((~grown[uv[:, 1] + 1, uv[:, 0] + 1]).sum()))
     out["scenes"] = len(bpy.data.scenes) - n_scenes
     out["shape"] = list(masks[0].shape)
+# The whole-frame variant (no crop to the mesh's region) agrees as well.
+with BpyRenderer(RIG, scale=1 / 8, crop=False) as whole:
+    out["whole_iou"] = [float(iou(a, b)) for a, b in
+                        zip(whole.render(verts, faces), raster.render(verts, faces))]
 out["after_close"] = len(bpy.data.scenes) - n_scenes
 emit(out)
 """)
@@ -54,6 +58,7 @@ emit(out)
     assert min(result["area"]) > 500
     assert min(result["iou"]) >= 0.98, result["iou"]
     assert max(result["outside"]) == 0, result["outside"]
+    assert min(result["whole_iou"]) >= 0.98, result["whole_iou"]
 
 
 @pytest.mark.bpy
