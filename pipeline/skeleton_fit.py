@@ -23,10 +23,12 @@ actor standing roughly upright in a T- or A-pose:
 
 :func:`fit_skeleton` then turns joint positions into an actor skeleton that keeps the
 template's hierarchy, DOFs, axes and rest directions (its T-pose rest), with fitted bone
-lengths, plus a one-frame bind motion whose FK lands on the joints. A bone whose DOFs
-cannot reach its joint exactly (a hinge knee against a slightly bowed leg) keeps the
-best reachable angles and has its rest direction corrected by the small remainder, which
-is reported.
+lengths, plus a one-frame bind motion whose FK lands on the joints. Keeping the rest
+directions is what lets any take of the template play on the actor unchanged (in Blender,
+an Action's pose-bone rotations are relative to the rest frames). A 3-DOF bone's twist is
+chosen so that its hinge child (elbow, knee) can bend exactly into the mesh's pose; a bone
+whose DOFs still cannot reach (CMU's twist-only wrist against a bent hand) keeps its best
+angles, its end misses by a little, which is reported, and its children aim from there.
 """
 
 from __future__ import annotations
@@ -718,7 +720,7 @@ class FitResult:
     skeleton: Skeleton
     bind: Motion
     targets: dict  # bone name → end position (metres, canonical)
-    residual_deg: dict = field(default_factory=dict)  # bones whose DOFs could not reach
+    residuals: dict = field(default_factory=dict)  # bone → {"deg", "mm"} its DOFs could not reach
 
 
 def _path_to(skeleton: Skeleton, name: str) -> list[str]:
@@ -956,17 +958,24 @@ def fit_skeleton(template: Skeleton, joints: dict, spine_curve=None) -> FitResul
             angles = np.zeros(0)
         reached = g_p @ local @ bone.direction
         miss = float(np.degrees(angle_between(reached, direction_world)))
-        if miss > 1e-3 and length > 0:
-            if rot_idx:  # a bone without DOFs simply takes its fitted direction
-                residuals[name] = miss
+        if length > 0 and not rot_idx:
+            # A bone without DOFs (CMU's hip bones) is a fixed offset: it takes the fitted
+            # direction. Bones with DOFs keep the template's rest direction, so that the
+            # pose-bone rotations of any take of the template mean the same on this actor;
+            # where their DOFs cannot reach (a twist-only wrist) the end misses a little
+            # and the children aim from where it landed.
             new_dir = (g_p @ local).T @ direction_world
             bone.direction = new_dir / np.linalg.norm(new_dir)
+            reached = direction_world
+        elif miss > 0.01 and length > 0:
+            residuals[name] = {"deg": round(miss, 3),
+                               "mm": round(1000 * length * 2 * np.sin(np.radians(miss) / 2), 2)}
         bone.length = length / scale
         values = np.zeros(len(bone.dofs))
         values[rot_idx] = angles
         channels[name] = values[None, :]
         world[name] = g_p @ local
-        ends[name] = start + direction_world * length
+        ends[name] = start + reached * length
     root_values = np.zeros(len(skel.root.order))
     for i, d in enumerate(skel.root.order):
         if d in TRANSLATION_DOFS:
@@ -1023,7 +1032,7 @@ class SkeletonFitter:
     Parameters: ``up``/``front`` ("+Y", "-Z", … or None to detect), ``n_samples`` surface
     samples for a mesh, ``random_state``. After ``fit(vertices, faces)``: ``frame_``
     (:class:`BodyFrame`), ``joints_`` (canonical landmark positions), ``skeleton_``,
-    ``bind_``, ``targets_``, ``residual_deg_``, ``info_``.
+    ``bind_``, ``targets_``, ``residuals_``, ``info_``.
     """
 
     def __init__(self, up=None, front=None, n_samples: int = 60000, random_state: int = 0):
@@ -1036,6 +1045,9 @@ class SkeletonFitter:
         vertices = validate_points(vertices)
         samples = surface_samples(vertices, faces, self.n_samples, self.random_state)
         self.frame_ = detect_body_frame(samples, self.up, self.front)
+        # the floor is the lowest vertex, not the lowest random surface sample
+        floor = float(self.frame_.to_canonical(vertices)[:, 1].min())
+        self.frame_.origin = self.frame_.origin + floor * self.frame_.rotation[1]
         canon = self.frame_.to_canonical(samples)
         finder = JointFinder().fit(canon)
         self.joints_ = finder.joints_
@@ -1047,7 +1059,7 @@ class SkeletonFitter:
             self.skeleton_ = result.skeleton
             self.bind_ = result.bind
             self.targets_ = result.targets
-            self.residual_deg_ = result.residual_deg
+            self.residuals_ = result.residuals
         return self
 
 
@@ -1063,6 +1075,6 @@ def validate_points(points) -> np.ndarray:
         raise PipelineError(f"{int(bad.sum())} points have NaN or infinite coordinates "
                             f"(first: point {int(np.argmax(bad))})")
     extent = np.ptp(points, axis=0)
-    if np.sort(extent)[1] < 1e-3 * max(extent.max(), 1e-12):
+    if np.sort(extent)[0] < 1e-3 * max(extent.max(), 1e-12):
         raise PipelineError("the points lie on a line or a plane: a body has volume")
     return points
