@@ -33,3 +33,54 @@ def import_motion_to_blend(amc: str, blend: str, asf: str | None = None, fps: fl
     save_blend_atomic(blend)
     return {"armature": obj.name, "action": action.name if action else None,
             "frame_start": scene.frame_start, "frame_end": scene.frame_end}
+
+
+def _find_actor_rig(skeleton_bones):
+    from . import acclaim_blender
+
+    for obj in bpy.data.objects:
+        if obj.type != "ARMATURE":
+            continue
+        stored = acclaim_blender.stored_skeleton(obj)
+        if stored is not None and set(stored.bones) >= set(skeleton_bones):
+            return obj
+    return None
+
+
+def apply_take_to_blend(blend: str, take: str, cameras: str | None = None, actor: str | None = None,
+                        fps: float = 120.0) -> dict:
+    """Put a captured take into ``blend`` (created if missing, updated otherwise): the actor
+    rig (from ``actor`` or built from the take's skeleton) and the calibrated cameras are
+    added if the scene lacks them, and the take becomes a new Action on the rig."""
+    from ._core import pipeline_module
+    from . import actor_blender, cameras_blender
+    from .ops_capture import apply_take
+
+    acclaim = pipeline_module("acclaim")
+    blend_path = Path(blend)
+    if blend_path.exists():
+        bpy.ops.wm.open_mainfile(filepath=str(blend_path))
+    else:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+    take_dir = Path(take)
+    skeleton = acclaim.read_asf(take_dir / "actor.asf")
+    rig = _find_actor_rig(skeleton.bones)
+    added = []
+    if rig is None and actor:
+        loaded = pipeline_module("actor").load_actor(actor)
+        rig, _ = actor_blender.build_actor_objects(loaded)
+        added.append("actor")
+    scene = bpy.context.scene
+    if cameras and not any(o.type == "CAMERA" for o in scene.objects):
+        cameras_blender.load_into_scene(scene, cameras)
+        added.append("cameras")
+    if rig is not None:
+        for obj in bpy.context.view_layer.objects:
+            obj.select_set(False)
+        bpy.context.view_layer.objects.active = rig
+        rig.select_set(True)
+    obj, action = apply_take(bpy.context, take_dir / "capture.amc", fps=fps)
+    if rig is None:
+        added.append("armature")
+    save_blend_atomic(blend_path)
+    return {"armature": obj.name, "action": action.name, "added": added}

@@ -17,6 +17,8 @@ COMMAND_GROUPS = (
     "motion",
     "render",
     "actor",
+    "learn",
+    "capture",
     "demo",
 )
 
@@ -52,6 +54,8 @@ def main(argv=None) -> int:
     except PermissionError as exc:
         print(f"error: {exc.filename or exc}: permission denied", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        return 0
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

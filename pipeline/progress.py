@@ -39,6 +39,7 @@ class Progress:
         now = time.monotonic()
         if now - self._last >= self._interval or self.done >= self.total:
             self._last = now
+            self._drawn_at = self.done
             self._draw(now)
 
     def _draw(self, now: float, final: bool = False) -> None:
@@ -55,7 +56,8 @@ class Progress:
         self.stream.flush()
 
     def close(self) -> None:
-        self._draw(time.monotonic(), final=True)
+        if getattr(self, "_drawn_at", None) != self.done or self._tty:
+            self._draw(time.monotonic(), final=True)
 
     def __enter__(self):
         return self

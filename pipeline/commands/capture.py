@@ -1,0 +1,45 @@
+"""``capture``: multi-camera footage → the actor's motion (AMC, BVH, a Blender Action)."""
+
+from __future__ import annotations
+
+import json
+
+
+def register(subparsers):
+    p = subparsers.add_parser(
+        "capture",
+        help="capture a take from calibrated footage with a trained model",
+        description="Segment the person in every camera, estimate the pose of every frame "
+        "with MODEL, recover the root from the calibrated silhouettes, smooth, and write "
+        "TAKE_DIR/capture.amc, capture_raw.amc, actor.asf, capture.bvh, quality.json and masks/.",
+    )
+    p.add_argument("model", metavar="MODEL")
+    p.add_argument("--cameras", required=True, metavar="CALIB", help="calibration of the footage")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--videos", nargs="+", metavar="CAM=FILE", help="one video per camera")
+    source.add_argument("--frames", metavar="DIR", help="images DIR/<camera>/<frame>.png|jpg")
+    source.add_argument("--masks", metavar="DIR", help="silhouettes DIR/<camera>/<frame>.png, white = person")
+    background = p.add_mutually_exclusive_group()
+    background.add_argument("--background", metavar="DIR", help="clean plates DIR/<camera>.png")
+    background.add_argument("--background-frames", type=int, metavar="N",
+                            help="learn the background from the first N frames")
+    p.add_argument("--out", required=True, metavar="TAKE_DIR")
+    p.add_argument("--blend", metavar="SCENE.blend",
+                   help="also put the take as an Action on the actor in this .blend (created or updated)")
+    p.add_argument("--smooth", type=float, default=1.0, metavar="STRENGTH",
+                   help="temporal smoothing: 1 removes wiggles faster than 1/12 s; 0 turns it off")
+    p.add_argument("--fps", type=float, default=120.0, help="frame rate of the footage (default 120)")
+    p.add_argument("--mode", choices=("fast", "exact"), default="fast", help="placement of new frames")
+    p.add_argument("--first-frame", type=int, default=0, help="frame number of a video's first frame")
+    p.set_defaults(func=_capture)
+
+
+def _capture(args) -> int:
+    from ..capture import capture
+
+    summary = capture(args.model, args.cameras, args.out, videos=args.videos, frames_dir=args.frames,
+                      masks_dir=args.masks, background=args.background,
+                      background_frames=args.background_frames, blend=args.blend, smooth=args.smooth,
+                      fps=args.fps, mode=args.mode, first_frame=args.first_frame)
+    print(json.dumps(summary, indent=2))
+    return 0

@@ -1,0 +1,94 @@
+"""``train`` a pose model on rendered datasets and ``predict`` the poses of a dataset."""
+
+from __future__ import annotations
+
+import sys
+
+METHOD_NAMES = ("aligned", "pca-knn", "lle-knn", "ridge", "kpca")
+
+
+def register(subparsers):
+    p = subparsers.add_parser(
+        "train",
+        help="learn a pose model from rendered datasets",
+        description="Fit a silhouette → pose model on one or more datasets of the same actor and "
+        "cameras (made by 'render'). 'aligned' is the report's common manifold of images and "
+        "poses; the others are baselines.",
+    )
+    p.add_argument("datasets", nargs="+", metavar="DATASET")
+    p.add_argument("--out", required=True, metavar="MODEL", help="model directory to write")
+    p.add_argument("--method", choices=METHOD_NAMES, default="aligned")
+    extra = p.add_mutually_exclusive_group()
+    extra.add_argument("--extra-poses", nargs="+", metavar="AMC", default=(),
+                       help="poses without images for the pose manifold (E_syn), from motion files")
+    extra.add_argument("--synthetic", type=int, default=0, metavar="N",
+                       help="N poses sampled within the ASF limits as extra pose points")
+    p.add_argument("--k-lle", type=int, help="neighbours of the LLE graphs")
+    p.add_argument("--k-gen", type=int, help="neighbours whose poses make an estimate")
+    p.add_argument("--ratio", type=float, help="R: fraction of the pose points that have images")
+    p.add_argument("--size", type=int, help="side of the square crop each view is resized to (default 60)")
+    p.add_argument("--n-components", type=int, help="dimension d of the embedding")
+    p.add_argument("--mu", type=float, help="weight of the pose graph against the image graph")
+    p.add_argument("--mode", choices=("fast", "exact"), help="default placement of new frames")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_train)
+
+    q = subparsers.add_parser(
+        "predict",
+        help="estimate the poses of a dataset's silhouettes",
+        description="Estimate every frame of DATASET with MODEL and write the poses as AMC "
+        "frames of the model's actor, numbered with the dataset's frame ids.",
+    )
+    q.add_argument("model", metavar="MODEL")
+    q.add_argument("dataset", metavar="DATASET")
+    q.add_argument("--out", required=True, metavar="ESTIMATE.amc")
+    q.add_argument("--mode", choices=("fast", "exact"), default="fast",
+                   help="fast: out-of-sample placement; exact: the report's enlarged eigenproblem")
+    q.add_argument("--quality", metavar="JSON", help="also write per-frame quality measures")
+    q.set_defaults(func=_predict)
+
+
+_PARAMS = {"k_lle": "k_lle", "k_gen": "k_gen", "ratio": "ratio", "size": "size",
+           "n_components": "n_components", "mu": "mu", "mode": "mode"}
+
+
+def _train(args) -> int:
+    from ..errors import PipelineError
+    from ..pose_estimator import METHODS
+    from ..training import train_model
+
+    params = {}
+    valid = METHODS[args.method]._get_param_names()
+    for attr, name in _PARAMS.items():
+        value = getattr(args, attr)
+        if value is None:
+            continue
+        if name not in valid:
+            raise PipelineError(f"--{attr.replace('_', '-')} does not apply to method {args.method!r}")
+        params[name] = value
+    model = train_model(args.datasets, args.out, method=args.method, extra_motions=args.extra_poses,
+                        synthetic=args.synthetic, seed=args.seed, **params)
+    print(f"model {model.path}: {args.method} on {model.info['n_frames']} frames, "
+          f"cameras {', '.join(model.camera_names)}")
+    return 0
+
+
+def _predict(args) -> int:
+    import json
+
+    import numpy as np
+
+    from ..acclaim import write_amc
+    from ..fileio import write_text_atomic
+    from ..training import open_model, predict_dataset
+
+    model = open_model(args.model)
+    motion, quality = predict_dataset(model, args.dataset, mode=args.mode)
+    write_amc(motion, model.skeleton, args.out)
+    if args.quality:
+        table = {k: np.asarray(v).tolist() for k, v in quality.items()}
+        table["frame_ids"] = motion.frame_ids.tolist()
+        write_text_atomic(args.quality, json.dumps(table) + "\n")
+    off = int(np.sum(quality.get("off_manifold", [])))
+    print(f"wrote {args.out}: {motion.n_frames} frames ({off} off the training manifold)", file=sys.stderr)
+    return 0

@@ -1,0 +1,272 @@
+"""Datasets in, trained model out, and a model applied to silhouettes: the glue of
+``train``, ``predict`` and ``capture``.
+
+A MODEL directory holds
+
+- ``estimator/``: the fitted estimator (``model_io``: model.json + arrays.npz),
+- ``actor.asf``: the skeleton whose bones the estimator's rotations belong to,
+- ``training.json``: format version, camera names and image sizes (the views must come
+  in this order at capture), bone names in estimator order, training datasets, the
+  silhouette-centroid → root offset used to place the root,
+- ``actor/`` (optional): a copy of the actor (mesh, weights, bind pose) so that capture can
+  refine the root against the posed body.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .acclaim import Motion, Skeleton, read_asf, write_asf
+from .dataset import Dataset, open_dataset
+from .errors import FileFormatError, PipelineError
+from .fileio import atomic_directory
+from .kinematics import local_rotations, motion_from_local_rotations
+from .model_io import load_model, save_model
+from .pose_estimator import make_estimator
+from .progress import Progress
+from .silhouette_features import SilhouettePreprocessor
+
+TRAINING_FORMAT = "silhouette-mocap-model"
+TRAINING_FORMAT_VERSION = 1
+
+
+@dataclass
+class TrainedModel:
+    path: Path
+    estimator: object
+    skeleton: Skeleton
+    info: dict
+
+    @property
+    def camera_names(self) -> list[str]:
+        return list(self.info["cameras"])
+
+    @property
+    def bone_names(self) -> list[str]:
+        return list(self.info["bones"])
+
+    @property
+    def actor_dir(self) -> Path | None:
+        path = self.path / "actor"
+        return path if path.is_dir() else None
+
+
+def skeleton_parents(skeleton: Skeleton, names) -> np.ndarray:
+    parents = skeleton.parents
+    index = {n: i for i, n in enumerate(names)}
+    return np.array([-1 if n == "root" else index[parents[n]] for n in names])
+
+
+def bone_weights(skeleton: Skeleton, names) -> np.ndarray:
+    """Weight of each bone in the pose feature: its length in metres, so that fingers and
+    toes, which the silhouettes barely show, count little; the root counts like the spine."""
+    lengths = np.array([0.0 if n == "root" else skeleton.bones[n].length * skeleton.scale for n in names])
+    lengths[0] = max(lengths.max(), 1e-3)
+    return lengths
+
+
+def _check_compatible(datasets: list[Dataset]) -> None:
+    first = datasets[0]
+    for other in datasets[1:]:
+        if other.camera_names != first.camera_names:
+            raise PipelineError(f"{other.path}: cameras {other.camera_names} differ from "
+                                f"{first.path}'s {first.camera_names}")
+        if other.image_sizes != first.image_sizes:
+            raise PipelineError(f"{other.path}: image sizes differ from {first.path}'s")
+        if set(other.skeleton.bones) != set(first.skeleton.bones):
+            raise PipelineError(f"{other.path}: its actor's bones differ from {first.path}'s")
+
+
+def dataset_features(dataset: Dataset, preprocessor: SilhouettePreprocessor, camera_order=None,
+                     progress: Progress | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(N, P) float32 features and (N, V) empty-view flags, streamed chunk by chunk."""
+    order = list(range(len(dataset.camera_names)))
+    if camera_order is not None:
+        missing = [c for c in camera_order if c not in dataset.camera_names]
+        if missing:
+            raise PipelineError(f"{dataset.path}: no camera {missing[0]!r}; the model was trained "
+                                f"on cameras {', '.join(camera_order)}")
+        order = [dataset.camera_names.index(c) for c in camera_order]
+    features, empty = [], []
+    for rows, masks in dataset.iter_chunks():
+        batch = preprocessor.transform([masks[c] for c in order])
+        features.append(batch.features.astype(np.float32))
+        empty.append(batch.empty)
+        if progress:
+            progress.update(rows.stop - rows.start)
+    return np.concatenate(features), np.concatenate(empty)
+
+
+def dataset_rotations(dataset: Dataset, skeleton: Skeleton | None = None) -> tuple[list[str], np.ndarray]:
+    from .kinematics import retarget
+
+    motion = dataset.poses
+    if skeleton is not None and skeleton is not dataset.skeleton:
+        motion = retarget(dataset.skeleton, motion, skeleton)
+        return local_rotations(skeleton, motion)
+    return local_rotations(dataset.skeleton, motion)
+
+
+def centroid_root_offset(dataset: Dataset, sample: int = 200) -> np.ndarray:
+    """Mean world offset from the triangulated silhouette centre to the true root."""
+    from .root_tracking import RootTracker
+
+    cameras = dataset.cameras()
+    rows = np.linspace(0, dataset.n_frames - 1, min(sample, dataset.n_frames)).astype(int)
+    masks = [dataset.masks(c)[rows] for c in range(len(cameras))]
+    tracker = RootTracker()
+    offsets = []
+    truth = dataset.world_roots[rows]
+    for i in range(len(rows)):
+        position = tracker.locate(cameras, {cam.name: masks[c][i] for c, cam in enumerate(cameras)})[0]
+        if position is not None and np.all(np.isfinite(position)):
+            offsets.append(truth[i] - np.asarray(position))
+    return np.mean(offsets, axis=0) if offsets else np.zeros(3)
+
+
+def train_model(dataset_paths, out, method: str = "aligned", extra_motions=(), synthetic: int = 0,
+                seed: int = 0, **params) -> TrainedModel:
+    """Fit an estimator on one or more datasets of the same actor and cameras; write MODEL."""
+    from .training_poses import poses_from_motions, sample_synthetic_poses
+
+    datasets = [open_dataset(p) for p in dataset_paths]
+    _check_compatible(datasets)
+    skeleton = datasets[0].skeleton
+    names = ["root", *skeleton.topological_order()]
+    defaults = {"parents": skeleton_parents(skeleton, names).tolist(),
+                "bone_weights": bone_weights(skeleton, names).tolist()}
+    estimator = make_estimator(method, **{**defaults, **params})
+    prep = estimator._preprocessor()
+    total = sum(d.n_frames for d in datasets)
+    with Progress(total, label="features", unit="frames") as progress:
+        parts = [dataset_features(d, prep, datasets[0].camera_names, progress) for d in datasets]
+    features = np.concatenate([p[0] for p in parts])
+    rotations = np.concatenate([dataset_rotations(d, skeleton)[1] for d in datasets])
+    extra = None
+    extra_sets = []
+    if extra_motions:
+        extra_sets.append(poses_from_motions(skeleton, extra_motions))
+    if synthetic > 0:
+        extra_sets.append(sample_synthetic_poses(skeleton, synthetic, bind=datasets[0].poses.select([0]),
+                                                 seed=seed + 7919))
+    if extra_sets:
+        extra = np.concatenate([local_rotations(skeleton, s.motion)[1] for s in extra_sets])
+    print(f"fitting {method} on {features.shape[0]} frames x {features.shape[1]} features"
+          + (f" + {len(extra)} extra poses" if extra is not None else ""), flush=True)
+    estimator.fit(features, rotations, extra_poses=extra)
+    offset = centroid_root_offset(datasets[0])
+    info = {
+        "format": TRAINING_FORMAT, "format_version": TRAINING_FORMAT_VERSION, "method": method,
+        "cameras": datasets[0].camera_names, "image_sizes": datasets[0].image_sizes,
+        "bones": names, "datasets": [str(Path(p).resolve()) for p in dataset_paths],
+        "n_frames": int(features.shape[0]), "n_extra_poses": 0 if extra is None else int(len(extra)),
+        "centroid_root_offset": [float(v) for v in offset],
+    }
+    out = Path(out)
+    with atomic_directory(out) as tmp:
+        save_model(estimator, tmp / "estimator")
+        write_asf(skeleton, tmp / "actor.asf")
+        actor = Path(datasets[0].manifest.get("actor", ""))
+        if actor.is_dir():
+            shutil.copytree(actor, tmp / "actor", ignore=shutil.ignore_patterns("*.blend", "*.blend1"))
+        (tmp / "training.json").write_text(json.dumps(info, indent=2) + "\n")
+    return TrainedModel(out, estimator, skeleton, info)
+
+
+def open_model(path) -> TrainedModel:
+    path = Path(path)
+    info_path = path / "training.json"
+    if not path.is_dir():
+        raise PipelineError(f"{path}: no such model directory")
+    try:
+        info = json.loads(info_path.read_text())
+    except FileNotFoundError:
+        raise FileFormatError(info_path, "missing; not a model made by 'pipeline train'") from None
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(info_path, f"not valid JSON ({exc.msg})", exc.lineno) from None
+    if info.get("format") != TRAINING_FORMAT:
+        raise FileFormatError(info_path, f"format {info.get('format')!r} is not {TRAINING_FORMAT!r}")
+    if info.get("format_version") != TRAINING_FORMAT_VERSION:
+        raise FileFormatError(info_path, f"format version {info.get('format_version')} is not "
+                              f"supported (this pipeline reads version {TRAINING_FORMAT_VERSION})")
+    estimator = load_model(path / "estimator")
+    skeleton = read_asf(path / "actor.asf")
+    return TrainedModel(path, estimator, skeleton, info)
+
+
+def rotations_to_motion(model: TrainedModel, rotations, root_asf, frame_ids) -> Motion:
+    return motion_from_local_rotations(model.skeleton, model.bone_names, rotations, root_asf, frame_ids)
+
+
+class BodyPoints:
+    """Surface points of the posed actor relative to its root, in world axes, for the
+    root refinement; points along the bones when the model carries no actor."""
+
+    def __init__(self, model: TrainedModel, max_points: int = 1500):
+        self.model = model
+        self.actor = None
+        if model.actor_dir is not None:
+            from .actor import load_actor
+
+            try:
+                self.actor = load_actor(model.actor_dir)
+            except PipelineError:
+                self.actor = None
+        self.max_points = max_points
+
+    def __call__(self, rotations) -> list[np.ndarray]:
+        from .camera import asf_to_world
+        from .kinematics import forward_kinematics
+        from .root_tracking import body_points_from_pose
+
+        n = rotations.shape[0]
+        motion = rotations_to_motion(self.model, rotations, np.zeros((n, 3)), np.arange(n))
+        pose = forward_kinematics(self.model.skeleton, motion)
+        if self.actor is None:
+            return [body_points_from_pose(pose, i) for i in range(n)]
+        verts = self.actor.pose_vertices(motion, self.model.skeleton) - pose.starts[:, :1]
+        step = max(1, verts.shape[1] // self.max_points)
+        return [asf_to_world(v[::step]) for v in verts]
+
+
+def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast") -> tuple[Motion, dict]:
+    """Poses of every frame of a dataset, with the root placed from the silhouettes."""
+    from .root_tracking import RootTracker, world_to_asf_root
+
+    dataset = open_dataset(dataset_path)
+    prep = model.estimator._preprocessor()
+    with Progress(dataset.n_frames, label="features", unit="frames") as progress:
+        features, _ = dataset_features(dataset, prep, model.camera_names, progress)
+    rotations, quality = model.estimator.predict_with_quality(features, mode=mode)
+    cameras = {c.name: c for c in dataset.cameras()}
+    cams = [cameras[name] for name in model.camera_names]
+    tracker = RootTracker()
+    body = BodyPoints(model)
+    world = np.full((dataset.n_frames, 3), np.nan)
+    masks = [dataset.masks(name) for name in model.camera_names]
+    for start in range(0, dataset.n_frames, 256):
+        rows = np.arange(start, min(start + 256, dataset.n_frames))
+        points = body(rotations[rows])
+        for i, row in enumerate(rows):
+            position = tracker.locate(cams, {n: masks[c][row] for c, n in enumerate(model.camera_names)},
+                                      points[i])[0]
+            if position is not None:
+                world[row] = position
+    root = world_to_asf_root(_fill_gaps(world), model.skeleton.scale)
+    return rotations_to_motion(model, rotations, root, dataset.frame_ids), quality
+
+
+def _fill_gaps(values: np.ndarray) -> np.ndarray:
+    out = values.copy()
+    good = np.all(np.isfinite(out), axis=1)
+    if not good.any():
+        return np.zeros_like(out)
+    idx = np.arange(len(out))
+    for k in range(out.shape[1]):
+        out[:, k] = np.interp(idx, idx[good], out[good, k])
+    return out
