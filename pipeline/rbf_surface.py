@@ -244,7 +244,7 @@ class RBFSurface:
     """
 
     def __init__(self, k_neighbours: int = 16, outlier_ratio: float = 3.0, reduction: float = 3.0,
-                 offset: float = 3.0, cell: float = 10.0, cell_overlap: float = 1.4,
+                 offset: float = 3.0, cell: float = 8.0, cell_overlap: float = 1.4,
                  global_centres: int = 1500, max_global_centres: int = 3000, greedy_rounds: int = 1,
                  smoothing: float = 0.0, grid: float = 1.6, max_grid: int = 400,
                  error_samples: int = 20000, seed: int = 0, verbose: bool = False):
@@ -273,6 +273,11 @@ class RBFSurface:
     # ---- fitting
     def fit(self, points, normals=None):
         """Fit S to the scan ``points`` (n, 3); ``normals`` (n, 3) if known and oriented outwards."""
+        # Threaded BLAS on a shared two-core machine can be ten times slower than one thread.
+        with _single_thread_blas():
+            return self._fit(points, normals)
+
+    def _fit(self, points, normals):
         self._t0 = time.perf_counter()
         points = np.asarray(points, float)
         if points.ndim != 2 or points.shape[1] != 3:
@@ -415,15 +420,14 @@ class RBFSurface:
         out_r = red_d - self._global_scaled(out_p)
         in_r = -red_d - self._global_scaled(in_p)
         fits = []
-        with _single_thread_blas():  # many small solves: threads only contend
-            for centre, idx in zip(centres, members):
-                if len(idx) < 10:
-                    continue
-                idx = np.asarray(idx)
-                c = np.vstack([red_p[idx], out_p[idx], in_p[idx]])
-                f = np.concatenate([-red_g[idx], out_r[idx], in_r[idx]])
-                gamma, poly = _solve_rbf(c, f, self.smoothing * spacing)
-                fits.append((centre, c, gamma, poly))
+        for centre, idx in zip(centres, members):
+            if len(idx) < 10:
+                continue
+            idx = np.asarray(idx)
+            c = np.vstack([red_p[idx], out_p[idx], in_p[idx]])
+            f = np.concatenate([-red_g[idx], out_r[idx], in_r[idx]])
+            gamma, poly = _solve_rbf(c, f, self.smoothing * spacing)
+            fits.append((centre, c, gamma, poly))
         self.cell_radius_ = radius
         self.cells_ = fits
         self.cell_centres_ = np.array([f[0] for f in fits]).reshape(-1, 3)
@@ -436,16 +440,15 @@ class RBFSurface:
         num = np.zeros(len(x))
         den = np.zeros(len(x))
         tree = cKDTree(x)
-        with _single_thread_blas():
-            for centre, c, gamma, poly in self.cells_:
-                idx = tree.query_ball_point(centre, self.cell_radius_)
-                if not idx:
-                    continue
-                idx = np.asarray(idx)
-                q = x[idx]
-                w = _wendland(np.linalg.norm(q - centre, axis=1) / self.cell_radius_)
-                num[idx] += w * _eval_rbf(q, c, gamma, poly)
-                den[idx] += w
+        for centre, c, gamma, poly in self.cells_:
+            idx = tree.query_ball_point(centre, self.cell_radius_)
+            if not idx:
+                continue
+            idx = np.asarray(idx)
+            q = x[idx]
+            w = _wendland(np.linalg.norm(q - centre, axis=1) / self.cell_radius_)
+            num[idx] += w * _eval_rbf(q, c, gamma, poly)
+            den[idx] += w
         return np.maximum(value + num / np.maximum(den, self._weight_floor), self._cap_scaled(x))
 
     def _cap_scaled(self, x):
@@ -476,28 +479,28 @@ class RBFSurface:
         axes = [origin[i] + step * np.arange(shape[i]) for i in range(3)]
         values = self._sample_global(axes, shape)
         # Local corrections only near the data: beyond the band the global part rules.
-        band = self._band(x_on, origin, step, shape,
-                          max(0.3 * self.cell_radius_, 3 * step, 2 * self.offset * self.spacing_ / self.scale_))
+        # The zero set stays within about the off-surface distance of the data.
+        width = max(2.5 * step, 1.5 * self.offset * self.spacing_ / self.scale_)
+        band = self._band(x_on, origin, step, shape, width)
         num = np.zeros(shape)
         den = np.zeros(shape)
         r_cells = int(np.ceil(self.cell_radius_ / step))
-        with _single_thread_blas():
-            for centre, c, gamma, poly in self.cells_:
-                ijk = np.round((centre - origin) / step).astype(int)
-                lo_i = np.maximum(ijk - r_cells, 0)
-                hi_i = np.minimum(ijk + r_cells + 1, shape)
-                sub = band[lo_i[0]:hi_i[0], lo_i[1]:hi_i[1], lo_i[2]:hi_i[2]]
-                local = np.argwhere(sub)
-                if len(local) == 0:
-                    continue
-                q = origin + (local + lo_i) * step
-                r = np.linalg.norm(q - centre, axis=1) / self.cell_radius_
-                inside = r < 1.0
-                local, q, r = local[inside], q[inside], r[inside]
-                w = _wendland(r)
-                gi = tuple((local + lo_i).T)
-                num[gi] += w * _eval_rbf(q, c, gamma, poly)
-                den[gi] += w
+        for centre, c, gamma, poly in self.cells_:
+            ijk = np.round((centre - origin) / step).astype(int)
+            lo_i = np.maximum(ijk - r_cells, 0)
+            hi_i = np.minimum(ijk + r_cells + 1, shape)
+            sub = band[lo_i[0]:hi_i[0], lo_i[1]:hi_i[1], lo_i[2]:hi_i[2]]
+            local = np.argwhere(sub)
+            if len(local) == 0:
+                continue
+            q = origin + (local + lo_i) * step
+            r = np.linalg.norm(q - centre, axis=1) / self.cell_radius_
+            inside = r < 1.0
+            local, q, r = local[inside], q[inside], r[inside]
+            w = _wendland(r)
+            gi = tuple((local + lo_i).T)
+            num[gi] += w * _eval_rbf(q, c, gamma, poly)
+            den[gi] += w
         values += num / np.maximum(den, self._weight_floor)
         for i in range(shape[0]):
             plane = np.stack(np.meshgrid(axes[0][i:i + 1], axes[1], axes[2], indexing="ij"), -1)
@@ -540,7 +543,8 @@ class RBFSurface:
         """Closed, outward-oriented triangle mesh of the zero set: (vertices, faces)."""
         from skimage.measure import marching_cubes
 
-        values, origin, step = self.sample_grid(spacing)
+        with _single_thread_blas():
+            values, origin, step = self.sample_grid(spacing)
         verts, faces, _, _ = marching_cubes(values, level=0.0, spacing=(step, step, step),
                                             allow_degenerate=False)
         verts = verts + origin
