@@ -110,8 +110,13 @@ def apply_take(context, filepath, fps=None):
         target = skeleton
     else:
         motion = kinematics.retarget(skeleton, motion, target)
+    previous = obj.animation_data.action if obj.animation_data else None
+    if previous is not None:
+        # Keep earlier takes (and the actor's bind pose) when the rig gets a new one.
+        previous.use_fake_user = True
     action = acclaim_blender.apply_motion(obj, target, motion, fps=fps, action_name=amc.parent.name or amc.stem,
                                           scene=context.scene)
+    action.use_fake_user = True
     return obj, action
 
 

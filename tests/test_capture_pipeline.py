@@ -1,0 +1,124 @@
+"""train → predict → capture on a small actor, rig and take, through the real CLI."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import ASSETS, run_bpy, run_cli
+from pipeline.dataset import open_dataset
+
+CALIB = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
+
+
+def _ok(proc):
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    return proc
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("capture")
+    _ok(run_cli("actor", "build", "--mesh", ASSETS / "actors" / "female.obj", "--asf", ASSETS / "cmu" / "02.asf",
+                "--out", root / "actor"))
+    _ok(run_cli("render", "--actor", root / "actor", "--cameras", CALIB, "--out", root / "train",
+                "--motion", ASSETS / "cmu" / "02_01.amc", ASSETS / "cmu" / "charleston1.amc",
+                "--frames", "1::3", "--scale", "0.0625"))
+    # The test take: walk frames between the training ones.
+    _ok(run_cli("render", "--actor", root / "actor", "--cameras", CALIB, "--out", root / "test",
+                "--motion", ASSETS / "cmu" / "02_01.amc", "--frames", "2:300:6", "--scale", "0.0625"))
+    _ok(run_cli("train", root / "train", "--out", root / "model", "--k-lle", "12", "--k-gen", "4"))
+    return root
+
+
+def _evaluate(root, estimate):
+    proc = _ok(run_cli("evaluate", "--asf", root / "test" / "actor.asf", root / "test" / "poses.amc", estimate))
+    return json.loads(proc.stdout)
+
+
+def test_predict_scores_a_held_out_take(trained):
+    _ok(run_cli("predict", trained / "model", trained / "test", "--out", trained / "est.amc",
+                "--quality", trained / "q.json"))
+    report = _evaluate(trained, trained / "est.amc")
+    assert report["frames"] == open_dataset(trained / "test").n_frames
+    # In-between frames of a take seen in training: neighbours are close in pose.
+    assert report["bone_axis_deg"] < 8.0
+    quality = json.loads((trained / "q.json").read_text())
+    assert len(quality["distance_ratio"]) == report["frames"]
+
+
+def test_model_baselines_train_and_load(trained):
+    _ok(run_cli("train", trained / "train", "--out", trained / "model_knn", "--method", "pca-knn"))
+    _ok(run_cli("predict", trained / "model_knn", trained / "test", "--out", trained / "knn.amc"))
+    assert _evaluate(trained, trained / "knn.amc")["bone_axis_deg"] < 15.0
+    proc = run_cli("train", trained / "train", "--out", trained / "bad", "--method", "ridge", "--k-lle", "3")
+    assert proc.returncode == 2 and "--k-lle" in proc.stderr
+
+
+def _write_masks(dataset, folder, drop=None, blank=None, resize=None):
+    for cam in dataset.camera_names:
+        (folder / cam).mkdir(parents=True)
+        for fid, mask in zip(dataset.frame_ids, dataset.masks(cam)):
+            if drop == (cam, int(fid)):
+                continue
+            if blank == (cam, int(fid)):
+                mask = np.zeros_like(mask)
+            if resize:
+                mask = cv2.resize(mask, None, fx=resize, fy=resize, interpolation=cv2.INTER_NEAREST)
+            cv2.imwrite(str(folder / cam / f"{int(fid):05d}.png"), mask)
+
+
+def test_capture_from_masks_with_gaps_and_a_blend(trained, tmp_path):
+    test = open_dataset(trained / "test")
+    fid = int(test.frame_ids[5])
+    cams = test.camera_names
+    _write_masks(test, tmp_path / "masks", drop=(cams[1], fid), blank=(cams[2], int(test.frame_ids[7])), resize=2.0)
+    blend = tmp_path / "scene.blend"
+    take = tmp_path / "take"
+    proc = _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks",
+                       "--out", take, "--blend", blend, "--fps", "20"))
+    summary = json.loads(proc.stdout)
+    assert summary["frames"] == test.n_frames and summary["views_missing"] == 2
+    for name in ("capture.amc", "capture_raw.amc", "actor.asf", "capture.bvh", "quality.json"):
+        assert (take / name).is_file()
+    assert len(list((take / "masks" / cams[1]).glob("*.png"))) == test.n_frames - 1
+    quality = json.loads((take / "quality.json").read_text())
+    frame = next(f for f in quality["frames"] if f["frame"] == fid)
+    assert frame["cameras"][cams[1]]["silhouette"] is False and "missing" in frame["cameras"][cams[1]]["flags"]
+    raw = _evaluate(trained, take / "capture_raw.amc")
+    assert raw["bone_axis_deg"] < 10.0
+    info = run_bpy(f"""
+bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
+rigs = [o for o in bpy.data.objects if o.type == 'ARMATURE']
+emit({{"rigs": len(rigs), "meshes": len([o for o in bpy.data.objects if o.type == 'MESH']),
+      "cameras": len([o for o in bpy.data.objects if o.type == 'CAMERA']),
+      "action": rigs[0].animation_data.action.name, "actions": len(bpy.data.actions)}})
+""")
+    assert info["rigs"] == 1 and info["meshes"] == 1 and info["cameras"] == 4
+    # Capturing again into the same .blend updates it: same rig, one more action.
+    _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks",
+                "--out", tmp_path / "take2", "--blend", blend, "--smooth", "0"))
+    again = run_bpy(f"""
+bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
+emit({{"rigs": len([o for o in bpy.data.objects if o.type == 'ARMATURE']), "actions": len(bpy.data.actions)}})
+""")
+    assert again["rigs"] == 1 and again["actions"] == info["actions"] + 1
+
+
+def test_capture_refuses_bad_input_cleanly(trained, tmp_path):
+    test = open_dataset(trained / "test")
+    _write_masks(test, tmp_path / "masks")
+    shutil.rmtree(tmp_path / "masks" / test.camera_names[3])
+    proc = run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks", "--out", tmp_path / "t")
+    assert proc.returncode == 2 and test.camera_names[3] in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "t").exists()
+    proc = run_cli("capture", tmp_path / "nomodel", "--cameras", CALIB, "--masks", tmp_path / "masks", "--out", tmp_path / "t")
+    assert proc.returncode == 2 and "nomodel" in proc.stderr
+    (trained / "model" / "training.json").rename(tmp_path / "training.json")
+    try:
+        proc = run_cli("predict", trained / "model", trained / "test", "--out", tmp_path / "x.amc")
+        assert proc.returncode == 2 and "training.json" in proc.stderr
+    finally:
+        (tmp_path / "training.json").rename(trained / "model" / "training.json")
