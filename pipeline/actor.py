@@ -35,7 +35,6 @@ from .armature_pose import rest_motion
 from .errors import FileFormatError, PipelineError
 from .fileio import atomic_directory, write_text_atomic
 from .kinematics import forward_kinematics, retarget
-from .skeleton_fit import SkeletonFitter, check_template
 from .skinning import LinearBlendSkin, bone_frames, unpose
 
 FORMAT_VERSION = 1
@@ -187,6 +186,9 @@ def build_actor(out_dir, template, mesh=None, points=None, up=None, front=None,
     Blender add-on passes in-process versions. ``vertices_faces`` gives the geometry
     directly instead of a file (the add-on's selected object).
     """
+    # scipy is only needed to build, not to load and pose an actor (Blender's Python has none)
+    from .skeleton_fit import SkeletonFitter, check_template
+
     started = time.monotonic()
     if weights not in WEIGHT_METHODS:
         raise PipelineError(f"unknown weight method {weights!r} (expected one of "
@@ -326,4 +328,9 @@ def summary_lines(report: dict) -> list[str]:
         + (f", fallback {report['weights']['fallback']}" if report['weights'].get('fallback', 'none') != 'none' else "")
         + f", {report['weights']['mean_influences']:.1f} bones per vertex on average",
     ]
+    degenerate = report["rest_pose"]["degenerate_vertices"]
+    if degenerate:
+        lines.append(f"warning: {degenerate} vertices blend bones turned too far apart to unpose "
+                     f"exactly; the bind pose rebuilds them within "
+                     f"{1000 * report['rest_pose']['bind_rebuild_max_error_m']:.1f} mm")
     return lines

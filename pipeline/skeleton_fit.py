@@ -869,13 +869,20 @@ def _bone_local_fit(skeleton, name, parent_rot, direction_world):
     def resid(a):
         return c @ euler_to_matrix(a, order) @ c.T @ rest - target_local
 
-    best = None
+    # Several angle sets can reach the same direction (a 2-DOF bone flipped 180° about its
+    # own axis); among the equally good ones take the smallest rotation from rest, so the
+    # bind pose does not wring the skin.
+    solutions = []
     for start in ([0.0] * len(order), [np.pi / 2] * len(order), [-np.pi / 2] * len(order)):
         sol = least_squares(resid, np.array(start), method="lm")
-        if best is None or sol.cost < best.cost:
-            best = sol
-    angles = (best.x + np.pi) % (2 * np.pi) - np.pi
-    return angles, c @ euler_to_matrix(angles, order) @ c.T
+        angles = (sol.x + np.pi) % (2 * np.pi) - np.pi
+        local = c @ euler_to_matrix(angles, order) @ c.T
+        turn = float(np.arccos(np.clip((np.trace(local) - 1) / 2, -1.0, 1.0)))
+        solutions.append((sol.cost, turn, angles, local))
+    best_cost = min(s[0] for s in solutions)
+    good = [s for s in solutions if s[0] <= best_cost + 1e-6]
+    _, _, angles, local = min(good, key=lambda s: s[1])
+    return angles, local
 
 
 def _swing(a, b) -> np.ndarray:

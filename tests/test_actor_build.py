@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from actor_fixtures import GROUND_TRUTH_NAMES, load_actor_mesh, unseen_actor
-from conftest import ASSETS, run_cli
+from conftest import ASSETS, run_bpy, run_cli
 from pipeline.acclaim import read_amc, read_asf
 from pipeline.actor import load_actor
 from pipeline.kinematics import forward_kinematics
@@ -165,3 +165,51 @@ def test_failed_rebuild_keeps_the_old_actor(tmp_path):
                    "--out", out, "--no-blend")
     assert proc.returncode == 2
     assert (out / "keep.txt").read_text() == "previous actor"
+
+
+@pytest.mark.bpy
+def test_blender_build_actor_and_point_cloud_operators(tmp_path):
+    from pipeline.pointcloud import write_ply
+
+    vertices, faces, _ = load_actor_mesh("female")
+    write_ply(tmp_path / "cloud.ply", vertices[::10])
+    out = tmp_path / "actor"
+    result = run_bpy(f"""
+        import numpy as np
+        import blender_addon
+        from blender_addon import actor_blender
+        from pipeline.pointcloud import read_mesh
+        from pipeline.armature_pose import ASF_TO_BLENDER as A
+        blender_addon.register()
+        assert bpy.ops.import_mesh.point_cloud(filepath={str(tmp_path / 'cloud.ply')!r}, up_axis='+Y') == {{'FINISHED'}}
+        cloud = bpy.context.active_object
+        zs = [v.co.z for v in cloud.data.vertices]
+        cloud_info = [len(cloud.data.vertices), len(cloud.data.polygons), max(zs) - min(zs)]
+        v, f = read_mesh({str(ASSETS / 'actors' / 'female.obj')!r})
+        body = actor_blender.mesh_object('scan', v @ A.T, f)
+        for o in bpy.context.view_layer.objects.selected:
+            o.select_set(False)
+        bpy.context.view_layer.objects.active = body
+        body.select_set(True)
+        status = bpy.ops.mocap.build_actor(asf_path={str(TEMPLATE)!r}, directory={str(out)!r})
+        rig = bpy.context.active_object
+        skin = [o for o in rig.children if o.type == 'MESH'][0]
+        bpy.context.scene.frame_set(1)
+        built = read_mesh({str(out / 'mesh.obj')!r})[0] @ A.T
+        err = float(np.abs(actor_blender.evaluated_vertices(skin) - built).max())
+        flat = actor_blender.mesh_object('flat', [[0, 0, 0], [1, 0, 0], [0, 1, 0]] * 200, [[0, 1, 2]])
+        bpy.context.view_layer.objects.active = flat
+        try:  # in background mode an ERROR report surfaces as RuntimeError
+            failed = str(bpy.ops.mocap.build_actor(asf_path={str(TEMPLATE)!r}, directory={str(tmp_path / 'bad')!r}))
+        except RuntimeError as exc:
+            failed = str(exc)
+        emit({{"cloud": cloud_info, "status": list(status), "rig": rig.type, "groups": len(skin.vertex_groups),
+               "err": err, "failed": failed, "action": rig.animation_data.action.name}})
+    """)
+    assert result["cloud"][0] == len(vertices[::10]) and result["cloud"][1] == 0
+    assert result["cloud"][2] > 1.5  # the Y-up file's 1.6 m height is along Blender's Z
+    assert result["status"] == ["FINISHED"] and result["rig"] == "ARMATURE"
+    assert result["groups"] >= 20 and result["err"] < 1e-3
+    assert result["action"] == "actor_bind"
+    assert "plane" in result["failed"]
+    assert not (tmp_path / "bad").exists()

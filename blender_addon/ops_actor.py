@@ -1,0 +1,207 @@
+"""Actor building from the Mocap panel, and File > Import > Point Cloud.
+
+"Build Actor" turns the selected mesh or point-cloud object into a rigged, skinned actor:
+the object is written to a temporary file (world coordinates) and
+``python -m pipeline actor build`` runs with the pipeline's interpreter (the fitter needs
+SciPy, which Blender's Python lacks; bone heat and actor.blend run in further Blender
+children there, so a crash cannot take this session down). The new armature, its skinned
+mesh and the bind action are then appended from ACTOR_DIR/actor.blend into the scene.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+
+import bpy
+import numpy as np
+from bpy.props import BoolProperty, EnumProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+
+from ._core import pipeline_module
+
+_AXES = [("AUTO", "Detect", "Detect from the body's shape")] + [
+    (a, a, f"{a} axis") for a in ("+X", "-X", "+Y", "-Y", "+Z", "-Z")]
+
+
+def object_geometry(obj):
+    """World-space vertices (n, 3) and triangles (m, 3) of a mesh object."""
+    mesh = obj.data
+    co = np.empty(3 * len(mesh.vertices))
+    mesh.vertices.foreach_get("co", co)
+    m = np.array(obj.matrix_world)
+    vertices = co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+    mesh.calc_loop_triangles()
+    tris = np.empty(3 * len(mesh.loop_triangles), dtype=np.int64)
+    mesh.loop_triangles.foreach_get("vertices", tris)
+    return vertices, tris.reshape(-1, 3)
+
+
+def build_command(python, geometry_path, is_scan, asf, out, weights, up, front) -> list[str]:
+    cmd = [python, "-m", "pipeline", "actor", "build", "--points" if is_scan else "--mesh",
+           str(geometry_path), "--asf", str(asf), "--out", str(out), "--weights", weights]
+    if up != "AUTO":
+        cmd += ["--up", up]
+    if front != "AUTO":
+        cmd += ["--front", front]
+    return cmd
+
+
+def append_actor(context, blend_path):
+    """Append the armature and mesh objects of an actor.blend into the active collection."""
+    with bpy.data.libraries.load(str(blend_path), link=False) as (source, target):
+        target.objects = list(source.objects)
+    collection = context.collection or context.scene.collection
+    objects = [obj for obj in target.objects if obj is not None]
+    for obj in objects:
+        collection.objects.link(obj)
+    rig = next((o for o in objects if o.type == "ARMATURE"), None)
+    return rig, [o for o in objects if o.type == "MESH"]
+
+
+class MOCAP_OT_build_actor(bpy.types.Operator):
+    """Fit the template skeleton inside the selected mesh or point cloud, skin it, and add the rigged actor"""
+
+    bl_idname = "mocap.build_actor"
+    bl_label = "Build Actor"
+    bl_options = {"REGISTER", "UNDO"}
+
+    asf_path: StringProperty(name="Template ASF", subtype="FILE_PATH",
+                             description="CMU-style skeleton whose hierarchy and DOFs to keep")
+    directory: StringProperty(name="Actor Folder", subtype="DIR_PATH",
+                              description="ACTOR_DIR to write (replaced as a whole on success)")
+    weight_method: EnumProperty(
+        name="Weights", default="ENVELOPE",
+        items=[("ENVELOPE", "Envelope", "Capsule envelopes per bone with a smooth fall-off"),
+               ("HEAT", "Bone Heat", "Blender's automatic weights, envelope where they fail")])
+    up_axis: EnumProperty(name="Up", items=_AXES, default="AUTO")
+    front_axis: EnumProperty(name="Front", items=_AXES, default="AUTO")
+    hide_source: BoolProperty(name="Hide Source", default=True,
+                              description="Hide the scanned object once the actor is added")
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return obj is not None and obj.type == "MESH"
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        errors = pipeline_module("errors")
+        pointcloud = pipeline_module("pointcloud")
+        from .ops_capture import _package_root, pipeline_python
+
+        obj = context.active_object
+        if not self.asf_path or not self.directory:
+            self.report({"ERROR"}, "set the template ASF and the actor folder")
+            return {"CANCELLED"}
+        out = Path(bpy.path.abspath(self.directory)).resolve()
+        if out.name == "":
+            self.report({"ERROR"}, "the actor folder needs a name")
+            return {"CANCELLED"}
+        vertices, faces = object_geometry(obj)
+        is_scan = len(faces) == 0
+        self.report({"INFO"}, f"Building actor from {obj.name} ({len(vertices)} "
+                              f"{'points' if is_scan else 'vertices'})")
+        with tempfile.TemporaryDirectory(prefix="mocap-actor-") as tmp:
+            path = Path(tmp) / ("scan.ply" if is_scan else "mesh.obj")
+            try:
+                if is_scan:
+                    pointcloud.write_ply(path, vertices)
+                else:
+                    pointcloud.write_obj(path, vertices, faces)
+            except (errors.PipelineError, OSError) as exc:
+                self.report({"ERROR"}, str(exc))
+                return {"CANCELLED"}
+            cmd = build_command(pipeline_python(context), path, is_scan,
+                                bpy.path.abspath(self.asf_path), out, self.weight_method.lower(),
+                                self.up_axis, self.front_axis)
+            env = dict(os.environ)
+            root = str(_package_root())
+            env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
+            proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
+        for line in proc.stdout.splitlines():
+            print(line)
+        if proc.returncode != 0:
+            messages = [ln[len("error: "):] for ln in proc.stderr.splitlines() if ln.startswith("error: ")]
+            self.report({"ERROR"}, messages[-1] if messages else
+                        f"actor build failed (exit {proc.returncode}): {proc.stderr.strip()[-300:]}")
+            return {"CANCELLED"}
+        for line in proc.stdout.splitlines():
+            if line.startswith(("actor:", "joints:", "bind pose:", "weights:")):
+                level = "WARNING" if "fallback" in line else "INFO"
+                self.report({level}, line)
+        rig, meshes = append_actor(context, out / "actor.blend")
+        if rig is None:
+            self.report({"ERROR"}, f"{out / 'actor.blend'} holds no armature")
+            return {"CANCELLED"}
+        rig["actor_dir"] = str(out)
+        if self.hide_source:
+            obj.hide_set(True)
+        for other in context.view_layer.objects.selected:
+            other.select_set(False)
+        rig.select_set(True)
+        context.view_layer.objects.active = rig
+        context.scene.frame_set(1)
+        self.report({"INFO"}, f"Actor {rig.name} added ({len(meshes[0].vertex_groups) if meshes else 0} "
+                              f"vertex groups) from {out}")
+        return {"FINISHED"}
+
+
+class IMPORT_MESH_OT_point_cloud(bpy.types.Operator, ImportHelper):
+    """Import a point cloud (PLY, XYZ) as a vertex-only mesh object"""
+
+    bl_idname = "import_mesh.point_cloud"
+    bl_label = "Import Point Cloud"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filename_ext = ".ply"
+    filter_glob: StringProperty(default="*.ply;*.xyz;*.xyzn;*.txt;*.pts;*.asc", options={"HIDDEN"})
+    up_axis: EnumProperty(
+        name="File Up", default="+Z",
+        items=[("+Z", "+Z", "The file is Z-up like Blender: coordinates are kept"),
+               ("+Y", "+Y", "The file is Y-up (like OBJ and ASF): (x, y, z) → (x, −z, y)")])
+
+    def execute(self, context):
+        pointcloud = pipeline_module("pointcloud")
+        errors = pipeline_module("errors")
+        try:
+            cloud = pointcloud.read_point_cloud(self.filepath)
+        except (errors.PipelineError, OSError, UnicodeError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        points = cloud.points
+        if self.up_axis == "+Y":
+            points = points @ pipeline_module("armature_pose").ASF_TO_BLENDER.T
+        from .actor_blender import mesh_object
+
+        obj = mesh_object(Path(self.filepath).stem, points, np.zeros((0, 3), int),
+                          context.collection or context.scene.collection)
+        for other in context.view_layer.objects.selected:
+            other.select_set(False)
+        obj.select_set(True)
+        context.view_layer.objects.active = obj
+        self.report({"INFO"}, f"Imported {len(points)} points as {obj.name}")
+        return {"FINISHED"}
+
+
+def menu_import(self, context):
+    self.layout.operator(IMPORT_MESH_OT_point_cloud.bl_idname, text="Point Cloud (.ply/.xyz)")
+
+
+classes = (MOCAP_OT_build_actor, IMPORT_MESH_OT_point_cloud)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+    bpy.types.TOPBAR_MT_file_import.append(menu_import)
+
+
+def unregister():
+    bpy.types.TOPBAR_MT_file_import.remove(menu_import)
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)
