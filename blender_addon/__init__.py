@@ -10,6 +10,7 @@ _MODULES = (
     "ops_acclaim",
     "ops_capture",
     "ops_cameras",
+    "ops_actor",
     "panel",
 )
 

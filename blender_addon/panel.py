@@ -11,6 +11,8 @@ PANEL_OPERATORS = [
     ("mocap.add_calibrated_cameras", "Add Calibrated Cameras", "CAMERA_DATA"),
     ("mocap.export_calibrated_cameras", "Export Calibrated Cameras", "EXPORT"),
     ("mocap.use_calibrated_camera", "Use Calibrated Camera", "VIEW_CAMERA"),
+    ("import_mesh.point_cloud", "Import Point Cloud", "POINTCLOUD_DATA"),
+    ("mocap.build_actor", "Build Actor", "ARMATURE_DATA"),
 ]
 
 
