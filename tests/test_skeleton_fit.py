@@ -68,15 +68,22 @@ def test_fitted_skeleton_lands_on_joints_and_keeps_template(template, tmp_path):
     for name, bone in skel.bones.items():
         assert bone.dofs == template.bones[name].dofs
         assert np.allclose(bone.axis, template.bones[name].axis)
-    # bones with 3 rotation DOFs keep the template's rest direction exactly
-    for name in ("lfemur", "rhumerus", "lowerback", "head"):
-        assert np.allclose(skel.bones[name].direction, template.bones[name].direction)
+    # bones with DOFs keep the template's rest direction (its takes then play unchanged)
+    for name, bone in skel.bones.items():
+        if bone.dofs:
+            assert np.allclose(bone.direction, template.bones[name].direction), name
     write_asf(skel, tmp_path / "actor.asf")
     (tmp_path / "bind.amc").write_text(format_amc(bind, skel))
     skel2 = read_asf(tmp_path / "actor.asf")
     pose = forward_kinematics(skel2, read_amc(tmp_path / "bind.amc", skel2))
     for bone, target in fitter.targets_.items():
-        assert np.linalg.norm(pose.ends[0, pose.index(bone)] - target) < 1e-4, bone
+        miss = np.linalg.norm(pose.ends[0, pose.index(bone)] - target)
+        if bone in fitter.residuals_:  # DOFs could not reach: reported, and small
+            assert miss < 0.04, bone
+        else:
+            assert miss < 1e-4, bone
+    assert set(fitter.residuals_) <= {"lwrist", "rwrist", "lfingers", "rfingers", "lthumb", "rthumb",
+                                      "ltoes", "rtoes", "lhand", "rhand"}
     j = fitter.joints_
     assert np.linalg.norm(pose.ends[0, pose.index("lfemur")] - j["lknee"]) < 1e-4
     assert np.linalg.norm(pose.ends[0, pose.index("rradius")] - j["rwrist"]) < 1e-4
