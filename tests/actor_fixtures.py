@@ -91,11 +91,12 @@ def raise_arms(points, joints_src, lift_deg=45.0, member=None):
     return out
 
 
-def lengthen_legs(points, hip_y, factor):
-    """Stretch everything below the hips vertically about the hip height."""
+def lengthen_legs(points, pivot_y, factor):
+    """Stretch everything below ``pivot_y`` vertically about it (longer thighs and shins;
+    the pelvis above stays as it was)."""
     out = points.copy()
-    low = out[:, 1] < hip_y
-    out[low, 1] = hip_y + factor * (out[low, 1] - hip_y)
+    low = out[:, 1] < pivot_y
+    out[low, 1] = pivot_y + factor * (out[low, 1] - pivot_y)
     return out
 
 
@@ -107,13 +108,15 @@ def unseen_actor(name="female", lift_deg=45.0, leg_factor=1.12, scale=(1.08, 0.9
     names = list(joints)
     jpts = np.array([joints[k] for k in names])
     hip_y = 0.5 * (joints["l-upper-leg"][1] + joints["r-upper-leg"][1])
+    knee_y = 0.5 * (joints["l-knee"][1] + joints["r-knee"][1])
+    pivot_y = hip_y - 0.35 * (hip_y - knee_y)  # just below the crotch
 
     yaw = _rotation([0, 1, 0], np.radians(yaw_deg))
     to_z_up = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # ASF → Blender axes
 
     def deform(p, member=None):
         p = raise_arms(p, joints, lift_deg, member)
-        p = lengthen_legs(p, hip_y, leg_factor) * np.asarray(scale)
+        p = lengthen_legs(p, pivot_y, leg_factor) * np.asarray(scale)
         p = p @ yaw.T
         return p @ to_z_up.T if z_up else p
 
