@@ -260,12 +260,4 @@ class MOCAP_OT_capture(bpy.types.Operator):
 
 classes = (MocapPreferences, MOCAP_OT_apply_take, MOCAP_OT_capture)
 
-
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(classes)

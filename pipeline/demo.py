@@ -92,9 +92,212 @@ def motion_steps(out: Path) -> list[Step]:
     ]
 
 
+def background_plates(cameras, folder: Path, seed: int = 0) -> Path:
+    """A textured studio background per camera (the clean plates of the demo's footage)."""
+    import cv2
+    import numpy as np
+
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    for cam in cameras:
+        h, w = cam.height, cam.width
+        y = np.linspace(0, 1, h)[:, None, None]
+        base = (np.array([150, 160, 170]) * (1 - 0.35 * y) + rng.normal(0, 4, (h, w, 3))).clip(0, 255)
+        image = base.astype(np.uint8)
+        for _ in range(12):
+            x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
+            colour = tuple(int(v) for v in rng.integers(60, 220, 3))
+            cv2.rectangle(image, (x0, y0), (x0 + int(rng.integers(20, w // 3)), y0 + int(rng.integers(20, h // 4))),
+                          colour, -1)
+        image = cv2.GaussianBlur(image, (0, 0), 1.5)
+        cv2.imwrite(str(folder / f"{cam.name}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    return folder
+
+
+def export_frames(dataset_path: Path, folder: Path) -> Path:
+    """The colour frames of a dataset as footage folders ``folder/<camera>/<frame>.png``."""
+    import cv2
+
+    from .dataset import open_dataset
+
+    data = open_dataset(dataset_path)
+    for cam in data.camera_names:
+        (folder / cam).mkdir(parents=True, exist_ok=True)
+        for fid, image in zip(data.frame_ids, data.rgb(cam)):
+            cv2.imwrite(str(folder / cam / f"{int(fid):06d}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    return folder
+
+
+DEMO = {
+    "scanned_body": "male",  # scanned, reconstructed and rigged: the training actor
+    "other_body": "female",  # performs the test take
+    "template": "02.asf",
+    "training_takes": ["charleston1.amc", "pirouette.amc", "backflip.amc"],
+    "training_frames": "::2",
+    "synthetic": 1500,
+    "test_take": "02_01.amc",
+    "test_frames": "1::2",
+    "train_scale": 0.125,
+    "footage_scale": 0.25,
+    "fps": 60.0,
+}
+
+
+def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
+    from .actor import build_actor
+    from .calibration import load_calibration
+
+    calib = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
+    template = ASSETS / "cmu" / cfg["template"]
+    scan = out / "actor" / "scan.ply"
+    recon = out / "actor" / "reconstructed.obj"
+    actor_dir = out / "actor" / "scanned_actor"
+    other_dir = out / "actor" / "other_actor"
+    train = out / "datasets" / "train"
+    test = out / "datasets" / "test_take"
+    model = out / "model"
+    plates = out / "footage" / "plates"
+    frames = out / "footage" / "frames"
+    take = out / "take"
+
+    def cli(*args):
+        from .cli import main
+
+        code = main([str(a) for a in args])
+        if code:
+            raise RuntimeError(f"step failed: python -m pipeline {' '.join(map(str, args))}")
+
+    def do_scan():
+        cli("actor", "simulate-scan", ASSETS / "actors" / f"{cfg['scanned_body']}.obj", "--out", scan,
+            "--views", "front,back", "--noise-mm", "2", "--seed", "0")
+
+    def do_reconstruct():
+        cli("actor", "reconstruct", scan, "--out", recon)
+
+    def do_build():
+        cli("actor", "build", "--mesh", recon, "--asf", template, "--out", actor_dir)
+
+    def do_other():
+        cli("actor", "build", "--mesh", ASSETS / "actors" / f"{cfg['other_body']}.obj", "--asf", template,
+            "--out", other_dir)
+
+    def do_train_set():
+        cli("render", "--actor", actor_dir, "--cameras", calib, "--out", train, "--overwrite",
+            "--motion", *[ASSETS / "cmu" / t for t in cfg["training_takes"]], "--frames", cfg["training_frames"],
+            "--synthetic", cfg["synthetic"], "--scale", cfg["train_scale"], "--workers", 2)
+
+    def do_model():
+        cli("train", train, "--out", model)
+
+    def do_test_set():
+        background_plates(load_calibration(calib), plates.with_name("plates_full"))
+        cli("render", "--actor", other_dir, "--cameras", calib, "--out", test, "--overwrite",
+            "--motion", ASSETS / "cmu" / cfg["test_take"], "--frames", cfg["test_frames"],
+            "--scale", cfg["footage_scale"], "--rgb", "--background", plates.with_name("plates_full"),
+            "--workers", 2)
+        import shutil
+
+        shutil.rmtree(plates, ignore_errors=True)
+        shutil.copytree(plates.with_name("plates_full"), plates)
+        export_frames(test, frames)
+
+    def do_capture():
+        cli("capture", model, "--cameras", calib, "--frames", frames, "--background", plates, "--out", take,
+            "--blend", out / "scene.blend", "--fps", cfg["fps"])
+
+    def do_report():
+        write_report(out, cfg)
+
+    return [
+        Step(f"simulate a laser scan of the {cfg['scanned_body']} body", [scan], do_scan, {"cfg": cfg["scanned_body"]}),
+        Step("reconstruct the scan (RBF surface)", [recon], do_reconstruct, {"v": 1}),
+        Step("build the scanned actor (skeleton fit + skin)", [actor_dir / "actor.asf"], do_build, {"v": 1}),
+        Step(f"build the {cfg['other_body']} actor who performs the test take", [other_dir / "actor.asf"], do_other,
+             {"cfg": cfg["other_body"]}),
+        Step("render the training silhouettes", [train / "manifest.json"], do_train_set,
+             {k: cfg[k] for k in ("training_takes", "training_frames", "synthetic", "train_scale")}),
+        Step("train the aligned-manifold model", [model / "training.json"], do_model, {"v": 1}),
+        Step("render the test take as colour footage", [frames], do_test_set,
+             {k: cfg[k] for k in ("test_take", "test_frames", "footage_scale")}),
+        Step("capture the take from the footage", [take / "capture.amc", out / "scene.blend"], do_capture,
+             {"fps": cfg["fps"]}),
+        Step("write the report", [out / "report.html"], do_report, {"v": 1}),
+    ]
+
+
+def write_report(out: Path, cfg: dict = DEMO) -> None:
+    import shutil
+
+    import numpy as np
+
+    from .acclaim import read_amc, read_asf
+    from .dataset import open_dataset
+    from .metrics import evaluate_motions
+    from .pose_estimator import oracle_poses
+    from .report import (dump_json, error_table, manifold_figure, overlay_frames, per_bone_figure,
+                         trajectory_figure, write_html)
+    from .training import open_model
+
+    test = open_dataset(out / "datasets" / "test_take")
+    truth_skel, truth = test.skeleton, test.poses
+    take = out / "take"
+    est_skel = read_asf(take / "actor.asf")
+    rows = []
+    evaluations = {}
+    for label, path in (("captured (smoothed)", take / "capture.amc"), ("captured (raw)", take / "capture_raw.amc")):
+        motion = read_amc(path, est_skel)
+        ev = evaluate_motions(truth_skel, truth, motion, estimate_skeleton=est_skel)
+        evaluations[label] = ev
+        rows.append({"estimate": label, "bone_axis_deg": ev["bone_axis_deg"], "mpjpe_mm": ev["mpjpe_mm"],
+                     "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
+    model = open_model(out / "model")
+    train = open_dataset(out / "datasets" / "train")
+    from .kinematics import local_rotations, motion_from_local_rotations, retarget
+
+    names, test_rot = local_rotations(est_skel, retarget(truth_skel, truth, est_skel))
+    _, train_rot = local_rotations(train.skeleton, train.poses)
+    nearest, _ = oracle_poses(test_rot, train_rot, parents=model.estimator.parents,
+                              bone_weights=model.estimator.bone_weights)
+    oracle = motion_from_local_rotations(est_skel, names, nearest, np.zeros((len(nearest), 3)), truth.frame_ids)
+    ev = evaluate_motions(truth_skel, truth, oracle, estimate_skeleton=est_skel)
+    rows.append({"estimate": "oracle: nearest training pose", "bone_axis_deg": ev["bone_axis_deg"],
+                 "mpjpe_mm": ev["mpjpe_mm"], "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
+    figures = out / "figures"
+    figures.mkdir(exist_ok=True)
+    main = evaluations["captured (smoothed)"]
+    per_bone_figure(main, figures / "per_bone.png", "Captured take")
+    estimate = read_amc(take / "capture.amc", est_skel)
+    trajectory_figure(truth_skel, truth, est_skel, estimate, figures / "trajectories.png")
+    manifold = manifold_figure(model.estimator, figures / "manifold.png")
+    cams = test.cameras()
+    rgb = [test.rgb(c) for c in test.camera_names]
+    pick = np.linspace(0, test.n_frames - 1, 4).astype(int)
+    overlay_frames(rgb, cams, est_skel, estimate, np.zeros((estimate.n_frames, 3)), pick, figures / "overlay.png",
+                   truth=(truth_skel, truth, test.placements))
+    quality = json.loads((take / "quality.json").read_text())
+    images = ["figures/per_bone.png", "figures/trajectories.png"] + (["figures/manifold.png"] if manifold else [])
+    write_html(out / "report.html", "Silhouette Mocap demo", [
+        ("Setup", f"Training actor: a simulated front+back laser scan of the bundled {cfg['scanned_body']} body, "
+         f"reconstructed with RBFs, skeleton fitted and skinned. Training poses: {', '.join(cfg['training_takes'])} "
+         f"(frames {cfg['training_frames']}) and {cfg['synthetic']} poses sampled within the ASF limits, "
+         f"rendered in the 4 calibrated cameras at {cfg['train_scale']} of their resolution. Test: "
+         f"{cfg['test_take']} (left out of training) performed by the {cfg['other_body']} body, rendered as colour "
+         "footage over a background and captured from it with background subtraction.", []),
+        ("Errors", "Bone-axis error is the report's eq. 33 over the major bones of METHOD.md; MPJPE is root-relative.",
+         images[:2]),
+        ("Manifold", "The common embedding of training silhouettes and poses (first coordinates).", images[2:]),
+        ("Frames", "Footage with the estimated skeleton (red) and the truth (green) drawn over it.", ["figures/overlay.png"]),
+        ("Capture quality", json.dumps(quality["summary"]), []),
+    ], {"Error table": rows})
+    dump_json(out / "errors.json", {"rows": rows, "per_bone": main["per_bone"]})
+    for name in ("capture.amc", "capture.bvh"):
+        shutil.copy2(take / name, out / name)
+    print(error_table(rows), flush=True)
+
+
 def run_demo(out) -> int:
     out = Path(out)
     runner = StepRunner(out)
-    runner.run(motion_steps(out))
-    print(f"demo outputs in {out}", flush=True)
+    runner.run(motion_steps(out) + capture_steps(out))
+    print(f"demo outputs in {out}: capture.amc, capture.bvh, scene.blend, report.html", flush=True)
     return 0

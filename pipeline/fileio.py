@@ -63,3 +63,26 @@ def atomic_directory(path):
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def read_versioned_json(path, format_name: str, version: int, made_by: str) -> dict:
+    """A JSON file that names its format and version, checked; errors name the file."""
+    import json
+
+    from .errors import FileFormatError
+
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileFormatError(path, f"missing; not made by {made_by}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FileFormatError(path, f"not valid JSON ({getattr(exc, 'msg', exc)})",
+                              getattr(exc, "lineno", None)) from None
+    if not isinstance(data, dict) or data.get("format") != format_name:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise FileFormatError(path, f"format is {found!r}, expected {format_name!r}")
+    if data.get("format_version") != version:
+        raise FileFormatError(path, f"format version {data.get('format_version')} is not supported "
+                              f"(this pipeline reads version {version})")
+    return data

@@ -23,8 +23,8 @@ import numpy as np
 
 from .acclaim import Motion, Skeleton, read_asf, write_asf
 from .dataset import Dataset, open_dataset
-from .errors import FileFormatError, PipelineError
-from .fileio import atomic_directory
+from .errors import PipelineError
+from .fileio import atomic_directory, read_versioned_json
 from .kinematics import local_rotations, motion_from_local_rotations
 from .model_io import load_model, save_model
 from .pose_estimator import make_estimator
@@ -180,20 +180,10 @@ def train_model(dataset_paths, out, method: str = "aligned", extra_motions=(), s
 
 def open_model(path) -> TrainedModel:
     path = Path(path)
-    info_path = path / "training.json"
     if not path.is_dir():
         raise PipelineError(f"{path}: no such model directory")
-    try:
-        info = json.loads(info_path.read_text())
-    except FileNotFoundError:
-        raise FileFormatError(info_path, "missing; not a model made by 'pipeline train'") from None
-    except json.JSONDecodeError as exc:
-        raise FileFormatError(info_path, f"not valid JSON ({exc.msg})", exc.lineno) from None
-    if info.get("format") != TRAINING_FORMAT:
-        raise FileFormatError(info_path, f"format {info.get('format')!r} is not {TRAINING_FORMAT!r}")
-    if info.get("format_version") != TRAINING_FORMAT_VERSION:
-        raise FileFormatError(info_path, f"format version {info.get('format_version')} is not "
-                              f"supported (this pipeline reads version {TRAINING_FORMAT_VERSION})")
+    info = read_versioned_json(path / "training.json", TRAINING_FORMAT, TRAINING_FORMAT_VERSION,
+                               "'pipeline train'")
     estimator = load_model(path / "estimator")
     skeleton = read_asf(path / "actor.asf")
     return TrainedModel(path, estimator, skeleton, info)
