@@ -23,6 +23,7 @@ from .errors import PipelineError
 
 NEAR = 1e-3  # metres in front of the optical centre
 _PAIRS_PER_CHUNK = 4_000_000
+_EDGE_TOL = 1e-9  # pixels: a centre on an edge counts as inside
 
 
 def triangulate(faces) -> np.ndarray:
@@ -77,6 +78,9 @@ class _CameraRaster:
             [1.0, 0.0, -lo[0], 0.0], [-1.0, 0.0, hi[0], 0.0],
             [0.0, 1.0, -lo[1], 0.0], [0.0, -1.0, hi[1], 0.0],
         ])
+
+    def all_inside(self, cam_points) -> bool:
+        return bool(np.all(cam_points @ self.planes[:, :3].T + self.planes[:, 3] >= 0))
 
     def outcodes(self, cam_points):
         """Bit k of each point's code is set when it lies outside frustum plane k; None
@@ -134,19 +138,24 @@ def _clip_polygon(poly, planes):
 
 
 def _clip_triangles(tris, planes):
-    """Clip camera-space triangles (T, 3, 3) to the frustum; returns (T', 3, 3)."""
-    out = []
-    for tri in tris:
+    """Clip camera-space triangles (T, 3, 3) to the frustum; returns (T', 3, 3) and the
+    index of the input triangle each output piece comes from."""
+    out, source = [], []
+    for i, tri in enumerate(tris):
         poly = _clip_polygon(tri, planes)
         for k in range(1, len(poly) - 1):
             out.append(poly[[0, k, k + 1]])
-    return np.array(out).reshape(-1, 3, 3)
+            source.append(i)
+    return np.array(out).reshape(-1, 3, 3), np.array(source, dtype=np.int64)
 
 
-def _subdivide_curved(camera, tris3, tris2, max_chord_error, max_levels=8):
-    """Split triangles whose projected edges are bent by the lens more than allowed."""
-    done3, done2 = [], []
-    for _ in range(max_levels):
+def _subdivide_curved(camera, tris3, tris2, ids, max_chord_error, max_levels=8):
+    """Split triangles whose projected edges are bent by the lens more than allowed.
+
+    Returns (tris2, tris3, ids) of the pieces, or None when no triangle needs splitting.
+    """
+    done3, done2, done_ids = [], [], []
+    for level in range(max_levels):
         if len(tris3) == 0:
             break
         edge = tris2[:, [1, 2, 0]] - tris2
@@ -161,16 +170,23 @@ def _subdivide_curved(camera, tris3, tris2, max_chord_error, max_levels=8):
             np.maximum(length[long], 1e-12)
         split = np.zeros(len(tris3), bool)
         split[np.nonzero(long)[0]] = bow.max(axis=1) > max_chord_error
+        if not split.any():
+            if level == 0:
+                return None
+            done3.append(tris3)
+            done2.append(tris2)
+            done_ids.append(ids)
+            tris3 = tris3[:0]
+            break
         done3.append(tris3[~split])
         done2.append(tris2[~split])
-        if not split.any():
-            tris2 = tris2[:0]
-            break
+        done_ids.append(ids[~split])
         m3 = np.zeros((len(tris3), 3, 3))
         m2 = np.zeros((len(tris3), 3, 2))
         m3[long], m2[long] = mid3, mid2
         t3, m3 = tris3[split], m3[split]
         t2, m2 = tris2[split], m2[split]
+        ids = np.tile(ids[split], 4)
         # Corners 0,1,2 and edge midpoints m0 (0-1), m1 (1-2), m2 (2-0).
         tris3 = np.concatenate([
             np.stack([t3[:, 0], m3[:, 0], m3[:, 2]], 1), np.stack([m3[:, 0], t3[:, 1], m3[:, 1]], 1),
@@ -178,8 +194,10 @@ def _subdivide_curved(camera, tris3, tris2, max_chord_error, max_levels=8):
         tris2 = np.concatenate([
             np.stack([t2[:, 0], m2[:, 0], m2[:, 2]], 1), np.stack([m2[:, 0], t2[:, 1], m2[:, 1]], 1),
             np.stack([m2[:, 2], m2[:, 1], t2[:, 2]], 1), np.stack([m2[:, 0], m2[:, 1], m2[:, 2]], 1)])
+    done3.append(tris3)
     done2.append(tris2)
-    return np.concatenate(done2)
+    done_ids.append(ids)
+    return np.concatenate(done2), np.concatenate(done3), np.concatenate(done_ids)
 
 
 def fill_triangles(tris2, size, mask=None) -> np.ndarray:
@@ -198,50 +216,178 @@ def _fill(xs, ys, size, mask=None) -> np.ndarray:
     width, height = size
     if mask is None:
         mask = np.zeros((height, width), np.uint8)
+    rows, c0, c1, _ = _spans(xs, ys, size)
+    if rows.size:
+        mask[_span_coverage(rows, c0, c1, size) > 0] = 255
+    return mask
+
+
+def _spans(xs, ys, size):
+    """Runs of pixel centres inside each triangle, one per (triangle, image row).
+
+    Returns (row, first column, last column, triangle index) arrays. A row through a
+    triangle is cut by its longest edge in y and by one of the two others, and the
+    closed interval between the cuts holds exactly the centres inside or on the
+    triangle: the same point sampling as a per-pixel edge test, with one test per row
+    instead of per pixel (at training resolutions a triangle spans a row or two). An
+    edge is cut with a formula symmetric in its endpoints, so the two triangles sharing
+    it get bitwise the same x and no centre on it is lost between them.
+    """
+    width, height = size
+    xs = np.asarray(xs, dtype=float)
+    ys = np.asarray(ys, dtype=float)
+    empty = np.zeros(0, np.int64)
     if xs.shape[1] == 0:
-        return mask
+        return empty, empty, empty, empty
     # Pixel-centre bounding boxes; most small triangles hold none and leave here.
-    x0 = np.ceil(np.minimum(np.minimum(xs[0], xs[1]), xs[2]))
-    x1 = np.floor(np.maximum(np.maximum(xs[0], xs[1]), xs[2]))
+    x0 = np.ceil(np.minimum(np.minimum(xs[0], xs[1]), xs[2]) - _EDGE_TOL)
+    x1 = np.floor(np.maximum(np.maximum(xs[0], xs[1]), xs[2]) + _EDGE_TOL)
     y0 = np.ceil(np.minimum(np.minimum(ys[0], ys[1]), ys[2]))
     y1 = np.floor(np.maximum(np.maximum(ys[0], ys[1]), ys[2]))
-    np.maximum(x0, 0, out=x0)
     np.maximum(y0, 0, out=y0)
-    np.minimum(x1, width - 1, out=x1)
     np.minimum(y1, height - 1, out=y1)
-    keep = np.nonzero((x1 >= x0) & (y1 >= y0))[0]
-    if keep.size == 0:
-        return mask
-    xs, ys = xs[:, keep], ys[:, keep]
-    x0, y0 = x0[keep].astype(np.int64), y0[keep].astype(np.int64)
-    nx = x1[keep].astype(np.int64) - x0 + 1
-    count = nx * (y1[keep].astype(np.int64) - y0 + 1)
+    np.maximum(x0, 0, out=x0)
+    np.minimum(x1, width - 1, out=x1)
     area = (xs[1] - xs[0]) * (ys[2] - ys[0]) - (xs[2] - xs[0]) * (ys[1] - ys[0])
-    sign = np.sign(area)
-    count[area == 0] = 0
-    # Bounded memory for big triangles at full resolution: a few million pairs at a time.
-    cuts = np.searchsorted(np.cumsum(count), np.arange(_PAIRS_PER_CHUNK, count.sum(),
-                                                       _PAIRS_PER_CHUNK))
+    keep = np.nonzero((x1 >= x0) & (y1 >= y0) & (area != 0))[0]
+    if keep.size == 0:
+        return empty, empty, empty, empty
+    # Corners sorted by y: top (t), middle (m), bottom (b).
+    xk, yk = xs[:, keep], ys[:, keep]
+    order = np.argsort(yk, axis=0, kind="stable")
+    xk = np.take_along_axis(xk, order, axis=0)
+    yk = np.take_along_axis(yk, order, axis=0)
+    first = y0[keep].astype(np.int64)
+    n_rows = y1[keep].astype(np.int64) - first + 1
+    out = [[], [], [], []]
+    cuts = np.searchsorted(np.cumsum(n_rows), np.arange(_PAIRS_PER_CHUNK, n_rows.sum(),
+                                                        _PAIRS_PER_CHUNK))
     for part in np.split(np.arange(len(keep)), cuts):
-        c = count[part]
+        c = n_rows[part]
         total = int(c.sum())
         if total == 0:
             continue
         tri = np.repeat(part, c)
-        local = np.arange(total) - np.repeat(np.cumsum(c) - c, c)
-        n = nx[tri]
-        px = x0[tri] + local % n
-        py = y0[tri] + local // n
-        inside = np.ones(total, bool)
-        s = sign[tri]
-        xt, yt = xs[:, tri], ys[:, tri]
-        for a, b in ((0, 1), (1, 2), (2, 0)):
-            ex, ey = xt[b] - xt[a], yt[b] - yt[a]
-            edge = ex * (py - yt[a]) - ey * (px - xt[a])
-            # Tolerance scaled to the edge so that a centre on a shared edge is never lost.
-            inside &= s * edge >= -1e-9 * (np.abs(ex) + np.abs(ey))
-        mask[py[inside], px[inside]] = 255
-    return mask
+        row = first[tri] + (np.arange(total) - np.repeat(np.cumsum(c) - c, c))
+        py = row.astype(float)
+        xt, xm, xb = xk[0, tri], xk[1, tri], xk[2, tri]
+        yt, ym, yb = yk[0, tri], yk[1, tri], yk[2, tri]
+        # The short edge the row crosses: top-middle above the middle corner (or when
+        # the bottom edge is horizontal), middle-bottom below it.
+        upper = (py < ym) | (ym == yb)
+        xa, ya = np.where(upper, xt, xm), np.where(upper, yt, ym)
+        xc, yc = np.where(upper, xm, xb), np.where(upper, ym, yb)
+        x_long = (xt * (yb - py) + xb * (py - yt)) / (yb - yt)
+        x_short = (xa * (yc - py) + xc * (py - ya)) / (yc - ya)
+        lo = np.maximum(np.ceil(np.minimum(x_long, x_short) - _EDGE_TOL), 0)
+        hi = np.minimum(np.floor(np.maximum(x_long, x_short) + _EDGE_TOL), width - 1)
+        ok = np.nonzero(hi >= lo)[0]
+        out[0].append(row[ok])
+        out[1].append(lo[ok].astype(np.int64))
+        out[2].append(hi[ok].astype(np.int64))
+        out[3].append(keep[tri[ok]])
+    if not out[0]:
+        return empty, empty, empty, empty
+    return tuple(np.concatenate(parts) for parts in out)
+
+
+def _span_coverage(rows, c0, c1, size) -> np.ndarray:
+    """(H, W) number of runs covering each pixel: +1 at a run's start, -1 past its end,
+    summed along the row."""
+    width, height = size
+    stride = width + 1
+    index = np.concatenate([rows * stride + c0, rows * stride + c1 + 1])
+    weight = np.concatenate([np.ones(len(rows)), -np.ones(len(rows))])
+    diff = np.bincount(index, weight, minlength=height * stride).reshape(height, stride)
+    return np.cumsum(diff[:, :width], axis=1)
+
+
+# --- shading of the colour frames ---------------------------------------------------------
+
+# Towards the light in camera coordinates (x right, y down, z forward): a lamp beside the
+# lens, a little left of and above it, so that surfaces facing the camera are lit and
+# the body's relief still shows.
+LIGHT_FROM_CAMERA = np.array([-0.35, -0.5, -1.0]) / np.linalg.norm([-0.35, -0.5, -1.0])
+AMBIENT = 0.3
+DEFAULT_COLOUR = (150, 128, 112)  # RGB of an actor given no colours: a muted clothes tone
+BACKGROUND_COLOUR = (128, 128, 128)
+
+
+def face_colours(faces, vertex_colours=None, n_vertices=None) -> np.ndarray:
+    """(F, 3) float base colour of every triangle: the mean of its corners' colours, or
+    :data:`DEFAULT_COLOUR` when ``vertex_colours`` is None."""
+    faces = np.asarray(faces)
+    if vertex_colours is None:
+        return np.broadcast_to(np.asarray(DEFAULT_COLOUR, float), (len(faces), 3))
+    colours = np.asarray(vertex_colours, dtype=float)
+    if colours.ndim != 2 or colours.shape[1] != 3 or (
+            n_vertices is not None and len(colours) != n_vertices):
+        raise PipelineError(f"vertex colours must be a (V, 3) array with one row per vertex, "
+                            f"got shape {colours.shape}")
+    return colours[faces].mean(axis=1)
+
+
+def shade_faces(vertices, faces, camera: Camera, base_colours) -> np.ndarray:
+    """(F, 3) uint8 Lambert-shaded colour of every triangle as ``camera`` sees it.
+
+    Flat shading per triangle, two-sided (the inside of the mesh shows through its
+    openings), lit from :data:`LIGHT_FROM_CAMERA` plus an ambient term.
+    """
+    v = np.asarray(vertices, dtype=float)
+    normal = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    length = np.linalg.norm(normal, axis=1)
+    light = camera.R.T @ LIGHT_FROM_CAMERA  # in world coordinates
+    cosine = np.abs(normal @ light) / np.maximum(length, 1e-300)
+    intensity = AMBIENT + (1.0 - AMBIENT) * np.where(length > 0, cosine, 0.0)
+    return np.clip(np.rint(base_colours * intensity[:, None]), 0, 255).astype(np.uint8)
+
+
+def check_backgrounds(backgrounds, cameras) -> list[np.ndarray]:
+    """One (H, W, 3) uint8 background per camera (None: plain grey)."""
+    if backgrounds is None:
+        return [np.full((c.height, c.width, 3), BACKGROUND_COLOUR, np.uint8) for c in cameras]
+    backgrounds = list(backgrounds)
+    if len(backgrounds) != len(cameras):
+        raise PipelineError(f"{len(backgrounds)} backgrounds for {len(cameras)} cameras")
+    out = []
+    for cam, image in zip(cameras, backgrounds):
+        image = np.asarray(image)
+        if image.shape != (cam.height, cam.width, 3) or image.dtype != np.uint8:
+            raise PipelineError(f"background of camera {cam.name!r} must be a "
+                                f"({cam.height}, {cam.width}, 3) uint8 image, got "
+                                f"{image.shape} {image.dtype}")
+        out.append(image)
+    return out
+
+
+def nearest_triangle(xs, ys, zs, rows, c0, c1, tri, size) -> np.ndarray:
+    """(H, W) index of the nearest triangle at every pixel (-1: none), from the runs of
+    :func:`_spans`: a z-buffer on the depth interpolated (as 1/z, which is affine in a
+    pinhole image) at each pixel centre."""
+    width, height = size
+    owner = np.full(height * width, -1, np.int64)
+    if len(rows) == 0:
+        return owner.reshape(height, width)
+    n = c1 - c0 + 1
+    t = np.repeat(tri, n)
+    px = (np.repeat(c0, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+          ).astype(float)
+    py = np.repeat(rows, n).astype(float)
+    x0, y0 = xs[0, t], ys[0, t]
+    ex1, ey1 = xs[1, t] - x0, ys[1, t] - y0
+    ex2, ey2 = xs[2, t] - x0, ys[2, t] - y0
+    area = ex1 * ey2 - ex2 * ey1
+    dx, dy = px - x0, py - y0
+    l1 = np.clip((dx * ey2 - ex2 * dy) / area, 0.0, 1.0)
+    l2 = np.clip((ex1 * dy - dx * ey1) / area, 0.0, 1.0)
+    l0 = np.clip(1.0 - l1 - l2, 0.0, 1.0)
+    inverse_depth = l0 / zs[0, t] + l1 / zs[1, t] + l2 / zs[2, t]
+    pixel = py.astype(np.int64) * width + px.astype(np.int64)
+    nearest = np.zeros(height * width)
+    np.maximum.at(nearest, pixel, inverse_depth)
+    win = inverse_depth >= nearest[pixel]
+    owner[pixel[win]] = t[win]
+    return owner.reshape(height, width)
 
 
 class RasterRenderer:
@@ -249,7 +395,9 @@ class RasterRenderer:
 
     ``render(vertices, faces)`` takes world-space vertices (V, 3) and triangles (F, 3)
     (quads are split) and returns one (H, W) uint8 mask (0/255) per camera, in camera
-    order. Usable as a context manager for symmetry with :class:`BpyRenderer`.
+    order. ``render_rgb(vertices, faces, backgrounds)`` also returns shaded colour frames
+    composited over the backgrounds, with exactly the same masks. Usable as a context
+    manager for symmetry with :class:`BpyRenderer`.
     """
 
     def __init__(self, cameras, scale: float = 1.0, max_chord_error: float = 0.05):
@@ -276,31 +424,74 @@ class RasterRenderer:
 
     def render(self, vertices, faces) -> list[np.ndarray]:
         vertices, faces = check_mesh(vertices, faces)
-        return [self._render_one(r, vertices, faces) for r in self._raster]
+        box = _corners(vertices)
+        return [self._render_one(r, vertices, faces, box) for r in self._raster]
 
     def render_camera(self, index: int, vertices, faces) -> np.ndarray:
         vertices, faces = check_mesh(vertices, faces)
-        return self._render_one(self._raster[index], vertices, faces)
+        return self._render_one(self._raster[index], vertices, faces, _corners(vertices))
 
-    def _render_one(self, raster: _CameraRaster, vertices, faces) -> np.ndarray:
+    def render_rgb(self, vertices, faces, backgrounds=None, vertex_colours=None):
+        """(masks, images): the masks of :meth:`render` and (H, W, 3) uint8 colour frames
+        of the flat-shaded mesh (nearest surface wins) over the per-camera backgrounds.
+        ``vertex_colours`` (V, 3) gives the mesh its colours (default: one clothes tone)."""
+        vertices, faces = check_mesh(vertices, faces)
+        backgrounds = check_backgrounds(backgrounds, self.cameras)
+        base = face_colours(faces, vertex_colours, len(vertices))
+        box = _corners(vertices)
+        masks, images = [], []
+        for raster, background in zip(self._raster, backgrounds):
+            cam = raster.camera
+            xs, ys, zs, ids = self._triangles(raster, vertices, faces, box, depth=True)
+            rows, c0, c1, tri = _spans(xs, ys, cam.size)
+            mask = np.zeros((cam.height, cam.width), np.uint8)
+            if rows.size:
+                mask[_span_coverage(rows, c0, c1, cam.size) > 0] = 255
+            owner = nearest_triangle(xs, ys, zs, rows, c0, c1, tri, cam.size)
+            covered = owner >= 0
+            image = background.copy()
+            image[covered] = shade_faces(vertices, faces, cam, base)[ids[owner[covered]]]
+            masks.append(mask)
+            images.append(image)
+        return masks, images
+
+    def _render_one(self, raster: _CameraRaster, vertices, faces, box) -> np.ndarray:
+        xs, ys = self._triangles(raster, vertices, faces, box)
+        return _fill(xs, ys, raster.camera.size)
+
+    def _triangles(self, raster: _CameraRaster, vertices, faces, box, depth=False):
+        """Corner pixel coordinates (3, T) of the triangles as drawn in the distorted
+        image (clipped to the frustum, split where the lens bends their edges); with
+        ``depth`` also their camera-space depths (3, T) and source face indices (T,)."""
         cam = raster.camera
         p = cam.to_camera(vertices)
-        codes = raster.outcodes(p)
+        # The frustum is convex: if the mesh's bounding box is inside, so is every vertex.
+        codes = None if raster.all_inside(cam.to_camera(box)) else raster.outcodes(p)
         if codes is not None:
             c = codes[faces]
             culled = (c[:, 0] & c[:, 1] & c[:, 2]) != 0
             partial = ~culled & ((c[:, 0] | c[:, 1] | c[:, 2]) != 0)
-            whole = faces[~culled & ~partial]
-            clipped = _clip_triangles(p[faces[partial]], raster.planes)
+            whole_ids = np.nonzero(~culled & ~partial)[0]
+            whole = faces[whole_ids]
+            partial_ids = np.nonzero(partial)[0]
+            clipped, source = _clip_triangles(p[faces[partial_ids]], raster.planes)
+            clipped_ids = partial_ids[source]
         else:
-            whole, clipped = faces, None
+            whole, whole_ids, clipped = faces, None, None
         uv = cam.project_camera_points(p)
         corners = np.ascontiguousarray(whole.T)
         xs, ys = uv[:, 0][corners], uv[:, 1][corners]
+        zs = p[:, 2][corners] if depth else None
+        ids = None
+        if depth:
+            ids = np.arange(len(faces)) if whole_ids is None else whole_ids
         if clipped is not None and len(clipped):
             uv_clipped = cam.project_camera_points(clipped)
             xs = np.concatenate([xs, uv_clipped[..., 0].T], axis=1)
             ys = np.concatenate([ys, uv_clipped[..., 1].T], axis=1)
+            if depth:
+                zs = np.concatenate([zs, clipped[..., 2].T], axis=1)
+                ids = np.concatenate([ids, clipped_ids])
         if cam.has_distortion:
             # Only triangles long enough for the lens to bow their edges by more than the
             # tolerance need the exact check (see _distortion_bend).
@@ -308,14 +499,31 @@ class RasterRenderer:
             longest = sigma * np.sqrt(8 * self.max_chord_error / bend) if bend > 0 else np.inf
             extent = np.maximum(np.ptp(xs, axis=0), np.ptp(ys, axis=0))
             big = np.nonzero(extent * np.sqrt(2) > longest)[0]
+            pieces = None
             if big.size:
-                tris3 = p[whole[big[big < len(whole)]]]
+                n_whole = len(whole)
+                tris3 = p[whole[big[big < n_whole]]]
                 if clipped is not None and len(clipped):
-                    tris3 = np.concatenate([tris3, clipped[big[big >= len(whole)] - len(whole)]])
+                    tris3 = np.concatenate([tris3, clipped[big[big >= n_whole] - n_whole]])
                 tris2 = np.stack([xs[:, big].T, ys[:, big].T], axis=-1)
-                tris2 = _subdivide_curved(cam, tris3, tris2, self.max_chord_error)
+                pieces = _subdivide_curved(cam, tris3, tris2, big, self.max_chord_error)
+            if pieces is not None:
+                tris2, tris3, source = pieces
                 small = np.ones(xs.shape[1], bool)
                 small[big] = False
                 xs = np.concatenate([xs[:, small], tris2[..., 0].T], axis=1)
                 ys = np.concatenate([ys[:, small], tris2[..., 1].T], axis=1)
-        return _fill(np.ascontiguousarray(xs), np.ascontiguousarray(ys), cam.size)
+                if depth:
+                    zs = np.concatenate([zs[:, small], tris3[..., 2].T], axis=1)
+                    ids = np.concatenate([ids[small], ids[source]])
+        xs, ys = np.ascontiguousarray(xs), np.ascontiguousarray(ys)
+        if depth:
+            return xs, ys, zs, ids
+        return xs, ys
+
+
+def _corners(vertices) -> np.ndarray:
+    """The 8 corners of the axis-aligned bounding box of ``vertices``."""
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    return np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
+                     for i in (0, 1) for j in (0, 1) for k in (0, 1)])

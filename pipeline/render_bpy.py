@@ -32,12 +32,13 @@ import numpy as np
 
 from .camera import Camera, blender_camera_parameters, blender_matrix_world
 from .errors import PipelineError
-from .raster import check_mesh
+from .raster import check_backgrounds, check_mesh, face_colours, shade_faces
 
 CLIP_START = 0.01
 CLIP_END = 1000.0
 MAX_OVERSAMPLE = 9
 EDGE_TOLERANCE = 0.04  # pixels of mean silhouette-edge error that "auto" accepts
+SHADE_ATTRIBUTE = "mocap_shade"
 
 
 # --- Blender cameras that project like calibrated pinholes --------------------------------
@@ -298,6 +299,49 @@ class BpyRenderer:
         self.set_mesh(vertices, faces)
         return self._render_view(index)
 
+    def render_rgb(self, vertices, faces, backgrounds=None, vertex_colours=None):
+        """(masks, images) like :meth:`pipeline.raster.RasterRenderer.render_rgb`.
+
+        Each triangle's Lambert shade for the camera (:func:`pipeline.raster.shade_faces`)
+        is written to a per-corner colour attribute that Workbench draws unlit (FLAT
+        light, vertex colours): Blender does the visibility, the lens warp is the masks'
+        one, and the colour frame is composited over the background through the mask.
+        """
+        self.set_mesh(vertices, faces)
+        backgrounds = check_backgrounds(backgrounds, self.cameras)
+        base = face_colours(self._faces, vertex_colours, len(self._vertices))
+        attribute = self._shade_attribute()
+        corners = np.ones((len(self._faces), 3, 4), np.float32)
+        shading = self.scene.display.shading
+        shading.color_type = "VERTEX"
+        masks, images = [], []
+        try:
+            for index, background in enumerate(backgrounds):
+                shade = shade_faces(self._vertices, self._faces, self.cameras[index], base)
+                corners[..., :3] = shade[:, None, :] / np.float32(255)
+                attribute.data.foreach_set("color_srgb", corners.ravel())
+                self.mesh.update()
+                mask, colour = self._render_view(index, colour=True)
+                image = background.copy()
+                inside = mask > 0
+                image[inside] = colour[inside]
+                masks.append(mask)
+                images.append(image)
+        finally:
+            shading.color_type = "SINGLE"
+        return masks, images
+
+    def _shade_attribute(self):
+        colours = self.mesh.color_attributes
+        attribute = colours.get(SHADE_ATTRIBUTE)
+        if attribute is None:
+            # Bytes in sRGB, like the 8-bit frames: the shade survives the round trip
+            # through Workbench's linear colour and the Standard view transform.
+            attribute = colours.new(SHADE_ATTRIBUTE, "BYTE_COLOR", "CORNER")
+        colours.active_color = attribute
+        colours.render_color_index = colours.active_color_index
+        return attribute
+
     def set_mesh(self, vertices, faces):
         """Load the mesh; only vertex positions are written when the faces are unchanged."""
         if not self._finalizer.alive:
@@ -322,14 +366,17 @@ class BpyRenderer:
         mesh.update()
         self._faces = faces.copy()
 
-    def _render_view(self, index: int) -> np.ndarray:
+    def _render_view(self, index: int, colour: bool = False):
+        """The mask of one camera; with ``colour`` also the (H, W, 3) RGB render, warped
+        the same way (zero where the mask is)."""
         import bpy
 
         camera = self.cameras[index]
         mask = np.zeros((camera.height, camera.width), np.uint8)
+        rgb = np.zeros((camera.height, camera.width, 3), np.uint8) if colour else None
         box = _bounding_box(camera, self._vertices)
         if box is None:
-            return mask
+            return (mask, rgb) if colour else mask
         if not self.crop:
             box = (0, 0, camera.width - 1, camera.height - 1)
         xy = self._undistorted[index]
@@ -357,4 +404,9 @@ class BpyRenderer:
                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         u0, v0, u1, v1 = box
         mask[v0:v1 + 1, u0:u1 + 1] = np.where(warped >= 128, 255, 0)
-        return mask
+        if not colour:
+            return mask
+        bgr = cv2.remap(np.ascontiguousarray(image[..., :3]), map_x, map_y, cv2.INTER_NEAREST,
+                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        rgb[v0:v1 + 1, u0:u1 + 1] = bgr[..., ::-1]
+        return mask, rgb
