@@ -118,6 +118,22 @@ def load_actor(path) -> Actor:
 
 # --------------------------------------------------------------------------- building
 
+def _reconstruct(points, normals, progress):
+    """Scan points → watertight mesh (the RBF implicit surface of §4.2) and its report."""
+    from .rbf_surface import RBFSurface
+    from .skeleton_fit import validate_points
+
+    validate_points(points)  # a clear error before an expensive fit of a bad scan
+    progress(f"reconstructing a mesh from {len(points)} scan points (RBF implicit surface)")
+    surface = RBFSurface().fit(points, normals)
+    vertices, faces = surface.mesh()
+    info = {"vertices": len(vertices), "faces": len(faces),
+            "watertight": bool(surface.watertight_),
+            "fit_error_max": float(surface.fit_error_max_),
+            "evaluation_error_max": float(surface.evaluation_error_max_)}
+    return vertices, faces, info
+
+
 def _load_input(mesh, points, progress):
     from . import pointcloud
 
@@ -126,21 +142,10 @@ def _load_input(mesh, points, progress):
     if mesh is not None:
         vertices, faces = pointcloud.read_mesh(mesh)
         return vertices, faces, {"input": str(mesh), "kind": "mesh"}
-    from .rbf_surface import RBFSurface
-
     cloud = pointcloud.read_point_cloud(points)
-    from .skeleton_fit import validate_points
-
-    validate_points(cloud.points)
-    progress(f"reconstructing a mesh from {len(cloud)} scan points (RBF implicit surface)")
-    surface = RBFSurface().fit(cloud.points, cloud.normals)
-    vertices, faces = surface.mesh()
-    info = {"input": str(points), "kind": "scan", "scan_points": len(cloud),
-            "reconstruction": {"vertices": len(vertices), "faces": len(faces),
-                               "watertight": bool(surface.watertight_),
-                               "fit_error_max": float(surface.fit_error_max_),
-                               "evaluation_error_max": float(surface.evaluation_error_max_)}}
-    return vertices, faces, info
+    vertices, faces, info = _reconstruct(cloud.points, cloud.normals, progress)
+    return vertices, faces, {"input": str(points), "kind": "scan", "scan_points": len(cloud),
+                             "reconstruction": info}
 
 
 def heat_weights_in_blender(vertices, faces, skeleton, bind, names, timeout=900):
@@ -200,13 +205,7 @@ def build_actor(out_dir, template, mesh=None, points=None, up=None, front=None,
         vertices, faces = (np.asarray(a) for a in vertices_faces)
         source = {"input": "<object>", "kind": "mesh" if len(faces) else "scan"}
         if not len(faces):
-            from .rbf_surface import RBFSurface
-            from .skeleton_fit import validate_points
-
-            validate_points(vertices)
-            progress(f"reconstructing a mesh from {len(vertices)} points (RBF implicit surface)")
-            surface = RBFSurface().fit(vertices)
-            vertices, faces = surface.mesh()
+            vertices, faces, source["reconstruction"] = _reconstruct(vertices, None, progress)
     else:
         vertices, faces, source = _load_input(mesh, points, progress)
     if len(faces) == 0:

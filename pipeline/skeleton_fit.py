@@ -50,7 +50,6 @@ MIN_POINTS = 500
 REQUIRED_BONES = ("lfemur", "ltibia", "rfemur", "rtibia", "lhumerus", "lradius", "rhumerus", "rradius")
 LANDMARKS = ("lhip", "lknee", "lankle", "rhip", "rknee", "rankle", "lshoulder", "lelbow", "lwrist",
              "rshoulder", "relbow", "rwrist", "neck", "head")
-_AXES = {"X": 0, "Y": 1, "Z": 2}
 
 # Proportions between measured landmarks for joints the surface does not show. They are
 # ratios of body segments (not absolute sizes), so they follow a taller, wider or
@@ -69,25 +68,21 @@ SHOULDER_WIDTH = 1.22  # × chest half width
 CHEST_HEIGHT = 0.55  # fraction from crotch to neck base where the chest is measured
 ANKLE_DEPTH_RATIO = 1.45  # the ankle is where the section depth reaches this × the shin's
 NECK_WIDTH_RATIO = 2.0  # the neck base is where the section width reaches this × the neck's
+TWIST_COST = 0.05  # radians of child residual one radian of extra twist is worth
 
 
 def parse_axis(text) -> np.ndarray:
     """``+Y``, ``-z``, ``X`` → unit vector; a 3-vector passes through normalised."""
     if text is None:
         return None
-    if not isinstance(text, str):
-        v = np.asarray(text, dtype=float)
-        if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
-            raise PipelineError(f"axis {text!r} is not a non-zero 3-vector")
-        return v / np.linalg.norm(v)
-    t = text.strip().upper()
-    sign = -1.0 if t.startswith("-") else 1.0
-    t = t.lstrip("+-")
-    if t not in _AXES:
-        raise PipelineError(f"axis {text!r}: expected one of +X -X +Y -Y +Z -Z")
-    v = np.zeros(3)
-    v[_AXES[t]] = sign
-    return v
+    if isinstance(text, str):
+        from .scan_simulator import parse_axis as parse_axis_name
+
+        return parse_axis_name(text)
+    v = np.asarray(text, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
+        raise PipelineError(f"axis {text!r} is not a non-zero 3-vector")
+    return v / np.linalg.norm(v)
 
 
 def surface_samples(vertices, faces=None, count: int = 60000, seed: int = 0) -> np.ndarray:
@@ -1005,7 +1000,7 @@ def _twisted_local(skel, name, g_p, direction_world, targets, ends, start):
     if not kids:
         return swing
 
-    def cost(theta):
+    def residual(theta):
         local = _twist(target_local, theta) @ swing
         g = g_p @ local
         total = 0.0
@@ -1019,15 +1014,25 @@ def _twisted_local(skel, name, g_p, direction_world, targets, ends, start):
             total += float(angle_between(reached, d)) + 2.0 * _limit_penalty(skel.bones[k], angles)
         return total
 
+    def cost(theta):
+        # A twist away from the swing costs a little, so a near-straight knee does not
+        # buy a tiny residual with a half-turn of the thigh (which would wring the skin).
+        wrapped = (theta + np.pi) % (2 * np.pi) - np.pi
+        return residual(theta) + TWIST_COST * abs(wrapped)
+
     grid = np.linspace(-np.pi, np.pi, 37)
     values = [cost(t) for t in grid]
     t0 = grid[int(np.argmin(values))]
     res = minimize_scalar(cost, bounds=(t0 - 0.2, t0 + 0.2), method="bounded",
                           options={"xatol": 1e-4})
     theta = res.x if res.fun <= min(values) else t0
-    # Prefer no twist when it is (nearly) as good: keeps the template's rest meaning.
-    if cost(0.0) <= cost(theta) + 1e-3:
-        theta = 0.0
+    # Within the basin the penalty chose, reach the child exactly if a little more twist can.
+    exact = minimize_scalar(residual, bounds=(theta - 0.3, theta + 0.3), method="bounded",
+                            options={"xatol": 1e-6})
+    if exact.fun < residual(theta):
+        theta = exact.x
+    if residual(0.0) <= residual(theta) + 1e-6:
+        theta = 0.0  # no twist needed: keep the swing
     return _twist(target_local, theta) @ swing
 
 

@@ -40,6 +40,9 @@ def test_actor_directory_is_complete_and_consistent(built):
         assert (out / name).is_file(), name
     assert "bind pose" in proc.stdout and "weights: envelope" in proc.stdout
     report = json.loads((out / "fit_report.json").read_text())
+    # the bind pose is a gentle turn of every bone from the rest: the skin unposes exactly
+    assert report["rest_pose"]["degenerate_vertices"] == 0
+    assert report["rest_pose"]["bind_rebuild_max_error_m"] < 1e-5
     skeleton = read_asf(out / "actor.asf")
     template = read_asf(TEMPLATE)
     assert list(skeleton.bones) == list(template.bones)
@@ -72,6 +75,7 @@ def test_unseen_actor_through_the_cli(tmp_path):
     assert proc.returncode == 0, proc.stderr
     report = json.loads((out / "fit_report.json").read_text())
     assert np.allclose(report["frame"]["up"], [0, 0, 1], atol=1e-6)  # Z-up detected
+    assert report["rest_pose"]["degenerate_vertices"] == 0
     gt = _truth_in_report_frame(report, truth)
     lm = report["landmarks_m"]
     errors = {k: float(np.linalg.norm(np.array(lm[k]) - gt[k])) for k in gt}

@@ -11,7 +11,8 @@ import pytest
 from actor_fixtures import ASSETS, joint_errors, load_actor_mesh, unseen_actor
 from pipeline.acclaim import format_amc, read_asf, read_amc, write_asf
 from pipeline.errors import PipelineError
-from pipeline.kinematics import forward_kinematics
+from pipeline.kinematics import forward_kinematics, local_rotations
+from pipeline.rotations import rotation_angle
 from pipeline.skeleton_fit import SkeletonFitter, detect_body_frame, parse_axis, surface_samples
 
 
@@ -84,6 +85,10 @@ def test_fitted_skeleton_lands_on_joints_and_keeps_template(template, tmp_path):
             assert miss < 1e-4, bone
     assert set(fitter.residuals_) <= {"lwrist", "rwrist", "lfingers", "rfingers", "lthumb", "rthumb",
                                       "ltoes", "rtoes", "lhand", "rhand"}
+    # no bone is flipped or wrung to reach the A-pose from the T-pose rest
+    names, local = local_rotations(skel2, read_amc(tmp_path / "bind.amc", skel2))
+    turns = dict(zip(names, np.degrees(rotation_angle(local[0]))))
+    assert max(turns[b] for b in skel.bones) < 90, turns
     j = fitter.joints_
     assert np.linalg.norm(pose.ends[0, pose.index("lfemur")] - j["lknee"]) < 1e-4
     assert np.linalg.norm(pose.ends[0, pose.index("rradius")] - j["rwrist"]) < 1e-4
