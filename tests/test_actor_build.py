@@ -217,3 +217,20 @@ def test_blender_build_actor_and_point_cloud_operators(tmp_path):
     assert result["action"] == "actor_bind"
     assert "plane" in result["failed"]
     assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.bpy
+def test_bone_heat_falls_back_to_envelope_on_a_non_manifold_scan(tmp_path):
+    vertices, faces, _ = load_actor_mesh("female")
+    keep = np.random.default_rng(0).random(len(faces)) > 0.3  # holes, and every triangle loose
+    soup = vertices[faces[keep].reshape(-1)]
+    write_obj(tmp_path / "soup.obj", soup, np.arange(len(soup)).reshape(-1, 3))
+    out = tmp_path / "actor"
+    proc = run_cli("actor", "build", "--mesh", tmp_path / "soup.obj", "--asf", TEMPLATE,
+                   "--out", out, "--weights", "heat", "--no-blend")
+    assert proc.returncode == 0, proc.stderr
+    assert "fallback envelope" in proc.stdout
+    report = json.loads((out / "fit_report.json").read_text())
+    assert report["weights"]["unweighted_vertices"] > 0 and report["weights"]["empty_groups"]
+    weights = load_actor(out).weights
+    assert np.allclose(weights.sum(axis=1), 1, atol=1e-5)  # every vertex weighted anyway
