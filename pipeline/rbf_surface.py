@@ -41,6 +41,9 @@ from scipy.spatial.distance import cdist
 from .errors import PipelineError
 
 MIN_FIT_POINTS = 50
+# A tiny diagonal term keeps (6) solvable when two centres (nearly) coincide; the noise
+# itself is averaged away by the centre reduction, not by smoothing the interpolant.
+_JITTER = 1e-6
 _DOP_DIRECTIONS = np.array([d for d in np.ndindex(3, 3, 3) if d > (1, 1, 1)], float) - 1.0
 _DOP_DIRECTIONS /= np.linalg.norm(_DOP_DIRECTIONS, axis=1, keepdims=True)
 
@@ -158,12 +161,12 @@ def orient_normals(points, normals, neighbours):
 
 # --------------------------------------------------------------------------- RBF algebra
 
-def _solve_rbf(centres, values, smoothing):
-    """Solve system (6): [[A + λI, P], [Pᵀ, 0]] [γ; c] = [f; 0] for ψ(r) = r, linear p."""
+def _solve_rbf(centres, values, jitter):
+    """Solve system (6): [[A + εI, P], [Pᵀ, 0]] [γ; c] = [f; 0] for ψ(r) = r, linear p."""
     n = len(centres)
     system = np.zeros((n + 4, n + 4))
     system[:n, :n] = cdist(centres, centres)
-    system[np.arange(n), np.arange(n)] += smoothing
+    system[np.arange(n), np.arange(n)] += jitter
     system[:n, n] = 1.0
     system[:n, n + 1:] = centres
     system[n, :n] = 1.0
@@ -246,7 +249,7 @@ class RBFSurface:
     def __init__(self, k_neighbours: int = 16, outlier_ratio: float = 3.0, reduction: float = 3.0,
                  offset: float = 3.0, cell: float = 8.0, cell_overlap: float = 1.4,
                  global_centres: int = 1500, max_global_centres: int = 3000, greedy_rounds: int = 1,
-                 smoothing: float = 0.0, grid: float = 1.6, max_grid: int = 400,
+                 grid: float = 1.6, max_grid: int = 400,
                  error_samples: int = 20000, seed: int = 0, verbose: bool = False):
         self.k_neighbours = k_neighbours
         self.outlier_ratio = outlier_ratio
@@ -257,7 +260,6 @@ class RBFSurface:
         self.global_centres = global_centres
         self.max_global_centres = max_global_centres
         self.greedy_rounds = greedy_rounds
-        self.smoothing = smoothing
         self.grid = grid
         self.max_grid = max_grid
         self.error_samples = error_samples
@@ -307,8 +309,12 @@ class RBFSurface:
             nrm = orient_normals(x, nrm, neighbours[:, : min(11, neighbours.shape[1])])
             self._log("normals estimated (PCA) and oriented (spanning tree)")
         else:
-            nrm = np.asarray(normals, float)[keep]
-            nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+            nrm = np.asarray(normals, float)
+            if nrm.shape != points.shape or not np.all(np.isfinite(nrm)):
+                raise PipelineError(f"normals must be a finite {points.shape} array like the points")
+            nrm = nrm[keep] / np.maximum(np.linalg.norm(nrm[keep], axis=1, keepdims=True), 1e-300)
+            if np.einsum("ij,ij->", nrm, x - x.mean(axis=0)) < 0:
+                nrm = -nrm  # consistently inward: a convention, not an error
         tree = cKDTree(x)
         spacing = float(np.median(tree.query(x, 2, workers=-1)[0][:, 1]))
         self.spacing_ = spacing * self.scale_
@@ -372,7 +378,7 @@ class RBFSurface:
         for round_ in range(self.greedy_rounds + 1):
             centres = np.vstack([pool_x[chosen], far])
             values = np.concatenate([pool_f[chosen], far_f])
-            gamma, poly = _solve_rbf(centres, values, self.smoothing * spacing)
+            gamma, poly = _solve_rbf(centres, values, _JITTER * spacing)
             residual = np.full(len(pool_x), -1.0)
             check = rng.permutation(len(pool_x))[: 2 * self.error_samples]
             residual[check] = np.abs(_eval_rbf(pool_x[check], centres, gamma, poly) - pool_f[check])
@@ -426,7 +432,7 @@ class RBFSurface:
             idx = np.asarray(idx)
             c = np.vstack([red_p[idx], out_p[idx], in_p[idx]])
             f = np.concatenate([-red_g[idx], out_r[idx], in_r[idx]])
-            gamma, poly = _solve_rbf(c, f, self.smoothing * spacing)
+            gamma, poly = _solve_rbf(c, f, _JITTER * spacing)
             fits.append((centre, c, gamma, poly))
         self.cell_radius_ = radius
         self.cells_ = fits

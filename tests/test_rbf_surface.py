@@ -75,6 +75,16 @@ def test_randomly_flipped_normals_are_oriented_outwards():
     assert np.all(outward > 0.95)
 
 
+def test_given_normals_are_used_and_inward_ones_turned_out():
+    rng = np.random.default_rng(5)
+    p = sphere_points(3000, 0.0, rng)
+    surface = rbf.RBFSurface().fit(p, -p / RADIUS)
+    assert np.all(np.einsum("ij,ij->i", surface.normals_, surface.points_) > 0)
+    assert surface.evaluate([[0, 0, 0]])[0] < 0
+    with pytest.raises(PipelineError, match="normals must be"):
+        rbf.RBFSurface().fit(p, p[:10])
+
+
 def test_outliers_are_removed_and_surface_points_kept():
     rng = np.random.default_rng(3)
     p = sphere_points(3000, 5e-4, rng)
