@@ -182,7 +182,7 @@ def write_blend_in_blender(actor_dir, out_path, timeout=900):
 
 
 def build_actor(out_dir, template, mesh=None, points=None, up=None, front=None,
-                weights: str = "envelope", blend: bool = True, progress=print,
+                weights: str = "envelope", blend: bool = True, progress=print, max_faces: int | None = 40000,
                 heat_function=None, blend_function=None, vertices_faces=None) -> dict:
     """Build ACTOR_DIR from a mesh or a scan and a template ASF; returns the fit report.
 
@@ -210,6 +210,13 @@ def build_actor(out_dir, template, mesh=None, points=None, up=None, front=None,
         vertices, faces, source = _load_input(mesh, points, progress)
     if len(faces) == 0:
         raise PipelineError("the mesh has no faces")
+    if max_faces and np.asarray(faces).shape[1] == 3 and len(faces) > max_faces:
+        from .mesh_simplify import simplify_mesh
+
+        before = len(faces)
+        vertices, faces = simplify_mesh(vertices, faces, max_faces)
+        source["simplified_from_faces"] = int(before)
+        progress(f"simplified the mesh from {before} to {len(faces)} triangles")
     progress(f"fitting {template_path.name} to {len(vertices)} vertices")
     fitter = SkeletonFitter(up=up, front=front).fit(vertices, faces, template=tpl)
     skeleton, bind = fitter.skeleton_, fitter.bind_

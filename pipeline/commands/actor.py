@@ -156,6 +156,9 @@ def _register_build(actions):
                    help="skin weights: capsule envelopes (report §3.4) or Blender's bone heat, "
                    "falling back to envelopes where heat fails (default: envelope)")
     p.add_argument("--no-blend", action="store_true", help="skip actor.blend (no Blender needed)")
+    p.add_argument("--max-faces", type=int, default=40000,
+                   help="simplify denser meshes (a reconstructed scan) to about this many triangles; "
+                   "rendering and skinning cost grows with the count (default 40000)")
     p.set_defaults(func=_build)
 
 
@@ -164,7 +167,7 @@ def _build(args):
 
     report = build_actor(args.out, args.asf, mesh=args.mesh, points=args.points, up=args.up,
                          front=args.front, weights=args.weights, blend=not args.no_blend,
-                         progress=lambda message: print(message, flush=True))
+                         max_faces=args.max_faces, progress=lambda message: print(message, flush=True))
     for line in summary_lines(report):
         print(line)
     print(f"actor -> {args.out} ({report['seconds']:.1f} s)")
