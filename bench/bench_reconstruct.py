@@ -83,7 +83,7 @@ def point_mesh_distance(points, vertices, faces, candidates=24):
     for j in range(candidates):
         t = tri[idx[:, j]]
         q = closest_on_triangles(points, t[:, 0], t[:, 1], t[:, 2])
-        best = np.minimum(best, np.linalg.norm(points - q, axis=1))
+        best = np.fmin(best, np.linalg.norm(points - q, axis=1))  # degenerate triangles give NaN
     return best
 
 

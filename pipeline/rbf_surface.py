@@ -11,7 +11,8 @@ made fast by reducing the centres and by splitting the work:
   minimum spanning tree (Hoppe et al. 1992), each connected piece pointing outwards by
   the divergence theorem (Σ n·(x − c) ∝ 3 × volume > 0);
 * the points are averaged in small voxels (separately per normal direction, so the two
-  sides of a finger never merge) - centre reduction that also averages away noise;
+  sides of a finger never merge) - centre reduction that also averages away noise - and
+  each centre is moved onto a least-squares quadric of the scan around it;
 * a *global* RBF on a greedy subset of centres (FastRBF's greedy loop: fit, evaluate the
   residual at every constraint, add the worst) gives the body's shape, closes holes the
   scanner never saw (soles, the top of the head) and, with constraints on an enclosing
@@ -219,6 +220,41 @@ def _voxel_reduce(points, normals, size, extra=None):
     return out
 
 
+def _project_to_quadrics(centres, normals, points, point_normals, tree, radius, k: int = 48):
+    """Move each centre onto a weighted quadric fitted to the scan points around it.
+
+    Interpolating voxel means keeps a fraction of the scan noise as small bumps; a local
+    least-squares height field h(u, v) = a + b u + c v + d u² + e uv + f v² in the centre's
+    tangent frame averages over several voxels without flattening curved parts. Points
+    facing away (the other side of a finger) take no part.
+    """
+    k = min(k, len(points))
+    dist, idx = tree.query(centres, k, workers=-1)
+    helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    t1 = np.cross(normals, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(normals, t1)
+    rel = points[idx] - centres[:, None]
+    u = np.einsum("nkj,nj->nk", rel, t1)
+    v = np.einsum("nkj,nj->nk", rel, t2)
+    h = np.einsum("nkj,nj->nk", rel, normals)
+    facing = np.einsum("nkj,nj->nk", point_normals[idx], normals) > 0.5
+    w = np.exp(-(u ** 2 + v ** 2) / radius ** 2) * facing * (dist < 3 * radius)
+    basis = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1)
+    lhs = np.einsum("nk,nki,nkj->nij", w, basis, basis)
+    rhs = np.einsum("nk,nki,nk->ni", w, basis, h)
+    lhs[:, np.arange(6), np.arange(6)] += 1e-9 * radius ** 4
+    ok = (facing.sum(axis=1) >= 12) & (np.linalg.cond(lhs) < 1e12)
+    coef = np.zeros((len(centres), 6))
+    coef[ok] = np.linalg.solve(lhs[ok], rhs[ok][..., None])[..., 0]
+    ok &= np.abs(coef[:, 0]) < radius  # a fit far from its centre is not trusted
+    coef[~ok] = 0.0
+    moved = centres + coef[:, :1] * normals
+    tilted = normals - coef[:, 1:2] * t1 - coef[:, 2:3] * t2
+    tilted /= np.linalg.norm(tilted, axis=1, keepdims=True)
+    return moved, tilted
+
+
 def _off_surface_offsets(points, normals, offset, tree):
     """Per point, the largest d ≤ offset such that p ± d n is still nearest to p (Carr et al.)."""
     d = np.full(len(points), offset)
@@ -249,7 +285,7 @@ class RBFSurface:
     def __init__(self, k_neighbours: int = 16, outlier_ratio: float = 3.0, reduction: float = 3.0,
                  offset: float = 3.0, cell: float = 8.0, cell_overlap: float = 1.4,
                  global_centres: int = 1500, max_global_centres: int = 3000, greedy_rounds: int = 1,
-                 grid: float = 1.6, max_grid: int = 400,
+                 refine: bool = True, grid: float = 1.6, max_grid: int = 400,
                  error_samples: int = 20000, seed: int = 0, verbose: bool = False):
         self.k_neighbours = k_neighbours
         self.outlier_ratio = outlier_ratio
@@ -260,6 +296,7 @@ class RBFSurface:
         self.global_centres = global_centres
         self.max_global_centres = max_global_centres
         self.greedy_rounds = greedy_rounds
+        self.refine = refine
         self.grid = grid
         self.max_grid = max_grid
         self.error_samples = error_samples
@@ -330,6 +367,8 @@ class RBFSurface:
         # Centre reduction: averaged points and normals, off-surface distances per centre.
         offsets = _off_surface_offsets(x, nrm, self.offset * spacing, tree)
         red_p, red_n, red_d = _voxel_reduce(x, nrm, self.reduction * spacing, offsets)
+        if self.refine:
+            red_p, red_n = _project_to_quadrics(red_p, red_n, x, nrm, tree, self.reduction * spacing)
         self._log(f"spacing {self.spacing_:.4g}, {len(red_p)} reduced centres")
         self._fit_global(x, red_p, red_n, red_d, spacing)
         self._fit_local(red_p, red_n, red_d, spacing)
