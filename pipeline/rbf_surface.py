@@ -340,16 +340,20 @@ class RBFSurface:
         if len(x) < MIN_FIT_POINTS:
             raise PipelineError(f"only {len(x)} points remain after removing outliers")
         self._log(f"{self.n_input_} points, {self.n_removed_} outliers removed")
+        given = None
+        if normals is not None:
+            given = np.asarray(normals, float)
+            if given.shape != points.shape or not np.all(np.isfinite(given)):
+                raise PipelineError(f"normals must be a finite {points.shape} array like the points")
+            given = given[keep]
+        x, given = self._thin(x, given)
 
-        if normals is None:
+        if given is None:
             nrm, neighbours = estimate_normals(x, self.k_neighbours)
             nrm = orient_normals(x, nrm, neighbours[:, : min(11, neighbours.shape[1])])
             self._log("normals estimated (PCA) and oriented (spanning tree)")
         else:
-            nrm = np.asarray(normals, float)
-            if nrm.shape != points.shape or not np.all(np.isfinite(nrm)):
-                raise PipelineError(f"normals must be a finite {points.shape} array like the points")
-            nrm = nrm[keep] / np.maximum(np.linalg.norm(nrm[keep], axis=1, keepdims=True), 1e-300)
+            nrm = given / np.maximum(np.linalg.norm(given, axis=1, keepdims=True), 1e-300)
             if np.einsum("ij,ij->", nrm, x - x.mean(axis=0)) < 0:
                 nrm = -nrm  # consistently inward: a convention, not an error
         tree = cKDTree(x)
@@ -392,6 +396,33 @@ class RBFSurface:
                   f"points: max {self.fit_error_max_:.4g}, rms "
                   f"{self.fit_error_rms_:.4g}, mean |S| at scan points {self.surface_error_mean_:.4g}")
         return self
+
+    def _thin(self, x, normals):
+        """Average a scan far denser than the finest grid allowed down to that grid's scale.
+
+        The costs grow with the density while the mesh cannot show more detail than the
+        grid step (at least 1/max_grid of the extent), so extra points only cost time.
+        """
+        finest = 1.0 / (self.max_grid * self.grid)  # scaled units: the extent is 1
+        spacing = float(np.median(cKDTree(x).query(x, 2, workers=-1)[0][:, 1]))
+        if spacing >= 0.7 * finest:
+            return x, normals
+        voxel = np.floor((x - x.min(axis=0)) / finest).astype(np.int64)
+        _, group, counts = np.unique(voxel, axis=0, return_inverse=True, return_counts=True)
+        group = group.ravel()
+
+        def mean(values):
+            return np.stack([np.bincount(group, values[:, j], len(counts)) for j in range(3)],
+                            axis=1) / counts[:, None]
+
+        thinned = mean(x)
+        self._log(f"{len(x)} points averaged to {len(thinned)} (spacing {spacing * self.scale_:.3g} "
+                  f"is finer than the grid can show)")
+        if normals is None:
+            return thinned, None
+        averaged = mean(normals)
+        ok = np.linalg.norm(averaged, axis=1) > 1e-6
+        return thinned[ok], averaged[ok]
 
     def _fit_global(self, x, red_p, red_n, red_d, spacing):
         lo, hi = x.min(axis=0), x.max(axis=0)
