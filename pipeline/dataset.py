@@ -19,6 +19,7 @@ Read it with :func:`open_dataset`.
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,13 +36,17 @@ FLAG_TOUCHES_BORDER = 2  # the silhouette reaches the image border
 FLAG_EMPTY = 4  # nothing of the actor is visible
 
 
+CHUNK_COMPRESSION = 1  # zlib level: packed masks shrink nearly as much as at 6, 3x faster
+
+
 def chunk_path(root: Path, index: int) -> Path:
     return Path(root) / "chunks" / f"chunk_{index:05d}.npz"
 
 
 def write_chunk(root: Path, index: int, masks: list[np.ndarray], flags: np.ndarray,
                 rgb: list[np.ndarray] | None = None) -> None:
-    """Store one chunk: ``masks[c]`` is (n, H, W) uint8 (non-zero = actor)."""
+    """Store one chunk: ``masks[c]`` is (n, H, W) uint8 (non-zero = actor), ``rgb[c]``
+    (n, H, W, 3) uint8."""
     arrays = {"flags": np.asarray(flags, dtype=np.uint8)}
     for c, m in enumerate(masks):
         m = np.asarray(m) > 0
@@ -49,13 +54,24 @@ def write_chunk(root: Path, index: int, masks: list[np.ndarray], flags: np.ndarr
         arrays[f"shape_{c}"] = np.array(m.shape, dtype=np.int64)
     for c, image in enumerate(rgb or []):
         arrays[f"rgb_{c}"] = np.asarray(image, dtype=np.uint8)
-    path = chunk_path(root, index)
-    with atomic_write(path, "wb") as handle:
-        np.savez_compressed(handle, **arrays)
+    with atomic_write(chunk_path(root, index), "wb") as handle:
+        savez(handle, arrays, CHUNK_COMPRESSION)
 
 
-def chunk_is_valid(root: Path, index: int, n_cameras: int, n_frames: int, with_rgb: bool) -> bool:
-    """True when the chunk exists, opens, and holds every array it should."""
+def savez(handle, arrays: dict, level: int) -> None:
+    """``np.savez_compressed`` with a chosen zlib level (it always uses the default, 6);
+    the result is an ordinary .npz that ``np.load`` reads."""
+    with zipfile.ZipFile(handle, "w", compression=zipfile.ZIP_DEFLATED,
+                         compresslevel=level) as archive:
+        for name, array in arrays.items():
+            with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
+
+
+def chunk_is_valid(root: Path, index: int, n_cameras: int, n_frames: int, with_rgb: bool,
+                   image_sizes=None) -> bool:
+    """True when the chunk exists, reads back whole (zip CRCs) and holds every array it
+    should, with the right shapes."""
     path = chunk_path(root, index)
     if not path.is_file():
         return False
@@ -64,13 +80,24 @@ def chunk_is_valid(root: Path, index: int, n_cameras: int, n_frames: int, with_r
             if data["flags"].shape != (n_frames, n_cameras):
                 return False
             for c in range(n_cameras):
-                if int(data[f"shape_{c}"][0]) != n_frames:
+                shape = tuple(int(v) for v in data[f"shape_{c}"])
+                packed = data[f"mask_{c}"]
+                if len(shape) != 3 or shape[0] != n_frames or packed.shape != (
+                        n_frames, shape[1], (shape[2] + 7) // 8):
                     return False
-                if with_rgb and f"rgb_{c}" not in data.files:
+                if image_sizes is not None and (shape[2], shape[1]) != tuple(image_sizes[c]):
+                    return False
+                if with_rgb and data[f"rgb_{c}"].shape != shape + (3,):
                     return False
     except Exception:  # noqa: BLE001 - any unreadable chunk is simply rendered again
         return False
     return True
+
+
+def remove_stale_temporaries(root: Path) -> None:
+    """Delete half-written chunk files that a killed run left behind."""
+    for tmp in (Path(root) / "chunks").glob(".chunk_*.tmp"):
+        tmp.unlink(missing_ok=True)
 
 
 @dataclass

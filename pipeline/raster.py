@@ -211,19 +211,22 @@ def fill_triangles(tris2, size, mask=None) -> np.ndarray:
                  size, mask)
 
 
-def _fill(xs, ys, size, mask=None) -> np.ndarray:
+def _fill(xs, ys, size, mask=None, facing: int = 0) -> np.ndarray:
     """:func:`fill_triangles` on corner coordinates laid out as (3, T) rows (faster)."""
     width, height = size
     if mask is None:
         mask = np.zeros((height, width), np.uint8)
-    rows, c0, c1, _ = _spans(xs, ys, size)
+    rows, c0, c1, _ = _spans(xs, ys, size, facing)
     if rows.size:
         mask[_span_coverage(rows, c0, c1, size) > 0] = 255
     return mask
 
 
-def _spans(xs, ys, size):
+def _spans(xs, ys, size, facing: int = 0):
     """Runs of pixel centres inside each triangle, one per (triangle, image row).
+
+    ``facing`` +1 or -1 keeps only the triangles whose signed image area has that sign
+    (0: all of them; triangles of zero area never hold a run).
 
     Returns (row, first column, last column, triangle index) arrays. A row through a
     triangle is cut by its longest edge in y and by one of the two others, and the
@@ -249,7 +252,8 @@ def _spans(xs, ys, size):
     np.maximum(x0, 0, out=x0)
     np.minimum(x1, width - 1, out=x1)
     area = (xs[1] - xs[0]) * (ys[2] - ys[0]) - (xs[2] - xs[0]) * (ys[1] - ys[0])
-    keep = np.nonzero((x1 >= x0) & (y1 >= y0) & (area != 0))[0]
+    drawn = area != 0 if facing == 0 else area * facing > 0
+    keep = np.nonzero((x1 >= x0) & (y1 >= y0) & drawn)[0]
     if keep.size == 0:
         return empty, empty, empty, empty
     # Corners sorted by y: top (t), middle (m), bottom (b).
@@ -408,6 +412,7 @@ class RasterRenderer:
         self.max_chord_error = max_chord_error
         self.cameras = [c.scaled(scale) for c in cameras]
         self._raster = [_CameraRaster(c) for c in self.cameras]
+        self._topology = (None, 0)
 
     def __enter__(self):
         return self
@@ -424,12 +429,35 @@ class RasterRenderer:
 
     def render(self, vertices, faces) -> list[np.ndarray]:
         vertices, faces = check_mesh(vertices, faces)
-        box = _corners(vertices)
-        return [self._render_one(r, vertices, faces, box) for r in self._raster]
+        box, facing = _corners(vertices), self._facing(vertices, faces)
+        return [self._render_one(r, vertices, faces, box, facing) for r in self._raster]
 
     def render_camera(self, index: int, vertices, faces) -> np.ndarray:
         vertices, faces = check_mesh(vertices, faces)
-        return self._render_one(self._raster[index], vertices, faces, _corners(vertices))
+        return self._render_one(self._raster[index], vertices, faces, _corners(vertices),
+                                self._facing(vertices, faces))
+
+    def _facing(self, vertices, faces) -> int:
+        """Sign of the image area of triangles that face the camera, or 0 when back faces
+        must be drawn too (cached for the last topology).
+
+        Every line of sight through a closed, consistently oriented surface crosses it
+        going in and coming out, so its front faces alone cover exactly the silhouette
+        (self-intersections included), and the nearest surface is a front face unless
+        skinning turned part of the mesh inside out. Half the triangles are skipped.
+        """
+        last, sign = self._topology
+        if last is not None and np.array_equal(last, faces):
+            return sign
+        sign = 0
+        if is_closed_and_oriented(faces):
+            v0, v1, v2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+            volume = np.einsum("ij,ij->", v0, np.cross(v1, v2))
+            # With x right, y down, z forward, a triangle whose normal (b-a)x(c-a) points
+            # at the camera has a negative image area.
+            sign = -int(np.sign(volume))
+        self._topology = (faces.copy(), sign)
+        return sign
 
     def render_rgb(self, vertices, faces, backgrounds=None, vertex_colours=None):
         """(masks, images): the masks of :meth:`render` and (H, W, 3) uint8 colour frames
@@ -438,12 +466,12 @@ class RasterRenderer:
         vertices, faces = check_mesh(vertices, faces)
         backgrounds = check_backgrounds(backgrounds, self.cameras)
         base = face_colours(faces, vertex_colours, len(vertices))
-        box = _corners(vertices)
+        box, facing = _corners(vertices), self._facing(vertices, faces)
         masks, images = [], []
         for raster, background in zip(self._raster, backgrounds):
             cam = raster.camera
-            xs, ys, zs, ids = self._triangles(raster, vertices, faces, box, depth=True)
-            rows, c0, c1, tri = _spans(xs, ys, cam.size)
+            xs, ys, zs, ids, clipped = self._triangles(raster, vertices, faces, box, depth=True)
+            rows, c0, c1, tri = _spans(xs, ys, cam.size, 0 if clipped else facing)
             mask = np.zeros((cam.height, cam.width), np.uint8)
             if rows.size:
                 mask[_span_coverage(rows, c0, c1, cam.size) > 0] = 255
@@ -455,14 +483,16 @@ class RasterRenderer:
             images.append(image)
         return masks, images
 
-    def _render_one(self, raster: _CameraRaster, vertices, faces, box) -> np.ndarray:
-        xs, ys = self._triangles(raster, vertices, faces, box)
-        return _fill(xs, ys, raster.camera.size)
+    def _render_one(self, raster: _CameraRaster, vertices, faces, box, facing=0) -> np.ndarray:
+        xs, ys, clipped = self._triangles(raster, vertices, faces, box)
+        # A surface cut open by the frustum is no longer closed: draw both sides then.
+        return _fill(xs, ys, raster.camera.size, facing=0 if clipped else facing)
 
     def _triangles(self, raster: _CameraRaster, vertices, faces, box, depth=False):
         """Corner pixel coordinates (3, T) of the triangles as drawn in the distorted
         image (clipped to the frustum, split where the lens bends their edges); with
-        ``depth`` also their camera-space depths (3, T) and source face indices (T,)."""
+        ``depth`` also their camera-space depths (3, T) and source face indices (T,);
+        last whether any geometry was clipped away."""
         cam = raster.camera
         p = cam.to_camera(vertices)
         # The frustum is convex: if the mesh's bounding box is inside, so is every vertex.
@@ -517,9 +547,29 @@ class RasterRenderer:
                     zs = np.concatenate([zs[:, small], tris3[..., 2].T], axis=1)
                     ids = np.concatenate([ids[small], ids[source]])
         xs, ys = np.ascontiguousarray(xs), np.ascontiguousarray(ys)
+        clipped_any = codes is not None
         if depth:
-            return xs, ys, zs, ids
-        return xs, ys
+            return xs, ys, zs, ids, clipped_any
+        return xs, ys, clipped_any
+
+
+def is_closed_and_oriented(faces) -> bool:
+    """True when every edge of the triangles is shared by exactly two of them, traversed
+    in opposite directions (a closed, consistently oriented surface)."""
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return False
+    n = int(faces.max()) + 1
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key = directed[:, 0] * n + directed[:, 1]
+    reverse = directed[:, 1] * n + directed[:, 0]
+    key_sorted = np.sort(key)
+    if np.any(key_sorted[1:] == key_sorted[:-1]) or np.any(directed[:, 0] == directed[:, 1]):
+        return False  # an edge used twice in one direction, or a degenerate face
+    # Each directed edge must have its reverse.
+    found = np.searchsorted(key_sorted, reverse)
+    found = np.minimum(found, len(key_sorted) - 1)
+    return bool(np.all(key_sorted[found] == reverse))
 
 
 def _corners(vertices) -> np.ndarray:
