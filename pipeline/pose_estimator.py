@@ -329,9 +329,9 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
     method = "aligned"
 
     def __init__(self, k_lle=20, k_gen=5, ratio=None, n_components=12, mu=100.0, mode="fast",
-                 scaling="kpca", k_lle_pose=None, exact_batch_size=50, exact_max_new_neighbors=0.5, exact_max_median_ratio=1.1, size=60, margin=0.05,
-                 aspect="pad", pca_components=200, pca_tol=1e-6, pose_feature="auto", parents=None,
-                 bone_weights=None, reg=1e-3, k_quality=10, off_manifold_threshold=2.0, random_state=0):
+                 scaling="kpca", k_lle_pose=None, exact_batch_size=50, exact_max_new_neighbors=0.5,
+                 exact_max_median_ratio=1.1, size=60, margin=0.05, aspect="pad", pca_components=200,
+                 pca_tol=1e-6, pose_feature="auto", parents=None, bone_weights=None, reg=1e-3, k_quality=10, off_manifold_threshold=2.0, random_state=0):
         self.k_lle = k_lle
         self.k_gen = k_gen
         self.ratio = ratio
