@@ -176,7 +176,7 @@ def _subdivide_curved(camera, tris3, tris2, ids, max_chord_error, max_levels=8):
             done3.append(tris3)
             done2.append(tris2)
             done_ids.append(ids)
-            tris3 = tris3[:0]
+            tris3, tris2, ids = tris3[:0], tris2[:0], ids[:0]
             break
         done3.append(tris3[~split])
         done2.append(tris2[~split])

@@ -247,7 +247,7 @@ def _prepare(out: Path, actor_dir: Path, cameras, pose_set: PoseSet, settings: d
             changed = sorted(k for k in settings
                              if old.get("settings", {}).get(k) != settings[k])
             raise PipelineError(f"{out} holds a dataset rendered with other settings "
-                                f"({', '.join(changed) or 'format'} differ); choose another "
+                                f"(changed: {', '.join(changed) or 'format'}); choose another "
                                 "--out or pass --overwrite")
         _clear(out)
     elif out.exists() and any(out.iterdir()) and not overwrite:

@@ -35,10 +35,12 @@ def register(subparsers):
                    help="raster: OpenCV rasteriser (fast); bpy: Blender Workbench")
     p.add_argument("--workers", type=int, default=1, help="parallel render processes")
     p.add_argument("--chunk-size", type=int, default=64, help="frames per stored chunk")
-    p.add_argument("--rgb", action="store_true", help="also store shaded colour frames")
+    p.add_argument("--rgb", action="store_true",
+                   help="also store shaded colour frames of the actor over a background (a "
+                   "stand-in for real footage; same lens distortion as the masks)")
     p.add_argument("--background", metavar="IMAGE|DIR|COLOUR",
                    help="background of the colour frames: one image, a folder with <camera>.png, "
-                   "or a colour like #808080")
+                   "or a colour like #808080 (default; needs --rgb)")
     p.add_argument("--overwrite", action="store_true", help="replace a dataset rendered with other settings")
     p.set_defaults(func=_render)
 
@@ -71,4 +73,18 @@ def _render(args) -> int:
                          backend=args.backend, workers=workers, chunk_size=args.chunk_size,
                          rgb=args.rgb, background=args.background, overwrite=args.overwrite)
     print(f"dataset {out}: {pose_set.n_frames} frames x {len(cameras)} cameras")
+    _report_flags(out)
     return 0
+
+
+def _report_flags(out) -> None:
+    """One line per kind of flagged view, so that a badly placed rig is noticed."""
+    from .. import dataset as ds
+
+    flags = ds.open_dataset(out).flags()
+    for bit, text in ((ds.FLAG_OUT_OF_VIEW, "a joint outside the image"),
+                      (ds.FLAG_TOUCHES_BORDER, "the silhouette touching the border"),
+                      (ds.FLAG_EMPTY, "nothing of the actor visible")):
+        count = int(((flags & bit) != 0).sum())
+        if count:
+            print(f"flagged: {count} of {flags.size} views with {text}")
