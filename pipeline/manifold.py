@@ -122,8 +122,10 @@ def nearest_neighbors(reference, queries, k: int, exclude_self: bool = False):
     kk = k + 1 if exclude_self else k
     if kk > n_ref:
         raise PipelineError(f"{k} neighbours requested but only {n_ref - exclude_self} points are available")
-    index = NearestNeighbors(n_neighbors=kk).fit(reference)
-    dist, idx = index.kneighbors(queries)
+    if reference.shape[1] > 16:
+        idx, dist = _brute_knn(reference, queries, kk)
+    else:
+        dist, idx = NearestNeighbors(n_neighbors=kk).fit(reference).kneighbors(queries)
     if not exclude_self:
         return idx, dist
     own = np.arange(queries.shape[0])[:, None]
@@ -133,6 +135,25 @@ def nearest_neighbors(reference, queries, k: int, exclude_self: bool = False):
     keep = np.ones_like(idx, dtype=bool)
     keep[np.arange(idx.shape[0]), drop] = False
     return idx[keep].reshape(-1, k), dist[keep].reshape(-1, k)
+
+
+def _brute_knn(reference, queries, k):
+    """Exact k nearest neighbours by one GEMM per chunk (several times faster than
+    scikit-learn's brute force at D ≈ 200); distances recomputed from the differences."""
+    ref_sq = np.einsum("ij,ij->i", reference, reference)
+    idx = np.empty((queries.shape[0], k), dtype=np.intp)
+    dist = np.empty((queries.shape[0], k))
+    rows = max(1, (1 << 24) // max(reference.shape[0], 1))
+    for start in range(0, queries.shape[0], rows):
+        q = queries[start:start + rows]
+        d2 = ref_sq[None, :] - 2.0 * (q @ reference.T)
+        part = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < reference.shape[0] else \
+            np.broadcast_to(np.arange(reference.shape[0]), (q.shape[0], k))
+        exact = np.linalg.norm(reference[part] - q[:, None, :], axis=2)
+        order = np.argsort(exact, axis=1, kind="stable")
+        idx[start:start + rows] = np.take_along_axis(part, order, axis=1)
+        dist[start:start + rows] = np.take_along_axis(exact, order, axis=1)
+    return idx, dist
 
 
 def reconstruction_weights(points, reference, neighbors, reg: float = 1e-3):

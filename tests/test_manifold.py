@@ -136,3 +136,15 @@ def test_alignment_recovers_unknown_correspondences():
     assert np.median(latent_err) < 0.1 * chance
     # and for many points the nearest one is exactly the unknown partner
     assert np.mean(idx[:, 0] == np.arange(n_only)) > 0.8
+
+
+def test_brute_force_neighbours_match_scikit_learn():
+    from sklearn.neighbors import NearestNeighbors
+    rng = np.random.default_rng(6)
+    ref, queries = rng.standard_normal((500, 40)), rng.standard_normal((70, 40))
+    idx, dist = mf.nearest_neighbors(ref, queries, 7)  # D > 16: the GEMM path
+    want_dist, want_idx = NearestNeighbors(n_neighbors=7).fit(ref).kneighbors(queries)
+    np.testing.assert_array_equal(idx, want_idx)
+    np.testing.assert_allclose(dist, want_dist, rtol=1e-10)
+    own, _ = mf.nearest_neighbors(ref, ref, 5, exclude_self=True)
+    assert not np.any(own == np.arange(500)[:, None])
