@@ -16,8 +16,9 @@ from test_raster import ASSETS, actor_on_floor, box_mesh, look_at
 RIG = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
 
 
-def random_rig(seed, n=4):
-    """Cameras 2.5-4 m from the origin looking at it, random intrinsics and distortion."""
+def random_rig(seed, n=4, sizes=((160, 120), (120, 160), (144, 144)), focal=(0.9, 1.4)):
+    """Cameras 2.5-4 m from the origin looking at it, random intrinsics and distortion;
+    ``focal`` is the range of the focal length in units of the image's larger side."""
     rng = np.random.default_rng(seed)
     cams = []
     for i in range(n):
@@ -25,10 +26,10 @@ def random_rig(seed, n=4):
         r = rng.uniform(2.5, 4.0)
         eye = [r * np.cos(a), r * np.sin(a), rng.uniform(0.8, 2.0)]
         R, t = look_at(eye, [0, 0, rng.uniform(0.7, 1.0)])
-        w, h = (int(v) for v in rng.choice([(160, 120), (120, 160), (144, 144)]))
-        f = rng.uniform(0.9, 1.4) * max(w, h)
-        K = [[f, 0, w / 2 + rng.uniform(-5, 5)], [0, f * rng.uniform(0.98, 1.02), h / 2 + rng.uniform(-5, 5)],
-             [0, 0, 1]]
+        w, h = (int(v) for v in sizes[rng.integers(len(sizes))])
+        f = rng.uniform(*focal) * max(w, h)
+        K = [[f, 0, w / 2 + rng.uniform(-0.03, 0.03) * w],
+             [0, f * rng.uniform(0.98, 1.02), h / 2 + rng.uniform(-0.03, 0.03) * h], [0, 0, 1]]
         dist = [rng.uniform(-0.3, 0.1), rng.uniform(-0.05, 0.1), rng.uniform(-2e-3, 2e-3),
                 rng.uniform(-2e-3, 2e-3), 0.0]
         cams.append(Camera(f"cam{i}", (w, h), K, dist, R, t))
