@@ -29,7 +29,7 @@ def _truth_in_report_frame(report, truth):
 def built(tmp_path_factory):
     out = tmp_path_factory.mktemp("build") / "male_actor"
     proc = run_cli("actor", "build", "--mesh", ASSETS / "actors" / "male.obj", "--asf", TEMPLATE,
-                   "--out", out)
+                   "--out", out, "--weights", "envelope")
     assert proc.returncode == 0, proc.stderr
     return out, proc
 

@@ -152,9 +152,10 @@ def _register_build(actions):
     p.add_argument("--up", default=None, help="up axis of the input, e.g. +Y or +Z (default: detect)")
     p.add_argument("--front", default=None,
                    help="axis the actor faces, e.g. +Z or -Y (default: detect)")
-    p.add_argument("--weights", choices=("envelope", "heat"), default="envelope",
-                   help="skin weights: capsule envelopes (report §3.4) or Blender's bone heat, "
-                   "falling back to envelopes where heat fails (default: envelope)")
+    p.add_argument("--weights", choices=("envelope", "heat"), default="heat",
+                   help="skin weights: Blender's bone heat, falling back to envelopes where heat "
+                   "fails (default; fewer shoulder artefacts on raised arms), or the capsule "
+                   "envelopes of the report's §3.4")
     p.add_argument("--no-blend", action="store_true", help="skip actor.blend (no Blender needed)")
     p.add_argument("--max-faces", type=int, default=40000,
                    help="simplify denser meshes (a reconstructed scan) to about this many triangles; "
