@@ -194,10 +194,21 @@ class PoseEstimatorBase(BaseEstimator):
         self.quality_x_ = x
         self.quality_scale_ = np.array([max(np.median(dist[:, 0]), 1e-12), max(np.median(residual), 1e-12)])
 
-    def quality(self, x) -> dict:
+    def _shared_k(self) -> int:
+        """Neighbours among the training images the method itself needs (0: none), so
+        that one search serves both the quality measures and the method."""
+        return 0
+
+    def training_neighbors(self, x):
+        """Indices and distances of the nearest training images, enough for quality and method."""
+        k = max(int(self.k_quality), 1, self._shared_k())
+        return mf.nearest_neighbors(self.quality_x_, x, min(k, self.quality_x_.shape[0]))
+
+    def quality(self, x, neighbors=None) -> dict:
         """Off-manifold measures of PCA points (see the module docstring)."""
+        idx, dist = neighbors if neighbors is not None else self.training_neighbors(x)
         k = int(min(max(self.k_quality, 1), self.quality_x_.shape[0]))
-        idx, dist = mf.nearest_neighbors(self.quality_x_, x, k)
+        idx, dist = idx[:, :k], dist[:, :k]
         _, residual = mf.reconstruction_weights(x, self.quality_x_, idx, self.reg)
         ratio = dist[:, 0] / self.quality_scale_[0]
         return {"distance_ratio": ratio, "residual_ratio": residual / self.quality_scale_[1],
@@ -216,8 +227,9 @@ class PoseEstimatorBase(BaseEstimator):
             raise PipelineError(f"the model was trained on {self.n_features_in_} features per frame, "
                                 f"got {features.shape[1]} (different image size or number of views?)")
         x = self.pca_.transform(features)
-        quality = self.quality(x)
-        rotations, extra = self._predict_method(x, mode or getattr(self, "mode", "fast"), quality)
+        neighbors = self.training_neighbors(x)
+        quality = self.quality(x, neighbors)
+        rotations, extra = self._predict_method(x, mode or getattr(self, "mode", "fast"), quality, neighbors)
         quality.update(extra)
         quality["empty_views"] = empty if empty is not None else np.zeros((x.shape[0], 0), bool)
         return rotations, quality
@@ -226,7 +238,7 @@ class PoseEstimatorBase(BaseEstimator):
         if not hasattr(self, "pca_"):
             raise PipelineError(f"the {self.method} estimator has not been fitted")
 
-    def _predict_method(self, x, mode, quality):  # pragma: no cover - abstract
+    def _predict_method(self, x, mode, quality, neighbors):  # pragma: no cover - abstract
         raise NotImplementedError
 
     def _pose_feature(self, rotations):
@@ -388,9 +400,15 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
         self.ratio_ = n_img / n_nodes
 
     # ---- placement on the common manifold
-    def place_fast(self, x) -> np.ndarray:
+    def _shared_k(self):
+        return self.k_lle if self.x_img_.shape[0] == self.quality_x_.shape[0] else 0
+
+    def place_fast(self, x, neighbors=None) -> np.ndarray:
         """Out-of-sample common-manifold coordinates of PCA points (Q, d)."""
-        idx, _ = mf.nearest_neighbors(self.x_img_, x, self.k_lle)
+        if neighbors is not None and self._shared_k():
+            idx = neighbors[:, :self.k_lle]  # the training images are x_img_, in order
+        else:
+            idx, _ = mf.nearest_neighbors(self.x_img_, x, self.k_lle)
         w, _ = mf.reconstruction_weights(x, self.x_img_, idx, self.reg)
         return np.einsum("qk,qkd->qd", w, self.embedding_[self.image_nodes_[idx]])
 
@@ -421,7 +439,7 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
         w, _ = mf.reconstruction_weights(y, node_coords, idx, self.reg)
         return combine_poses(self.node_rotations_, idx, w)
 
-    def _predict_method(self, x, mode, quality):
+    def _predict_method(self, x, mode, quality, neighbors):
         if mode not in ("fast", "exact"):
             raise PipelineError(f"mode must be 'fast' or 'exact', got {mode!r}")
         out = np.empty((x.shape[0], self.n_bones_, 3, 3))
@@ -432,7 +450,7 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
         fast_idx = np.flatnonzero(~exact)
         for start in range(0, fast_idx.size, _PREDICT_CHUNK):
             sel = fast_idx[start:start + _PREDICT_CHUNK]
-            out[sel] = self._poses_at(self.place_fast(x[sel]), self.embedding_)
+            out[sel] = self._poses_at(self.place_fast(x[sel], neighbors[0][sel]), self.embedding_)
         exact_idx = np.flatnonzero(exact)
         new_fraction = np.zeros(x.shape[0])
         if exact_idx.size:
@@ -447,7 +465,8 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
                 exact[clustered] = False
                 sel = np.setdiff1d(sel, clustered)
                 if clustered.size:
-                    out[clustered] = self._poses_at(self.place_fast(x[clustered]), self.embedding_)
+                    out[clustered] = self._poses_at(self.place_fast(x[clustered], neighbors[0][clustered]),
+                                                    self.embedding_)
                 if sel.size:
                     y, nodes = self.place_exact(x[sel])
                     out[sel] = self._poses_at(y, nodes)
@@ -493,8 +512,11 @@ class PcaKnnEstimator(PoseEstimatorBase):
         self.x_train_ = x
         self.rotations_ = rotations
 
-    def _predict_method(self, x, mode, quality):
-        idx, _ = mf.nearest_neighbors(self.x_train_, x, self.k_gen)
+    def _shared_k(self):
+        return self.k_gen  # x_train_ is the quality set itself
+
+    def _predict_method(self, x, mode, quality, neighbors):
+        idx = neighbors[0][:, :self.k_gen]
         w = neighbor_weights(x, self.x_train_, idx, self.weights, self.reg)
         return combine_poses(self.rotations_, idx, w), {}
 
@@ -538,7 +560,7 @@ class LleKnnEstimator(PoseEstimatorBase):
         w, _ = mf.reconstruction_weights(x, self.x_train_, idx, self.reg)
         return np.einsum("qk,qkd->qd", w, self.embedding_[idx])
 
-    def _predict_method(self, x, mode, quality):
+    def _predict_method(self, x, mode, quality, neighbors):
         y = self.transform(x)
         idx, _ = mf.nearest_neighbors(self.embedding_, y, self.k_gen)
         w = neighbor_weights(y, self.embedding_, idx, self.weights, self.reg)
@@ -606,7 +628,7 @@ class RidgeEstimator(PoseEstimatorBase):
         else:
             raise PipelineError(f"unknown ridge kernel {self.kernel!r}; use 'linear' or 'rbf'")
 
-    def _predict_method(self, x, mode, quality):
+    def _predict_method(self, x, mode, quality, neighbors):
         if self.kernel == "linear":
             flat = (x - self.x_mean_) @ self.coef_
         else:
@@ -677,7 +699,7 @@ class KpcaEstimator(PoseEstimatorBase):
         k = k - self.k_fit_rows_[None, :] - k.mean(axis=1, keepdims=True) + self.k_fit_all_
         return k @ self.alphas_
 
-    def _predict_method(self, x, mode, quality):
+    def _predict_method(self, x, mode, quality, neighbors):
         f = self.transform(x)
         if self.preimage == "ridge":
             flat = np.hstack([f, np.ones((f.shape[0], 1))]) @ self.coef_
