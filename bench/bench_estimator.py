@@ -13,6 +13,7 @@ nothing is asserted.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -86,6 +87,8 @@ def main():
     ap.add_argument("--test", type=int, default=2000, help="test frames for predict throughput")
     ap.add_argument("--skip-baselines", action="store_true")
     args = ap.parse_args()
+    # The machine is shared: a load above the 2 cores stretches every figure below.
+    print("load average at start: %.1f %.1f %.1f" % os.getloadavg())
     bench_features()
 
     rng = np.random.default_rng(1)
@@ -136,6 +139,7 @@ def main():
     _, dt = timed(est_r.fit, x, poses, extra_poses=extra)
     print(f"   fit N={args.n} + {args.n} extra poses (R = 0.5): {dt:.1f}s; " + report(est_r, "fast, R=0.5"))
 
+    print("load average now: %.1f %.1f %.1f" % os.getloadavg())
     if args.skip_baselines:
         return
     print("== baselines")
