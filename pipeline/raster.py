@@ -79,17 +79,24 @@ class _CameraRaster:
             [0.0, 1.0, -lo[1], 0.0], [0.0, -1.0, hi[1], 0.0],
         ])
 
-    def all_inside(self, cam_points) -> bool:
-        return bool(np.all(cam_points @ self.planes[:, :3].T + self.planes[:, 3] >= 0))
-
-    def outcodes(self, cam_points):
+    def outcodes(self, cam_points, box=None):
         """Bit k of each point's code is set when it lies outside frustum plane k; None
-        when every point is inside (the common case, kept cheap)."""
-        outside = cam_points @ self.planes[:, :3].T + self.planes[:, 3] < 0
-        if not outside.any():
-            return None
-        bits = (1 << np.arange(len(self.planes))).astype(np.int64)
-        return (outside * bits).sum(axis=1)
+        when every point is inside (the common case, kept cheap).
+
+        ``box`` (camera-space corners of the points' bounding box) limits the test to the
+        planes that the box crosses: the frustum's half-spaces are convex, so a plane that
+        holds all eight corners holds every point.
+        """
+        planes = np.arange(len(self.planes))
+        if box is not None:
+            planes = np.nonzero((box @ self.planes[:, :3].T + self.planes[:, 3] < 0).any(axis=0))[0]
+            if planes.size == 0:
+                return None
+        codes = np.zeros(len(cam_points), np.int64)
+        for k in planes:
+            outside = cam_points @ self.planes[k, :3] + self.planes[k, 3] < 0
+            codes[outside] |= 1 << int(k)
+        return codes if codes.any() else None
 
 
 def _distortion_bend(camera, lo, hi, n=33):
@@ -495,8 +502,7 @@ class RasterRenderer:
         last whether any geometry was clipped away."""
         cam = raster.camera
         p = cam.to_camera(vertices)
-        # The frustum is convex: if the mesh's bounding box is inside, so is every vertex.
-        codes = None if raster.all_inside(cam.to_camera(box)) else raster.outcodes(p)
+        codes = raster.outcodes(p, cam.to_camera(box))
         if codes is not None:
             c = codes[faces]
             culled = (c[:, 0] & c[:, 1] & c[:, 2]) != 0
@@ -574,6 +580,8 @@ def is_closed_and_oriented(faces) -> bool:
 
 def _corners(vertices) -> np.ndarray:
     """The 8 corners of the axis-aligned bounding box of ``vertices``."""
-    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    # Column by column: numpy reduces a (V, 3) array along axis 0 several times slower.
+    lo = np.array([vertices[:, k].min() for k in range(3)])
+    hi = np.array([vertices[:, k].max() for k in range(3)])
     return np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
                      for i in (0, 1) for j in (0, 1) for k in (0, 1)])
