@@ -122,3 +122,53 @@ def test_capture_refuses_bad_input_cleanly(trained, tmp_path):
         assert proc.returncode == 2 and "training.json" in proc.stderr
     finally:
         (tmp_path / "training.json").rename(trained / "model" / "training.json")
+
+
+def test_capture_from_colour_videos_and_learned_background(trained, tmp_path):
+    """Colour footage as one video per camera; the background is learned from its first frames."""
+    _ok(run_cli("render", "--actor", trained / "actor", "--cameras", CALIB, "--out", tmp_path / "rgb",
+                "--motion", ASSETS / "cmu" / "02_01.amc", "--frames", "100:160:3", "--scale", "0.0625",
+                "--rgb", "--background", "#6a7f8c"))
+    data = open_dataset(tmp_path / "rgb")
+    videos = []
+    for cam in data.camera_names:
+        frames = data.rgb(cam)
+        path = tmp_path / f"{cam}.avi"
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20, (frames.shape[2], frames.shape[1]))
+        for _ in range(5):  # a clean plate: the empty scene before the actor walks in
+            writer.write(np.full_like(frames[0], (140, 127, 106)))
+        for image in frames:
+            writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        writer.release()
+        videos.append(f"{cam}={path}")
+    proc = _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--videos", *videos,
+                       "--background-frames", "5", "--out", tmp_path / "take", "--fps", "40"))
+    summary = json.loads(proc.stdout)
+    assert summary["frames"] == data.n_frames + 5
+    quality = json.loads((tmp_path / "take" / "quality.json").read_text())
+    empty_plate_frames = [f for f in quality["frames"][:5]]
+    assert all(not any(c["silhouette"] for c in f["cameras"].values()) for f in empty_plate_frames)
+    seen = [f for f in quality["frames"][5:] if all(c["silhouette"] for c in f["cameras"].values())]
+    assert len(seen) >= 0.9 * data.n_frames
+
+
+def test_capture_handles_an_all_white_mask_and_refuses_a_wrong_aspect(trained, tmp_path):
+    test = open_dataset(trained / "test")
+    cams = test.camera_names
+    _write_masks(test, tmp_path / "masks")
+    white = np.full(test.masks(cams[0])[0].shape, 255, np.uint8)
+    cv2.imwrite(str(tmp_path / "masks" / cams[0] / f"{int(test.frame_ids[3]):05d}.png"), white)
+    proc = _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks",
+                       "--out", tmp_path / "take"))
+    quality = json.loads((tmp_path / "take" / "quality.json").read_text())
+    frame = next(f for f in quality["frames"] if f["frame"] == int(test.frame_ids[3]))
+    assert "too_large" in frame["cameras"][cams[0]]["flags"]
+    assert json.loads(proc.stdout)["frames"] == test.n_frames
+    wide = tmp_path / "wide"
+    _write_masks(test, wide)
+    for path in (wide / cams[2]).glob("*.png"):
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        cv2.imwrite(str(path), cv2.resize(image, (image.shape[1] * 2, image.shape[0])))
+    proc = run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", wide, "--out", tmp_path / "t2")
+    assert proc.returncode == 2 and cams[2] in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "t2").exists()
