@@ -4,8 +4,15 @@ A pixel is set when its centre lies inside a projected triangle (point sampling,
 GPU without anti-aliasing), so the mask is exact for the mesh as drawn in the distorted
 image. OpenCV's fillPoly cannot be used on a batch of triangles: it fills with the
 even-odd rule, so overlapping triangles (front and back of a limb) cancel out. The
-coverage test is instead vectorised over (triangle, candidate pixel) pairs, which is
-cheap because at training resolutions most triangles cover zero or one pixel centre.
+coverage test is instead vectorised over (triangle, image row) pairs, each giving a run
+of pixel centres, which is cheap because at training resolutions most triangles span a
+row or two; the runs are summed into the mask with one cumulative sum per row. Of a
+closed, consistently oriented mesh only the faces turned towards the camera are drawn:
+they cover exactly the same pixels.
+
+Colour frames (:meth:`RasterRenderer.render_rgb`) come from the same runs: a z-buffer
+picks the nearest triangle at each pixel, flat Lambert-shaded with a light beside the
+camera, composited over a background through the mask.
 
 Geometry that the distortion model cannot project (behind the camera, or beyond the
 radius where the radial polynomial folds back and would throw far-away points into the
@@ -126,34 +133,52 @@ def _distortion_bend(camera, lo, hi, n=33):
     return bend, max(sigma, 1e-6)
 
 
-def _clip_polygon(poly, planes):
-    """Sutherland–Hodgman clipping of one convex polygon (n, 3) against n·p + d >= 0."""
-    for plane in planes:
-        if len(poly) == 0:
-            break
-        dist = poly @ plane[:3] + plane[3]
-        out = []
-        for i in range(len(poly)):
-            j = (i + 1) % len(poly)
-            if dist[i] >= 0:
-                out.append(poly[i])
-            if (dist[i] >= 0) != (dist[j] >= 0):
-                s = dist[i] / (dist[i] - dist[j])
-                out.append(poly[i] + s * (poly[j] - poly[i]))
-        poly = np.array(out).reshape(-1, 3)
-    return poly
-
-
 def _clip_triangles(tris, planes):
     """Clip camera-space triangles (T, 3, 3) to the frustum; returns (T', 3, 3) and the
-    index of the input triangle each output piece comes from."""
-    out, source = [], []
-    for i, tri in enumerate(tris):
-        poly = _clip_polygon(tri, planes)
-        for k in range(1, len(poly) - 1):
-            out.append(poly[[0, k, k + 1]])
-            source.append(i)
-    return np.array(out).reshape(-1, 3, 3), np.array(source, dtype=np.int64)
+    index of the input triangle each output piece comes from.
+
+    Sutherland–Hodgman against one plane n·p + d >= 0 at a time, vectorised over the
+    triangles: each polygon is a row of up to 3 + (planes) vertex slots.
+    """
+    tris = np.asarray(tris, dtype=float).reshape(-1, 3, 3)
+    n = len(tris)
+    if n == 0:
+        return np.zeros((0, 3, 3)), np.zeros(0, np.int64)
+    slots = 3 + len(planes)
+    poly = np.zeros((n, slots, 3))
+    poly[:, :3] = tris
+    count = np.full(n, 3)
+    rows = np.arange(n)[:, None]
+    for plane in planes:
+        dist = poly @ plane[:3] + plane[3]
+        i = np.arange(slots)[None, :]
+        valid = i < count[:, None]
+        j = np.where(i + 1 < count[:, None], i + 1, 0)
+        pj, dj = poly[rows, j], dist[rows, j]
+        inside_i, inside_j = dist >= 0, dj >= 0
+        gap = dist - dj
+        s = dist / np.where(gap != 0, gap, 1.0)  # only used where the edge crosses
+        crossing = poly + s[..., None] * (pj - poly)
+        # Per edge i: the start vertex if inside, then the crossing point if it crosses.
+        candidates = np.stack([poly, crossing], axis=2).reshape(n, 2 * slots, 3)
+        keep = np.stack([valid & inside_i, valid & (inside_i != inside_j)], axis=2).reshape(n, -1)
+        position = np.cumsum(keep, axis=1) - 1
+        poly = np.zeros((n, slots, 3))
+        r, c = np.nonzero(keep)
+        poly[r, position[r, c]] = candidates[r, c]
+        count = keep.sum(axis=1)
+    # Fans of the convex pieces: (0, k, k + 1).
+    pieces, source = [], []
+    for k in range(1, slots - 1):
+        has = np.nonzero(count > k + 1)[0]
+        if has.size:
+            pieces.append(poly[has][:, [0, k, k + 1]])
+            source.append(has)
+    if not pieces:
+        return np.zeros((0, 3, 3)), np.zeros(0, np.int64)
+    source = np.concatenate(source)
+    order = np.argsort(source, kind="stable")
+    return np.concatenate(pieces)[order], source[order]
 
 
 def _subdivide_curved(camera, tris3, tris2, ids, max_chord_error, max_levels=8):

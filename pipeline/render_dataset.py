@@ -419,6 +419,9 @@ def render_dataset(actor_dir, cameras, pose_set: PoseSet, out, scale: float = 0.
             _consume(pool.imap_unordered(_render_chunk, todo), bar, totals, n_cam)
     if bar is not None:
         bar.close()
+    if _WORKER.get("renderer") is not None:  # the in-process renderer (a Blender scene)
+        _WORKER["renderer"].close()
+        _WORKER.clear()
     manifest["complete"] = True
     ds.write_manifest(out, manifest)
     if stats is not None:
