@@ -23,6 +23,9 @@ def register(subparsers):
                    "beside each AMC by name, as CMU names them)")
     p.add_argument("--frames", metavar="START:STOP:STEP", help="frames of each motion (AMC frame numbers, STOP included)")
     p.add_argument("--synthetic", type=int, default=0, metavar="N", help="also sample N poses within the ASF limits")
+    p.add_argument("--mix", type=int, default=0, metavar="N",
+                   help="also make N mix-and-match poses: each body part (trunk, each arm, each leg) "
+                   "taken from a different random frame of the --motion files, turned about the vertical")
     p.add_argument("--joints", nargs="+", metavar="BONE",
                    help="sample only these bones; the others stay at the bind pose")
     p.add_argument("--no-yaw", action="store_true", help="do not turn synthetic poses about the vertical")
@@ -54,6 +57,8 @@ def _render(args) -> int:
 
     if not args.motion and args.synthetic <= 0:
         raise PipelineError("no poses: give --motion AMC files and/or --synthetic N")
+    if args.mix < 0 or (args.mix and not args.motion):
+        raise PipelineError("--mix N needs --motion files to take the body parts from")
     if args.workers < 1 or args.chunk_size < 1:
         raise PipelineError("--workers and --chunk-size must be at least 1")
     actor = load_actor(args.actor)
@@ -67,6 +72,11 @@ def _render(args) -> int:
         sets.append(sample_synthetic_poses(actor.skeleton, args.synthetic, bind=actor.bind,
                                            joints=args.joints, yaw=not args.no_yaw,
                                            seed=args.seed, first_id=first))
+    if args.mix > 0:
+        from ..pose_mixing import mix_pose_set
+
+        first = 1 + sum(s.n_frames for s in sets)
+        sets.append(mix_pose_set(sets[0], args.mix, seed=args.seed, yaw=not args.no_yaw, first_id=first))
     pose_set = concatenate(sets) if len(sets) > 1 else sets[0]
     workers = min(args.workers, os.cpu_count() or 1) if args.workers > 1 else 1
     out = render_dataset(args.actor, cameras, pose_set, args.out, scale=args.scale,
