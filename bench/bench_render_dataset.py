@@ -35,7 +35,7 @@ from pipeline import dataset as ds  # noqa: E402
 from pipeline import raster  # noqa: E402
 from pipeline.actor import load_actor  # noqa: E402
 from pipeline.calibration import load_calibration  # noqa: E402
-from pipeline.render_dataset import (STAGES, ChunkSkinner, render_dataset, view_flags,  # noqa: E402
+from pipeline.render_dataset import (STAGES, render_dataset, view_flags, world_vertices,  # noqa: E402
                                      world_joints)
 from pipeline.training_poses import concatenate, poses_from_motions, sample_synthetic_poses  # noqa: E402
 
@@ -117,13 +117,10 @@ def bench_stages(actor, cameras, poses, tmp):
     print("3. stages of one 64-frame chunk (best of 5, CPU ms)")
     rows = np.arange(64)
     motion = poses.motion.select(rows)
-    old_skin = best(lambda: actor.pose_vertices(motion), repeat=3, number=1)
-    skinner = ChunkSkinner(actor)
-    new_skin = best(lambda: skinner.world_vertices(motion, poses.offsets[rows]))
-    print(f"   skinning 64 frames x {len(actor.vertices)} vertices: LinearBlendSkin.deform "
-          f"{old_skin:.0f} ms -> ChunkSkinner (one matrix product, world mapping folded in) "
-          f"{new_skin:.0f} ms")
-    verts = skinner.world_vertices(motion, poses.offsets[rows])
+    skin_ms = best(lambda: world_vertices(actor, poses, rows))
+    print(f"   skinning 64 frames x {len(actor.vertices)} vertices (one matrix product, world "
+          f"mapping folded in): {skin_ms:.0f} ms")
+    verts = world_vertices(actor, poses, rows)
     renderer = raster.RasterRenderer(cameras, SCALE)
     masks = [np.stack(m) for m in zip(*[renderer.render(v, actor.faces) for v in verts])]
     scaled = renderer.cameras

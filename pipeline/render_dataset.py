@@ -7,7 +7,7 @@ and records the settings; re-running with different settings into the same folde
 refused rather than silently mixing two datasets.
 
 Per chunk the work is: forward kinematics of its poses, skinning of all its frames in one
-matrix product (:class:`ChunkSkinner`), one render per frame (every camera), the view
+matrix product (:meth:`LinearBlendSkin.deform`), one render per frame (every camera), the view
 flags and the compressed chunk file. ``stats`` (a dict) collects the CPU seconds of each
 stage, from the worker processes too.
 """
@@ -31,7 +31,7 @@ from .errors import PipelineError
 from .fileio import atomic_write, write_text_atomic
 from .kinematics import forward_kinematics
 from .progress import Progress
-from .skinning import bone_frames, skinning_matrices
+from .skinning import bone_frames
 from .training_poses import PoseSet
 
 BACKENDS = ("raster", "bpy")
@@ -140,45 +140,11 @@ def actor_colours(actor) -> np.ndarray:
     return np.rint(np.array(colours)[main]).astype(np.uint8)
 
 
-class ChunkSkinner:
-    """World vertices of an actor for many frames at once: linear blend skinning (eq. 1–4,
-    as :class:`pipeline.skinning.LinearBlendSkin`) written as one matrix product.
-
-    v_t = Σ_i w_i F_i v_s = Σ_b Σ_i (w_i v_s[b]) F_i[:, b] with v_s in homogeneous
-    coordinates, so the per-vertex factors (V, 4J) multiply the stacked bone matrices
-    (4J, 3F) of all frames in a single BLAS call. The fixed ASF → world mapping and each
-    frame's placement are folded into the bone matrices (the weights sum to 1).
-    """
-
-    def __init__(self, actor):
-        self.actor = actor
-        skin = actor.skin
-        weights = np.asarray(skin.weights, dtype=float)
-        self.bones = np.nonzero(weights.any(axis=0))[0]
-        rest = np.concatenate([skin.rest_vertices, np.ones((len(weights), 1))], axis=1)
-        w = weights[:, self.bones]
-        self._factors = np.concatenate([w * rest[:, b:b + 1] for b in range(4)], axis=1)
-        self._rest_rotations = skin.rest_rotations
-        self._rest_origins = skin.rest_origins
-
-    def world_vertices(self, motion, offsets) -> np.ndarray:
-        """(F, V, 3) world vertices for ``motion`` (on the actor's skeleton) and (F, 3)
-        world offsets."""
-        _, rotations, origins = bone_frames(self.actor.skeleton, motion)
-        m = skinning_matrices(rotations, origins, self._rest_rotations,
-                              self._rest_origins)[:, self.bones]  # (F, J, 3, 4)
-        m = np.einsum("ab,fjbc->fjac", ASF_TO_WORLD, m)
-        m[..., 3] += np.asarray(offsets, dtype=float)[:, None, :]
-        n = len(m)
-        stacked = m.transpose(3, 1, 0, 2).reshape(4 * len(self.bones), 3 * n)
-        out = self._factors @ stacked  # (V, 3F)
-        return np.ascontiguousarray(out.reshape(-1, n, 3).transpose(1, 0, 2))
-
-
 def world_vertices(actor, pose_set: PoseSet, rows) -> np.ndarray:
     """(n, V, 3) world-space vertices of the posed actor for the given pose rows."""
     motion = pose_set.motion.select(rows)
-    return ChunkSkinner(actor).world_vertices(motion, pose_set.offsets[rows])
+    _, rotations, origins = bone_frames(actor.skeleton, motion)
+    return actor.skin.deform(rotations, origins, transform=ASF_TO_WORLD, offsets=pose_set.offsets[rows])
 
 
 def world_joints(pose_set: PoseSet, rows=None) -> np.ndarray:
@@ -306,7 +272,7 @@ def _worker_init(actor_dir, cameras, backend, scale, out, rgb, background, chunk
     scaled = [cam.scaled(scale) for cam in cameras]
     _WORKER.clear()
     _WORKER.update(
-        actor=actor, skinner=ChunkSkinner(actor), cameras=scaled,
+        actor=actor, cameras=scaled,
         renderer=make_renderer(backend, cameras, scale),
         pose_set=PoseSet(skeleton, motion, offsets, []), out=out, rgb=rgb,
         backgrounds=load_backgrounds(background, scaled) if rgb else None,
@@ -329,7 +295,7 @@ def render_rows(w: dict, index: int, rows, stats: dict | None = None) -> None:
     t0 = clock()
     pose_set = w["pose_set"]
     motion = pose_set.motion.select(rows)
-    verts = w["skinner"].world_vertices(motion, pose_set.offsets[rows])
+    verts = world_vertices(w["actor"], pose_set, rows)
     faces = w["actor"].faces
     t1 = clock()
     n_cam = len(w["cameras"])

@@ -83,16 +83,25 @@ class LinearBlendSkin:
     """
 
     def __init__(self, rest_vertices, weights, bone_names, rest_rotations, rest_origins,
-                 batch_frames: int = 32):
+                 batch_frames: int = 64):
         self.rest_vertices = np.asarray(rest_vertices, dtype=float)
         self.bone_names = list(bone_names)
         self.weights = check_weights(weights, len(self.rest_vertices), len(self.bone_names))
         self.rest_rotations = np.asarray(rest_rotations, dtype=float)
         self.rest_origins = np.asarray(rest_origins, dtype=float)
         self.batch_frames = int(batch_frames)
-        self._index, self._values = sparse_influences(self.weights)
+        # v_t = Σ_i w_i F_i v_s = Σ_c Σ_i (w_i v_s[c]) F_i[:, c] with v_s homogeneous: per-vertex
+        # factors (V, 4J') times the stacked bone matrices (4J', 3F) of many frames is one
+        # BLAS product (J' = bones that carry weight).
+        self._bones = np.nonzero(self.weights.any(axis=0))[0]
+        rest = np.concatenate([self.rest_vertices, np.ones((len(self.rest_vertices), 1))], axis=1)
+        w = self.weights[:, self._bones]
+        self._factors = np.concatenate([w * rest[:, c:c + 1] for c in range(4)], axis=1)
 
-    def deform(self, rotations, origins) -> np.ndarray:
+    def deform(self, rotations, origins, transform=None, offsets=None) -> np.ndarray:
+        """Vertices (F, V, 3); ``transform`` (3, 3) and ``offsets`` (F, 3) map the result
+        (e.g. ASF → world plus each frame's placement) inside the same product, which is
+        exact because the weights of a vertex sum to one."""
         rotations = np.asarray(rotations, dtype=float)
         origins = np.asarray(origins, dtype=float)
         if rotations.ndim == 3:
@@ -100,9 +109,16 @@ class LinearBlendSkin:
         n = len(rotations)
         out = np.empty((n, len(self.rest_vertices), 3))
         for start in range(0, n, self.batch_frames):
-            sl = slice(start, start + self.batch_frames)
-            f = skinning_matrices(rotations[sl], origins[sl], self.rest_rotations, self.rest_origins)
-            out[sl] = apply_affine(blend(f, self._index, self._values), self.rest_vertices)
+            sl = slice(start, min(start + self.batch_frames, n))
+            m = skinning_matrices(rotations[sl], origins[sl], self.rest_rotations,
+                                  self.rest_origins)[:, self._bones]  # (f, J', 3, 4)
+            if transform is not None:
+                m = np.einsum("ab,fjbc->fjac", np.asarray(transform, dtype=float), m)
+            if offsets is not None:
+                m[..., 3] += np.asarray(offsets, dtype=float)[sl][:, None, :]
+            k = len(m)
+            stacked = m.transpose(3, 1, 0, 2).reshape(4 * len(self._bones), 3 * k)
+            out[sl] = (self._factors @ stacked).reshape(-1, k, 3).transpose(1, 0, 2)
         return out
 
 
