@@ -134,7 +134,9 @@ DEMO = {
     "template": "02.asf",
     "training_takes": ["charleston1.amc", "pirouette.amc", "backflip.amc"],
     "training_frames": "::2",
-    "synthetic": 1500,
+    "synthetic": 0,  # poses sampled uniformly within the ASF limits (unnatural: they dilute)
+    "mix": 1500,  # mix-and-match poses: body parts of different training frames, random yaw
+    "method": "aligned",
     "test_take": "02_01.amc",
     "test_frames": "1::2",
     "train_scale": 0.125,
@@ -184,10 +186,12 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
     def do_train_set():
         cli("render", "--actor", actor_dir, "--cameras", calib, "--out", train, "--overwrite",
             "--motion", *[ASSETS / "cmu" / t for t in cfg["training_takes"]], "--frames", cfg["training_frames"],
-            "--synthetic", cfg["synthetic"], "--scale", cfg["train_scale"], "--workers", 2)
+            *(["--synthetic", cfg["synthetic"]] if cfg["synthetic"] else []),
+            *(["--mix", cfg["mix"]] if cfg.get("mix") else []),
+            "--scale", cfg["train_scale"], "--workers", 2)
 
     def do_model():
-        cli("train", train, "--out", model)
+        cli("train", train, "--out", model, "--method", cfg.get("method", "aligned"))
 
     def do_test_set():
         background_plates(load_calibration(calib), plates.with_name("plates_full"))
@@ -215,8 +219,9 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
         Step(f"build the {cfg['other_body']} actor who performs the test take", [other_dir / "actor.asf"], do_other,
              {"cfg": cfg["other_body"]}),
         Step("render the training silhouettes", [train / "manifest.json"], do_train_set,
-             {k: cfg[k] for k in ("training_takes", "training_frames", "synthetic", "train_scale")}),
-        Step("train the aligned-manifold model", [model / "training.json"], do_model, {"v": 1}),
+             {k: cfg.get(k) for k in ("training_takes", "training_frames", "synthetic", "mix", "train_scale")}),
+        Step(f"train the {cfg.get('method', 'aligned')} model", [model / "training.json"], do_model,
+             {"v": 1, "method": cfg.get("method", "aligned"), "mix": cfg.get("mix"), "synthetic": cfg["synthetic"]}),
         Step("render the test take as colour footage", [frames], do_test_set,
              {k: cfg[k] for k in ("test_take", "test_frames", "footage_scale")}),
         Step("capture the take from the footage", [take / "capture.amc", out / "scene.blend"], do_capture,
@@ -279,7 +284,9 @@ def write_report(out: Path, cfg: dict = DEMO) -> None:
     write_html(out / "report.html", "Silhouette Mocap demo", [
         ("Setup", f"Training actor: a simulated front+back laser scan of the bundled {cfg['scanned_body']} body, "
          f"reconstructed with RBFs, skeleton fitted and skinned. Training poses: {', '.join(cfg['training_takes'])} "
-         f"(frames {cfg['training_frames']}) and {cfg['synthetic']} poses sampled within the ASF limits, "
+         f"(frames {cfg['training_frames']}), {cfg.get('mix', 0)} mix-and-match poses (each body part from "
+         f"another random training frame, random heading) and {cfg['synthetic']} poses sampled within the ASF "
+         f"limits, model {cfg.get('method', 'aligned')}, "
          f"rendered in the 4 calibrated cameras at {cfg['train_scale']} of their resolution. Test: "
          f"{cfg['test_take']} (left out of training) performed by the {cfg['other_body']} body, rendered as colour "
          "footage over a background and captured from it with background subtraction.", []),

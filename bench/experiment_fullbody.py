@@ -1,0 +1,294 @@
+"""Issue 5, experiment 2: the whole body, leave-one-take-out over the bundled CMU takes.
+
+For each of the 4 bundled takes (02_01 walk, charleston1, pirouette, backflip) the model
+is trained on the *other three* (frames ::2, on the scanned male actor, 4 cameras of the
+bundled rig at 1/8 scale) plus synthetic poses, and tested on the left-out take rendered
+on the male body's true mesh (the product's case) and on the female body (the generic
+case). Synthetic poses, two kinds compared:
+
+- ``uniform``: poses sampled uniformly within the ASF limits (what the demo used);
+- ``mix``: mix-and-match poses (pipeline/pose_mixing.py): trunk, each arm and each leg
+  from different random frames of the three training takes, random yaw;
+- ``mix+pose``: the same rendered mix poses plus pose-only mix points (no images) for
+  the aligned pose manifold (the report's E_syn).
+
+Printed per fold and averaged: bone-axis error (eq. 33, the major bones of METHOD.md) and
+MPJPE for aligned (fast, exact), pca-knn, lle-knn, ridge, kpca, parts (the part-aware
+estimator, pipeline/part_estimator.py), the oracle (nearest training pose) and the
+part-wise oracle (each body part its own nearest training pose).
+
+    .venv/bin/python bench/experiment_fullbody.py            # default (~15 min cold, cached renders)
+    .venv/bin/python bench/experiment_fullbody.py --quick    # small sets, a few minutes
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from experiment_common import (CMU_TAKES, ASSETS, OUT, REPO, Timings, estimator_defaults, features_cached,  # noqa: E402
+                               log, machine_line, markdown_table, mesh_actor, pyplot, render_cached,
+                               rotations_of, save_figure, scanned_actor, write_results)
+
+from pipeline.actor import load_actor  # noqa: E402
+from pipeline.kinematics import local_rotations  # noqa: E402
+from pipeline.pose_estimator import make_estimator, oracle_poses  # noqa: E402
+from pipeline.pose_mixing import body_parts, mix_pose_set, part_of_bones, partwise_nearest  # noqa: E402
+from pipeline.training import dataset_rotations  # noqa: E402
+from pipeline.training_poses import concatenate, poses_from_motions, sample_synthetic_poses  # noqa: E402
+
+BODY = "male"
+OTHER = "female"
+CASES = {"product": f"{BODY}_mesh", "generic": f"{OTHER}_mesh"}
+BASELINES = ("pca-knn", "lle-knn", "ridge", "kpca")
+
+
+def take_label(take: str) -> str:
+    return take.replace(".amc", "")
+
+
+# --------------------------------------------------------------------------- data
+
+def build_data(cfg, timings):
+    """Actors and every dataset the folds need (rendered once, cached under out/bench)."""
+    with timings("actors"):
+        train_actor = scanned_actor(BODY)
+        tests = {case: mesh_actor(name.split("_")[0]) for case, name in CASES.items()}
+    actor = load_actor(train_actor)
+    skel = actor.skeleton
+    data = {"actor": actor, "takes": {}, "tests": {}, "uniform": None, "mix": {}}
+    with timings("render"):
+        for take in CMU_TAKES:
+            poses = poses_from_motions(skel, [ASSETS / "cmu" / take], frames=cfg["train_frames"])
+            data["takes"][take] = render_cached(f"fb_train_{take_label(take)}", train_actor, poses,
+                                                cfg["scale"])
+        for case, test_dir in tests.items():
+            test_skel = load_actor(test_dir).skeleton
+            for take in CMU_TAKES:
+                poses = poses_from_motions(test_skel, [ASSETS / "cmu" / take], frames=cfg["test_frames"])
+                data["tests"][case, take] = render_cached(f"fb_test_{case}_{take_label(take)}_{cfg['tag']}", test_dir,
+                                                          poses, cfg["scale"])
+        uniform = sample_synthetic_poses(skel, cfg["uniform"], bind=actor.bind, seed=1)
+        data["uniform"] = render_cached(f"fb_uniform{cfg['uniform']}", train_actor, uniform, cfg["scale"])
+        for take in CMU_TAKES:
+            source = mix_source(skel, take)
+            mix = mix_pose_set(source, cfg["mix"], seed=1)
+            data["mix"][take] = render_cached(f"fb_mix{cfg['mix']}_no_{take_label(take)}", train_actor, mix,
+                                              cfg["scale"])
+    return data
+
+
+def mix_source(skeleton, test_take):
+    """Every frame of the takes other than ``test_take``: the material of the mixed poses."""
+    return concatenate([poses_from_motions(skeleton, [ASSETS / "cmu" / t]) for t in CMU_TAKES if t != test_take])
+
+
+def pose_only_mix(skeleton, test_take, n, seed=2):
+    """Mixed poses without images (extra pose points for the aligned pose manifold)."""
+    mix = mix_pose_set(mix_source(skeleton, test_take), n, seed=seed)
+    return local_rotations(skeleton, mix.motion)[1]
+
+
+# --------------------------------------------------------------------------- scoring
+
+class FullBodyScorer:
+    """Bone-axis error and MPJPE (``evaluate_motions``) of local rotations on the training
+    skeleton against a test dataset's truth on its own skeleton."""
+
+    def __init__(self, test_data, train_skeleton):
+        from experiment_common import Scorer
+        from pipeline.metrics import MAJOR_BONES
+
+        self.scorer = Scorer(test_data, train_skeleton, bones=MAJOR_BONES)
+
+    def __call__(self, rotations) -> dict:
+        ev = self.scorer.report(rotations)
+        per_frame = self.scorer.per_frame(rotations)
+        return {"bone_axis_deg": ev["bone_axis_deg"], "mpjpe_mm": ev["mpjpe_mm"],
+                "p90_deg": float(np.percentile(per_frame, 90)), "per_bone": ev["per_bone"]}
+
+
+def run_fold(cfg, data, test_take, synth, timings):
+    """All methods of one fold and one kind of synthetic poses, both cases."""
+    skel = data["actor"].skeleton
+    names = ["root", *skel.topological_order()]
+    defaults = estimator_defaults(skel)
+    sets = [data["takes"][t] for t in CMU_TAKES if t != test_take]
+    sets.append(data["uniform"] if synth == "uniform" else data["mix"][test_take])
+    with timings("features"):
+        x = np.concatenate([features_cached(d) for d in sets]).astype(np.float32)
+        rot = np.concatenate([rotations_of(d, skel) for d in sets])
+    extra = None
+    if synth == "mix+pose":
+        extra = pose_only_mix(skel, test_take, cfg["pose_only"])
+    tests = {case: data["tests"][case, test_take] for case in CASES}
+    test_x = {case: features_cached(d).astype(np.float32) for case, d in tests.items()}
+    scorers = {case: FullBodyScorer(d, skel) for case, d in tests.items()}
+    test_rot = {case: dataset_rotations(d, skel)[1] for case, d in tests.items()}
+    results = {case: {} for case in CASES}
+    pool = rot if extra is None else np.concatenate([rot, extra])
+    parts = body_parts(skel)
+    for case in CASES:
+        near, _ = oracle_poses(test_rot[case], pool, parents=defaults["parents"],
+                               bone_weights=defaults["bone_weights"])
+        results[case]["oracle"] = scorers[case](near)
+        pw, _ = partwise_nearest(test_rot[case], pool, names, defaults["parents"], parts, defaults["bone_weights"])
+        results[case]["part-wise oracle"] = scorers[case](pw)
+    methods = cfg["methods"] if synth != "mix+pose" else [m for m in cfg["methods"] if m in ("aligned", "parts")]
+    for method in methods:
+        params = dict(defaults)
+        params.update(cfg["params"].get(method, {}))
+        with timings(f"fit {method}"):
+            t0 = time.monotonic()
+            if method == "parts":
+                from pipeline.part_estimator import PartAlignedEstimator
+
+                params.setdefault("part_labels", part_of_bones(names, parts).tolist())
+                est = PartAlignedEstimator(**params)
+            else:
+                est = make_estimator(method, **params)
+            est.fit(x, rot, extra_poses=extra)
+            fit_s = time.monotonic() - t0
+        modes = ("fast", "exact") if method == "aligned" and cfg["exact"] else (None,)
+        for mode in modes:
+            label = f"aligned {mode}" if method == "aligned" else method
+            if mode is None and method == "aligned":
+                label = "aligned fast"
+            for case in CASES:
+                with timings(f"predict {label}"):
+                    t0 = time.monotonic()
+                    pred = est.predict(test_x[case], mode=mode) if mode else est.predict(test_x[case])
+                    ms = 1000 * (time.monotonic() - t0) / len(test_x[case])
+                r = scorers[case](pred)
+                r.update({"fit_s": fit_s, "predict_ms_per_frame": ms})
+                results[case][label] = r
+        log(f"  {take_label(test_take)} / {synth} / {method}: " + ", ".join(
+            f"{case} {results[case].get('aligned fast' if method == 'aligned' else method, {}).get('bone_axis_deg', float('nan')):.1f}°"
+            for case in CASES))
+    return {"n_train_images": int(x.shape[0]), "n_pose_only": 0 if extra is None else int(len(extra)),
+            "results": results}
+
+
+# --------------------------------------------------------------------------- report
+
+def tables(all_results, synths):
+    lines = []
+    for case in CASES:
+        for synth in synths:
+            folds = all_results[synth]
+            labels = list(next(iter(folds.values()))["results"][case])
+            rows = []
+            for label in labels:
+                errs = [folds[t]["results"][case][label]["bone_axis_deg"] for t in folds]
+                mm = [folds[t]["results"][case][label]["mpjpe_mm"] for t in folds]
+                rows.append([label, *[f"{e:.1f}" for e in errs], f"**{np.mean(errs):.1f}**", f"{np.mean(mm):.0f}"])
+            heads = ["method", *[f"{take_label(t)} °" for t in folds], "mean °", "mean MPJPE mm"]
+            n_img = {folds[t]['n_train_images'] for t in folds}
+            lines.append(f"\n### {case} case, synthetic = {synth} (training images per fold: "
+                         f"{', '.join(map(str, sorted(n_img)))})\n")
+            lines.append(markdown_table(heads, rows))
+    return "\n".join(lines)
+
+
+def figure(all_results, synths, methods_order):
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(CASES), figsize=(11, 4), sharey=True)
+    width = 0.8 / len(synths)
+    for ax, case in zip(axes, CASES):
+        labels = [m for m in methods_order if any(m in all_results[s][t]["results"][case]
+                                                  for s in synths for t in all_results[s])]
+        for i, synth in enumerate(synths):
+            folds = all_results[synth]
+            means = [np.mean([folds[t]["results"][case][m]["bone_axis_deg"] for t in folds])
+                     if m in next(iter(folds.values()))["results"][case] else np.nan for m in labels]
+            ax.bar(np.arange(len(labels)) + (i - (len(synths) - 1) / 2) * width, means, width, label=synth)
+        ax.set_xticks(np.arange(len(labels)))
+        ax.set_xticklabels(labels, rotation=45, ha="right", fontsize=8)
+        ax.set_title(f"{case} case (mean of 4 left-out takes)")
+        ax.axhline(10, color="k", lw=0.8, ls="--")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("bone-axis error (°)")
+    axes[0].legend(fontsize=8, title="synthetic poses")
+    return save_figure(fig, "fullbody_methods")
+
+
+def per_bone_figure(all_results, synth, label):
+    from pipeline.metrics import MAJOR_BONES
+
+    plt = pyplot()
+    folds = all_results[synth]
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    for i, case in enumerate(CASES):
+        vals = [np.mean([folds[t]["results"][case][label]["per_bone"][b]["bone_axis_deg"] for t in folds])
+                for b in MAJOR_BONES]
+        ax.bar(np.arange(len(MAJOR_BONES)) + (i - 0.5) * 0.4, vals, 0.4, label=case)
+    ax.set_xticks(np.arange(len(MAJOR_BONES)))
+    ax.set_xticklabels(MAJOR_BONES, rotation=45, ha="right", fontsize=8)
+    ax.set_ylabel("bone-axis error (°)")
+    ax.set_title(f"{label}, synthetic = {synth}: per bone (mean of 4 folds)")
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    return save_figure(fig, "fullbody_per_bone")
+
+
+# --------------------------------------------------------------------------- main
+
+def config(quick: bool, methods):
+    cfg = {"scale": 0.125, "train_frames": "::2", "exact": True,
+           "methods": list(methods),
+           "params": {"aligned": {}, "parts": {}, "lle-knn": {}, "kpca": {}}}
+    if quick:
+        cfg.update(tag="q", test_frames="::12", uniform=300, mix=300, pose_only=600)
+    else:
+        cfg.update(tag="d", test_frames="::4", uniform=1500, mix=1500, pose_only=3000)
+    return cfg
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small training and test sets")
+    parser.add_argument("--methods", nargs="+",
+                        default=["aligned", "parts", *BASELINES], help="methods to run")
+    parser.add_argument("--synthetic", nargs="+", default=["uniform", "mix", "mix+pose"],
+                        choices=["uniform", "mix", "mix+pose"])
+    parser.add_argument("--folds", nargs="+", default=list(CMU_TAKES), help="left-out takes")
+    parser.add_argument("--no-exact", action="store_true", help="skip the aligned exact mode")
+    args = parser.parse_args(argv)
+    cfg = config(args.quick, args.methods)
+    cfg["exact"] = not args.no_exact
+    timings = Timings()
+    log(machine_line())
+    data = build_data(cfg, timings)
+    all_results = {}
+    for synth in args.synthetic:
+        all_results[synth] = {}
+        for take in args.folds:
+            log(f"fold: test {take_label(take)}, synthetic {synth}")
+            all_results[synth][take] = run_fold(cfg, data, take, synth, timings)
+    text = tables(all_results, args.synthetic)
+    print(text)
+    order = ["aligned fast", "aligned exact", "parts", *BASELINES, "oracle", "part-wise oracle"]
+    figure(all_results, args.synthetic, order)
+    best = "mix" if "mix" in all_results else args.synthetic[0]
+    if "aligned fast" in next(iter(all_results[best].values()))["results"]["product"]:
+        per_bone_figure(all_results, best, "aligned fast")
+    print(timings.table())
+    slim = {s: {t: {"n_train_images": f["n_train_images"], "n_pose_only": f["n_pose_only"],
+                    "results": {c: {m: {k: v for k, v in r.items() if k != "per_bone"} for m, r in rs.items()}
+                                for c, rs in f["results"].items()}}
+                for t, f in folds.items()} for s, folds in all_results.items()}
+    path = write_results("experiment_fullbody" + ("_quick" if args.quick else ""),
+                         {"config": cfg, "machine": machine_line(), "results": slim,
+                          "timings": timings.seconds})
+    log(f"results -> {path.relative_to(REPO)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
