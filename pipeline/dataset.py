@@ -27,7 +27,7 @@ import numpy as np
 
 from .acclaim import read_amc, read_asf
 from .errors import FileFormatError, PipelineError
-from .fileio import atomic_write, write_text_atomic
+from .fileio import atomic_write, read_versioned_json, write_text_atomic
 
 FORMAT_NAME = "silhouette-mocap-dataset"
 FORMAT_VERSION = 1
@@ -233,18 +233,7 @@ def open_dataset(path) -> Dataset:
     manifest_path = path / "manifest.json"
     if not path.is_dir():
         raise PipelineError(f"{path}: not a dataset directory")
-    try:
-        manifest = json.loads(manifest_path.read_text())
-    except FileNotFoundError:
-        raise FileFormatError(manifest_path, "missing; not a dataset made by 'pipeline render'") from None
-    except json.JSONDecodeError as exc:
-        raise FileFormatError(manifest_path, f"not valid JSON ({exc.msg})", exc.lineno) from None
-    if manifest.get("format") != FORMAT_NAME:
-        raise FileFormatError(manifest_path, f"format is {manifest.get('format')!r}, expected {FORMAT_NAME!r}")
-    version = manifest.get("format_version")
-    if version != FORMAT_VERSION:
-        raise FileFormatError(manifest_path, f"format version {version} is not supported by "
-                              f"this version of the pipeline (it reads version {FORMAT_VERSION})")
+    manifest = read_versioned_json(manifest_path, FORMAT_NAME, FORMAT_VERSION, "'pipeline render'")
     if not manifest.get("complete"):
         raise FileFormatError(manifest_path, "the dataset is incomplete (rendering was "
                               "interrupted); run the same render command again to finish it")
