@@ -137,6 +137,7 @@ DEMO = {
     "synthetic": 0,  # poses sampled uniformly within the ASF limits (unnatural: they dilute)
     "mix": 1500,  # mix-and-match poses: body parts of different training frames, random yaw
     "method": "aligned",
+    "baselines": ["pca-knn", "ridge"],  # also trained, scored on the clean test silhouettes
     "test_take": "02_01.amc",
     "test_frames": "1::2",
     "train_scale": 0.125,
@@ -193,6 +194,10 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
     def do_model():
         cli("train", train, "--out", model, "--method", cfg.get("method", "aligned"))
 
+    def do_baselines():
+        for method in cfg.get("baselines", ()):
+            cli("train", train, "--out", out / f"model_{method}", "--method", method)
+
     def do_test_set():
         background_plates(load_calibration(calib), plates.with_name("plates_full"))
         cli("render", "--actor", other_dir, "--cameras", calib, "--out", test, "--overwrite",
@@ -222,11 +227,13 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
              {k: cfg.get(k) for k in ("training_takes", "training_frames", "synthetic", "mix", "train_scale")}),
         Step(f"train the {cfg.get('method', 'aligned')} model", [model / "training.json"], do_model,
              {"v": 1, "method": cfg.get("method", "aligned"), "mix": cfg.get("mix"), "synthetic": cfg["synthetic"]}),
+        Step("train the baselines", [out / f"model_{m}" / "training.json" for m in cfg.get("baselines", ())],
+             do_baselines, {"baselines": list(cfg.get("baselines", ())), "mix": cfg.get("mix")}),
         Step("render the test take as colour footage", [frames], do_test_set,
              {k: cfg[k] for k in ("test_take", "test_frames", "footage_scale")}),
         Step("capture the take from the footage", [take / "capture.amc", out / "scene.blend"], do_capture,
              {"fps": cfg["fps"]}),
-        Step("write the report", [out / "report.html"], do_report, {"v": 1}),
+        Step("write the report", [out / "report.html"], do_report, {"v": 2}),
     ]
 
 
@@ -255,6 +262,14 @@ def write_report(out: Path, cfg: dict = DEMO) -> None:
         evaluations[label] = ev
         rows.append({"estimate": label, "bone_axis_deg": ev["bone_axis_deg"], "mpjpe_mm": ev["mpjpe_mm"],
                      "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
+    from .training import predict_dataset
+
+    for label, model_dir in [(f"{cfg.get('method', 'aligned')} on the rendered silhouettes", out / "model")] + [
+            (f"{m} on the rendered silhouettes", out / f"model_{m}") for m in cfg.get("baselines", ())]:
+        motion, _ = predict_dataset(open_model(model_dir), out / "datasets" / "test_take")
+        ev = evaluate_motions(truth_skel, truth, motion, estimate_skeleton=est_skel)
+        rows.append({"estimate": label, "bone_axis_deg": ev["bone_axis_deg"], "mpjpe_mm": ev["mpjpe_mm"],
+                     "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
     model = open_model(out / "model")
     train = open_dataset(out / "datasets" / "train")
     from .kinematics import local_rotations, motion_from_local_rotations, retarget
@@ -266,6 +281,15 @@ def write_report(out: Path, cfg: dict = DEMO) -> None:
     oracle = motion_from_local_rotations(est_skel, names, nearest, np.zeros((len(nearest), 3)), truth.frame_ids)
     ev = evaluate_motions(truth_skel, truth, oracle, estimate_skeleton=est_skel)
     rows.append({"estimate": "oracle: nearest training pose", "bone_axis_deg": ev["bone_axis_deg"],
+                 "mpjpe_mm": ev["mpjpe_mm"], "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
+    from .pose_mixing import body_parts, partwise_nearest
+
+    parents = np.asarray(model.estimator.parents)
+    assembled, _ = partwise_nearest(test_rot, train_rot, names, parents, body_parts(est_skel),
+                                    model.estimator.bone_weights)
+    partwise = motion_from_local_rotations(est_skel, names, assembled, np.zeros((len(assembled), 3)), truth.frame_ids)
+    ev = evaluate_motions(truth_skel, truth, partwise, estimate_skeleton=est_skel)
+    rows.append({"estimate": "oracle: each body part its nearest", "bone_axis_deg": ev["bone_axis_deg"],
                  "mpjpe_mm": ev["mpjpe_mm"], "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
