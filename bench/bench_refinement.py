@@ -1,0 +1,70 @@
+"""Silhouette refinement (pipeline/pose_refinement.py) on the demo's test take.
+
+    .venv/bin/python -m pipeline demo --out /tmp/demo          # once, ~3 min
+    .venv/bin/python bench/bench_refinement.py --demo /tmp/demo --frames 20
+
+For each model (aligned, pca-knn, …) the initial poses come from predict_dataset; each of
+the first --frames frames (evenly spread) is refined against the test take's masks, with
+the estimate alone and with its --hypotheses nearest training poses as extra starts.
+Prints mean bone-axis error / MPJPE before and after, and seconds per frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.actor import load_actor  # noqa: E402
+from pipeline.dataset import open_dataset  # noqa: E402
+from pipeline.metrics import evaluate_motions  # noqa: E402
+from pipeline.pose_refinement import SilhouetteRefiner, training_pose_starts  # noqa: E402
+from pipeline.training import open_model, predict_dataset  # noqa: E402
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--demo", default="/tmp/you/demo", help="output directory of `pipeline demo`")
+    ap.add_argument("--frames", type=int, default=20, help="frames refined per model")
+    ap.add_argument("--models", default="model,model_pca-knn")
+    ap.add_argument("--hypotheses", type=int, default=0,
+                    help="nearest training poses also tried as starting points")
+    ap.add_argument("--max-nfev", type=int, default=15)
+    args = ap.parse_args(argv)
+    demo = Path(args.demo)
+    dataset = open_dataset(demo / "datasets" / "test_take")
+    cam_by_name = {c.name: c for c in dataset.cameras()}
+    rows = np.unique(np.linspace(0, dataset.n_frames - 1, args.frames).round().astype(int))
+    truth = dataset.poses.select(rows)
+    print(f"test take: {dataset.n_frames} frames, refining {len(rows)}; "
+          f"hypotheses={args.hypotheses} max_nfev={args.max_nfev}")
+    print(f"| model | before ° | after ° | before MPJPE mm | after MPJPE mm | s/frame | cost drop |")
+    print("|---|---|---|---|---|---|---|")
+    for name in args.models.split(","):
+        model = open_model(demo / name)
+        estimate, _ = predict_dataset(model, dataset.path)
+        estimate = estimate.select(rows)
+        cams = [cam_by_name[n] for n in model.camera_names]
+        masks = [dataset.masks(n)[rows] for n in model.camera_names]
+        refiner = SilhouetteRefiner(max_nfev=args.max_nfev).fit(load_actor(model.actor_dir))
+        starts = None
+        if args.hypotheses:
+            starts = training_pose_starts(model, dataset.path, args.hypotheses, estimate, rows)
+        t0 = time.perf_counter()
+        refined, infos = refiner.refine_motion(estimate, cams, masks, model.skeleton, starts)
+        per_frame = (time.perf_counter() - t0) / len(rows)
+        before = evaluate_motions(dataset.skeleton, truth, estimate, estimate_skeleton=model.skeleton)
+        after = evaluate_motions(dataset.skeleton, truth, refined, estimate_skeleton=model.skeleton)
+        drop = np.mean([i["cost_after"] / max(i["cost_before"], 1e-12) for i in infos])
+        print(f"| {name} | {before['bone_axis_deg']:.1f} | {after['bone_axis_deg']:.1f} | "
+              f"{before['mpjpe_mm']:.0f} | {after['mpjpe_mm']:.0f} | {per_frame:.2f} | {drop:.2f} |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,88 @@
+"""Silhouette refinement: a known pose of a built actor is rendered in the calibrated rig at
+1/16 scale, a few bones are turned 20° away, and refining against the masks brings them back."""
+
+import numpy as np
+import pytest
+
+from conftest import ASSETS, run_cli
+from pipeline.acclaim import load_motion
+from pipeline.actor import load_actor
+from pipeline.calibration import load_calibration
+from pipeline.errors import PipelineError
+from pipeline.metrics import evaluate_motions
+from pipeline.pose_refinement import SilhouetteRefiner, concatenate_motions
+from pipeline.raster import RasterRenderer
+from pipeline.skinning import bone_frames
+from pipeline.camera import ASF_TO_WORLD
+
+RIG = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
+WALK = ASSETS / "cmu" / "02_01.amc"
+PERTURBED = (("lhumerus", 2), ("rfemur", 0), ("lowerback", 0), ("rradius", 0))
+
+
+@pytest.fixture(scope="module")
+def actor(tmp_path_factory):
+    out = tmp_path_factory.mktemp("refine") / "male"
+    proc = run_cli("actor", "build", "--mesh", ASSETS / "actors" / "male.obj",
+                   "--asf", ASSETS / "cmu" / "02.asf", "--out", out, "--no-blend")
+    assert proc.returncode == 0, proc.stderr
+    return load_actor(out)
+
+
+def _scene(actor):
+    cameras = [c.scaled(1 / 16) for c in load_calibration(RIG)]
+    skel, walk = load_motion(WALK)
+    truth = actor.motion_for(walk.select([60]), skel)
+    root = actor.skeleton.root.order
+    for d in ("tx", "ty", "tz"):
+        truth.channels["root"][:, root.index(d)] = 0.0
+    centre = np.mean([-(c.R.T @ c.t) for c in cameras], axis=0)
+    offset = np.array([centre[0], centre[1], 1.0])
+    _, rot, org = bone_frames(actor.skeleton, truth)
+    verts = actor.skin.deform(rot, org, transform=ASF_TO_WORLD, offsets=offset[None])[0]
+    masks = RasterRenderer(cameras).render(verts, actor.faces)
+    return cameras, truth, offset, masks
+
+
+def _perturb(actor, truth, degrees=20.0):
+    bad = truth.select([0])
+    for bone, channel in PERTURBED:
+        dofs = actor.skeleton.bones[bone].dofs
+        lo, hi = actor.skeleton.bones[bone].limits[channel]
+        value = bad.channels[bone][0, channel] + np.radians(degrees)
+        if value > hi:
+            value = bad.channels[bone][0, channel] - np.radians(degrees)
+        bad.channels[bone][0, channel] = value
+        assert channel < len(dofs)
+    return bad
+
+
+def test_refinement_undoes_a_20_degree_perturbation(actor):
+    cameras, truth, offset, masks = _scene(actor)
+    assert all(m.any() for m in masks)
+    bad = _perturb(actor, truth)
+    bones = [b for b, _ in PERTURBED]
+    before = evaluate_motions(actor.skeleton, truth, bad, bones=bones)["bone_axis_deg"]
+    refiner = SilhouetteRefiner(max_nfev=25).fit(actor)
+    refined, info = refiner.refine(bad, cameras, masks, offset=offset)
+    after = evaluate_motions(actor.skeleton, truth, refined, bones=bones)["bone_axis_deg"]
+    assert before > 8.0
+    assert after < 0.5 * before, (before, after)
+    assert info["cost_after"] < info["cost_before"]
+    # every major bone stays near the truth (nothing is broken to fit the perturbed ones)
+    assert evaluate_motions(actor.skeleton, truth, refined)["bone_axis_deg"] < 6.0
+    # a start at the truth itself is kept as the best hypothesis when offered
+    _, info2 = refiner.refine(bad, cameras, masks, starts=[truth], offset=offset)
+    assert info2["cost_after"] <= info["cost_after"] + 1e-6
+    assert concatenate_motions([refined, refined], [1, 2]).n_frames == 2
+
+
+def test_refinement_checks_its_input(actor):
+    cameras, truth, offset, masks = _scene(actor)
+    with pytest.raises(PipelineError):
+        SilhouetteRefiner().refine(truth, cameras, masks)
+    refiner = SilhouetteRefiner().fit(actor)
+    with pytest.raises(PipelineError):
+        refiner.refine(truth, cameras, masks[:2])
+    with pytest.raises(PipelineError):
+        refiner.refine(truth, cameras, [m[:-1] for m in masks])
