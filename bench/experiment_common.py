@@ -102,6 +102,16 @@ def write_results(name: str, payload: dict) -> Path:
     return path
 
 
+def finish(timings: Timings, results: dict, name: str) -> Path:
+    """Print the timings and write the results (out/bench/<name>.json)."""
+    print("\n== timings")
+    print(timings.table())
+    results["timings"] = timings.seconds
+    path = write_results(name, results)
+    log(f"results -> {path}")
+    return path
+
+
 # --------------------------------------------------------------------------- actors
 
 def _cli(*args) -> None:

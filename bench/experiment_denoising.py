@@ -21,9 +21,10 @@ import json
 
 import numpy as np
 
-from experiment_common import (FIGURE_TAG, CORRUPTIONS, OUT, Timings, corrupt_masks, load_masks, log, machine_line,
-                               markdown_table, pyplot, save_figure, write_results)
-from experiment_shoulder import BASELINES, BONE, PROTOTYPE, Data, build_data, parse_args as shoulder_args
+from experiment_common import (CORRUPTIONS, FIGURE_TAG, OUT, Timings, corrupt_masks, finish, load_masks, log,
+                               machine_line, markdown_table, pyplot, save_figure)
+from experiment_shoulder import BASELINES, PROTOTYPE, Data, build_data, settings_tag
+from experiment_shoulder import parse_args as shoulder_args
 from pipeline import pose_estimator as pe  # noqa: E402
 from pipeline.silhouette_features import extract_features  # noqa: E402
 
@@ -48,7 +49,7 @@ def parse_args(argv=None):
 
 def tuned_parameters(shoulder):
     """The shoulder experiment's choices for the same settings, or the defaults."""
-    path = OUT / ("shoulder_quick.json" if shoulder.quick else "shoulder.json")
+    path = OUT / f"shoulder_{settings_tag(shoulder)}.json"
     try:
         saved = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
@@ -90,7 +91,8 @@ def example_figure(masks, strength):
 
 def main(argv=None):
     args, shoulder = parse_args(argv)
-    FIGURE_TAG["prefix"] = "quick_" if args.quick else ""
+    tag = settings_tag(shoulder)
+    FIGURE_TAG["prefix"] = "" if tag == settings_tag(shoulder_args([])) else f"{tag}_"
     timings = Timings()
     log(f"de-noising experiment: {machine_line()}")
     train, val, tests, actors = build_data(shoulder, timings)
@@ -186,11 +188,7 @@ def main(argv=None):
                      "increasing strength", fontsize=11)
         save_figure(fig, "denoising_curves")
         example_figure(masks, 1.0)
-    print("\n== timings")
-    print(timings.table())
-    results["timings"] = timings.seconds
-    path = write_results("denoising_quick" if args.quick else "denoising", results)
-    log(f"results -> {path}")
+    finish(timings, results, f"denoising_{settings_tag(shoulder)}")
 
 
 if __name__ == "__main__":

@@ -30,11 +30,11 @@ import argparse
 
 import numpy as np
 
-from experiment_common import (FIGURE_TAG, BODIES, Scorer, Timings, angle_deg, bone_directions, estimator_defaults,
-                               features_cached, log, machine_line, markdown_table, mesh_actor, other_body,
-                               pyplot, render_cached, rescanned_actor, rotations_of, save_figure,
-                               scanned_actor, shoulder_training_poses, cmu_shoulder_poses, summary,
-                               write_results)
+from experiment_common import (BODIES, FIGURE_TAG, Scorer, Timings, angle_deg, bone_directions,
+                               cmu_shoulder_poses, estimator_defaults, features_cached, finish, log,
+                               machine_line, markdown_table, mesh_actor, other_body, pyplot, render_cached,
+                               rescanned_actor, rotations_of, save_figure, scanned_actor,
+                               shoulder_training_poses, summary)
 from pipeline import manifold as mf  # noqa: E402
 from pipeline import pose_estimator as pe  # noqa: E402
 from pipeline.actor import load_actor  # noqa: E402
@@ -62,6 +62,14 @@ def parse_args(argv=None):
     if args.quick:
         args.n_train, args.n_val, args.per_take, args.sizes = 400, 80, 15, [40]
     return args
+
+
+def settings_tag(args) -> str:
+    """Names this run's results and figures: runs with other settings do not overwrite them."""
+    if args.quick:
+        return "quick"
+    return (f"{args.body}_n{args.n_train}_m{args.margin:g}_s{args.scale:g}_"
+            f"sz{'-'.join(map(str, args.sizes))}_t{args.per_take}")
 
 
 # --------------------------------------------------------------------------- data
@@ -351,33 +359,47 @@ def neighbour_sphere(data, est, params, frame_errors):
         ang = angle_deg(axes_train[idx], truth[:, None, :])
         spread[name] = {k: float(ang[:, :k].mean()) for k in ks}
     f = int(np.argmin(np.abs(frame_errors - np.median(frame_errors))))
+    centre = truth[f]
+    flat_train = _azimuthal(axes_train, centre)
+    reach = 1.2 * max(angle_deg(axes_train[idx[f]], centre).max() for idx in (idx_pca, idx_man))
     plt = pyplot()
-    fig = plt.figure(figsize=(10, 4.8))
-    u, v = np.mgrid[0:2 * np.pi:30j, 0:np.pi:15j]
-    for i, (idx, title) in enumerate(((idx_pca, "PCA space"), (idx_man, "aligned manifold"))):
-        ax = fig.add_subplot(1, 2, i + 1, projection="3d")
-        ax.plot_wireframe(np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v), color="0.85", linewidth=0.4)
-        ax.scatter(*axes_train[::3].T, s=1, c="0.6", alpha=0.4)
-        ax.scatter(*axes_train[idx[f]].T, s=10, c="tab:red", depthshade=False, label=f"{kmax} nearest")
-        ax.scatter(*truth[f], s=160, c="gold", marker="*", edgecolors="k", depthshade=False, label="true arm axis")
-        centre = truth[f]
-        ax.view_init(elev=np.degrees(np.arcsin(centre[2])), azim=np.degrees(np.arctan2(centre[1], centre[0])))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 5), sharex=True, sharey=True)
+    for ax, (idx, title) in zip(axes, ((idx_pca, "PCA space"), (idx_man, "aligned manifold"))):
+        near = flat_train[np.linalg.norm(flat_train, axis=1) < reach]
+        ax.scatter(*near.T, s=2, c="0.75", label="training arm axes")
+        ax.scatter(*flat_train[idx[f]].T, s=12, c="tab:red", label=f"its {kmax} nearest")
+        ax.scatter([0], [0], s=220, c="gold", marker="*", edgecolors="k", zorder=3, label="true arm axis")
         ax.set_title(f"{title}: mean angle {angle_deg(axes_train[idx[f]], centre).mean():.1f} deg", fontsize=10)
-        ax.set_box_aspect((1, 1, 1))
-        ax.set_axis_off()
-        if i == 0:
-            ax.legend(loc="lower left", fontsize=8)
-    fig.suptitle(f"Fig. 18: arm axes of the {kmax} nearest training points of a test frame (product's case, "
-                 f"frame with the median error)", fontsize=10)
+        ax.set_aspect("equal")
+        ax.set_xlim(-reach, reach)
+        ax.set_ylim(-reach, reach)
+        ax.set_xlabel("deg from the true axis")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="lower left", fontsize=8)
+    fig.suptitle(f"Fig. 18: arm axes of the {kmax} nearest training points of a test frame (product's case, the "
+                 "frame with the median error;\nazimuthal equidistant projection of the sphere about the true axis)",
+                 fontsize=10)
     save_figure(fig, "shoulder_fig18_sphere")
     return spread
+
+
+def _azimuthal(points, centre):
+    """Unit vectors → 2-D azimuthal equidistant coordinates (degrees) about ``centre``."""
+    helper = np.array([1.0, 0, 0]) if abs(centre[0]) < 0.9 else np.array([0, 1.0, 0])
+    e1 = np.cross(centre, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(centre, e1)
+    theta = np.radians(angle_deg(points, centre[None, :]))
+    phi = np.arctan2(points @ e2, points @ e1)
+    return np.degrees(theta)[:, None] * np.stack([np.cos(phi), np.sin(phi)], axis=1)
 
 
 # --------------------------------------------------------------------------- main
 
 def main(argv=None):
     args = parse_args(argv)
-    FIGURE_TAG["prefix"] = "quick_" if args.quick else ""
+    tag = settings_tag(args)
+    FIGURE_TAG["prefix"] = "" if tag == settings_tag(parse_args([])) else f"{tag}_"
     timings = Timings()
     log(f"shoulder experiment: {machine_line()}")
     log(f"settings: body {args.body}, N = {args.n_train}, validation {args.n_val}, {args.per_take} frames per "
@@ -475,11 +497,7 @@ def main(argv=None):
     ks = list(next(iter(spread.values())))
     print(markdown_table(["neighbours found in", *[f"k = {k}" for k in ks]],
                          [[name, *[f"{v[k]:.2f}" for k in ks]] for name, v in spread.items()]))
-    print("\n== timings")
-    print(timings.table())
-    results["timings"] = timings.seconds
-    path = write_results("shoulder_quick" if args.quick else "shoulder", results)
-    log(f"results -> {path}")
+    finish(timings, results, f"shoulder_{settings_tag(args)}")
 
 
 if __name__ == "__main__":
