@@ -35,6 +35,7 @@ def main(argv=None):
     ap.add_argument("--hypotheses", type=int, default=0,
                     help="nearest training poses also tried as starting points")
     ap.add_argument("--max-nfev", type=int, default=15)
+    ap.add_argument("--saturation", type=float, default=None, help="refiner saturation (default: its own)")
     args = ap.parse_args(argv)
     demo = Path(args.demo)
     dataset = open_dataset(demo / "datasets" / "test_take")
@@ -42,7 +43,8 @@ def main(argv=None):
     rows = np.unique(np.linspace(0, dataset.n_frames - 1, args.frames).round().astype(int))
     truth = dataset.poses.select(rows)
     print(f"test take: {dataset.n_frames} frames, refining {len(rows)}; "
-          f"hypotheses={args.hypotheses} max_nfev={args.max_nfev}")
+          f"hypotheses={args.hypotheses} max_nfev={args.max_nfev} "
+          f"saturation={args.saturation}")
     print(f"| model | before ° | after ° | before MPJPE mm | after MPJPE mm | s/frame | cost drop |")
     print("|---|---|---|---|---|---|---|")
     for name in args.models.split(","):
@@ -51,7 +53,10 @@ def main(argv=None):
         estimate = estimate.select(rows)
         cams = [cam_by_name[n] for n in model.camera_names]
         masks = [dataset.masks(n)[rows] for n in model.camera_names]
-        refiner = SilhouetteRefiner(max_nfev=args.max_nfev).fit(load_actor(model.actor_dir))
+        params = {"max_nfev": args.max_nfev}
+        if args.saturation is not None:
+            params["saturation"] = args.saturation
+        refiner = SilhouetteRefiner(**params).fit(load_actor(model.actor_dir))
         starts = None
         if args.hypotheses:
             starts = training_pose_starts(model, dataset.path, args.hypotheses, estimate, rows)

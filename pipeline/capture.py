@@ -78,7 +78,8 @@ def _fill_positions(values):
 
 def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_dir=None,
             background=None, background_frames=None, blend=None, smooth: float = 1.0,
-            fps: float = 120.0, mode: str = "fast", batch: int = 128, first_frame: int = 0) -> dict:
+            fps: float = 120.0, mode: str = "fast", batch: int = 128, first_frame: int = 0,
+            refine: bool = False) -> dict:
     """Run a whole capture; returns a summary dict. ``smooth`` is in seconds-free units:
     the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off)."""
     from .calibration import load_calibration
@@ -117,6 +118,11 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
     estimator = model.estimator
     tracker = RootTracker()
     body = BodyPoints(model)
+    refiner = None
+    if refine:
+        from .pose_refinement import refine_rotations, refiner_for_model
+
+        refiner = refiner_for_model(model)
     offset = np.array(model.info.get("centroid_root_offset", [0.0, 0.0, 0.0]))
     total = footage.frame_numbers()
     progress = Progress(len(total) if total else 0, label="capture", unit="frames")
@@ -136,10 +142,16 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
                                for s in small[c]]) for c in range(len(names))]
             rotations, quality = estimator.predict_with_quality(views, mode=mode)
             points = body(rotations)
+            world = []
             for i, frame in enumerate(frames):
                 pos = tracker.locate(footage.cameras, {n: masks_work[i][c] for c, n in enumerate(names)},
                                      points[i], frame, footage.quality)[0]
-                results["world"].append(np.full(3, np.nan) if pos is None else np.asarray(pos))
+                world.append(np.full(3, np.nan) if pos is None else np.asarray(pos))
+            if refiner is not None:
+                by_name = {c.name: c for c in footage.cameras}
+                rotations, world, _ = refine_rotations(refiner, model, rotations, np.array(world),
+                                                       [by_name[n] for n in names], masks_work)
+            results["world"].extend(list(world))
             results["frames"].extend(frames)
             results["rotations"].append(rotations)
             results["views"].append(present)

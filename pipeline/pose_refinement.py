@@ -94,11 +94,14 @@ class SilhouetteRefiner:
     rotation_sigma_deg, translation_sigma : the prior's width per channel.
     coverage_weight : weight of the coverage term relative to the inside term.
     max_nfev : iterations of least_squares per starting pose.
+    saturation : if > 0, each distance d (1 % of silhouette height units) counts as
+        saturation·tanh(d / saturation), so far-off pixels (segmentation errors) stop pulling.
     """
 
     def __init__(self, bones=MAJOR_BONES, n_points: int = 1500, n_contour: int = 200,
                  rotation_sigma_deg: float = 30.0, translation_sigma: float = 0.1,
-                 coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5):
+                 coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
+                 saturation: float = 10.0):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -107,6 +110,7 @@ class SilhouetteRefiner:
         self.coverage_weight = coverage_weight
         self.max_nfev = max_nfev
         self.step_deg = step_deg
+        self.saturation = saturation
 
     # ------------------------------------------------------------------ setup
     def fit(self, actor) -> "SilhouetteRefiner":
@@ -172,6 +176,11 @@ class SilhouetteRefiner:
             inside = np.stack([view.inside_cost(q) for q in pix]) / np.sqrt(p)
             cover = view.coverage_cost(pix)
             cover *= np.sqrt(self.coverage_weight / max(len(view.contour), 1))
+            if self.saturation:
+                # distances beyond ~saturation (segmentation blobs, shadows, holes) stop pulling
+                inside = self.saturation * np.tanh(inside * np.sqrt(p) / self.saturation) / np.sqrt(p)
+                c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
+                cover = self.saturation * c * np.tanh(cover / c / self.saturation)
             out += [inside, cover]
         return np.concatenate(out, axis=1)
 
@@ -312,3 +321,45 @@ def training_pose_starts(model, dataset_path, k: int, estimate: Motion, rows) ->
                                      np.arange(len(neigh[f])))
         out.append([motion.select([j]) for j in range(len(neigh[f]))])
     return out
+
+
+def refiner_for_model(model, **params) -> SilhouetteRefiner:
+    """A refiner fitted to the model's own copy of its actor (``model.actor_dir``)."""
+    from .actor import load_actor
+
+    if model.actor_dir is None:
+        raise PipelineError(f"{model.path}: the model keeps no actor, so its poses cannot be "
+                            "refined against silhouettes (train it from datasets with an actor)")
+    return SilhouetteRefiner(**params).fit(load_actor(model.actor_dir))
+
+
+def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
+                     progress=None):
+    """Refine per-frame local rotations (N, B, 3, 3) in ``model.bone_names`` order and world
+    root positions (N, 3) against ``masks_rows[f][c]`` (camera c's mask, or None when the view
+    is missing). Frames with no root position or no view are left as they are.
+    Returns refined copies of both and the per-frame info dicts."""
+    from .camera import asf_to_world
+    from .kinematics import local_rotations, root_translation
+    from .root_tracking import world_to_asf_root
+    from .training import rotations_to_motion
+
+    rotations = np.array(rotations, dtype=float)
+    world = np.array(world, dtype=float)
+    infos = []
+    for f in range(len(rotations)):
+        views = [(c, m) for c, m in zip(cameras, masks_rows[f]) if m is not None]
+        info = {"cost_before": np.nan, "cost_after": np.nan, "seconds": 0.0, "start": -1, "nfev": 0}
+        if views and np.all(np.isfinite(world[f])):
+            root = world_to_asf_root(world[f:f + 1], model.skeleton.scale)
+            motion = rotations_to_motion(model, rotations[f:f + 1], root, [0])
+            refined, info = refiner.refine(motion, [c for c, _ in views], [m for _, m in views],
+                                           model.skeleton)
+            names, local = local_rotations(model.skeleton, refined)
+            index = {n: j for j, n in enumerate(names)}
+            rotations[f] = local[0, [index[n] for n in model.bone_names]]
+            world[f] = asf_to_world(root_translation(model.skeleton, refined)[0] * model.skeleton.scale)
+        infos.append(info)
+        if progress is not None:
+            progress.update(1)
+    return rotations, world, infos

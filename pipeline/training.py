@@ -224,8 +224,10 @@ class BodyPoints:
         return [asf_to_world(v[::step]) for v in verts]
 
 
-def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast") -> tuple[Motion, dict]:
-    """Poses of every frame of a dataset, with the root placed from the silhouettes."""
+def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
+                    refine: bool = False) -> tuple[Motion, dict]:
+    """Poses of every frame of a dataset, with the root placed from the silhouettes;
+    ``refine`` then fits each pose to the silhouettes (:mod:`pipeline.pose_refinement`)."""
     from .root_tracking import RootTracker, world_to_asf_root
 
     dataset = open_dataset(dataset_path)
@@ -247,6 +249,13 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast") -> tu
                                       points[i])[0]
             if position is not None:
                 world[row] = position
+    if refine:
+        from .pose_refinement import refine_rotations, refiner_for_model
+
+        with Progress(dataset.n_frames, label="refine", unit="frames") as progress:
+            rotations, world, _ = refine_rotations(
+                refiner_for_model(model), model, rotations, world, cams,
+                [[m[row] for m in masks] for row in range(dataset.n_frames)], progress)
     root = world_to_asf_root(_fill_gaps(world), model.skeleton.scale)
     return rotations_to_motion(model, rotations, root, dataset.frame_ids), quality
 

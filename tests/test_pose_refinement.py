@@ -86,3 +86,27 @@ def test_refinement_checks_its_input(actor):
         refiner.refine(truth, cameras, masks[:2])
     with pytest.raises(PipelineError):
         refiner.refine(truth, cameras, [m[:-1] for m in masks])
+
+
+def test_refine_rotations_works_in_model_bone_order_with_a_missing_view(actor, tmp_path):
+    from pipeline.kinematics import local_rotations
+    from pipeline.pose_refinement import refine_rotations
+    from pipeline.training import TrainedModel, rotations_to_motion
+
+    cameras, truth, offset, masks = _scene(actor)
+    bad = _perturb(actor, truth)
+    names, local = local_rotations(actor.skeleton, bad)
+    model = TrainedModel(tmp_path, None, actor.skeleton, {"bones": names[::-1]})
+    rotations = local[:, ::-1]
+    world = np.stack([offset, np.full(3, np.nan)])
+    refiner = SilhouetteRefiner(max_nfev=25).fit(actor)
+    rows = [[masks[0], None, masks[2], masks[3]], list(masks)]
+    out, out_world, infos = refine_rotations(refiner, model, np.concatenate([rotations, rotations]),
+                                             world, cameras, rows)
+    assert np.isnan(infos[1]["cost_before"]) and np.allclose(out[1], rotations[0])
+    assert np.isnan(out_world[1]).all() and np.linalg.norm(out_world[0] - offset) < 0.05
+    refined = rotations_to_motion(model, out[:1], np.zeros((1, 3)), truth.frame_ids)
+    bones = [b for b, _ in PERTURBED]
+    before = evaluate_motions(actor.skeleton, truth, bad, bones=bones)["bone_axis_deg"]
+    after = evaluate_motions(actor.skeleton, truth, refined, bones=bones)["bone_axis_deg"]
+    assert after < 0.5 * before, (before, after)

@@ -30,6 +30,9 @@ def register(subparsers):
                    help="temporal smoothing: 1 removes wiggles faster than 1/12 s; 0 turns it off")
     p.add_argument("--fps", type=float, default=120.0, help="frame rate of the footage (default 120)")
     p.add_argument("--mode", choices=("fast", "exact"), default="fast", help="placement of new frames")
+    p.add_argument("--refine", action="store_true",
+                   help="fit each estimated pose to the silhouettes by posing the model's actor "
+                   "(analysis by synthesis; ~1-3 s per frame)")
     p.add_argument("--first-frame", type=int, default=0, help="frame number of a video's first frame")
     p.set_defaults(func=_capture)
 
@@ -40,6 +43,7 @@ def _capture(args) -> int:
     summary = capture(args.model, args.cameras, args.out, videos=args.videos, frames_dir=args.frames,
                       masks_dir=args.masks, background=args.background,
                       background_frames=args.background_frames, blend=args.blend, smooth=args.smooth,
-                      fps=args.fps, mode=args.mode, first_frame=args.first_frame)
+                      fps=args.fps, mode=args.mode, first_frame=args.first_frame,
+                      refine=args.refine)
     print(json.dumps(summary, indent=2))
     return 0

@@ -45,6 +45,9 @@ def register(subparsers):
     q.add_argument("--mode", choices=("fast", "exact"), default="fast",
                    help="fast: out-of-sample placement; exact: the report's enlarged eigenproblem")
     q.add_argument("--quality", metavar="JSON", help="also write per-frame quality measures")
+    q.add_argument("--refine", action="store_true",
+                   help="fit each estimated pose to the silhouettes by posing the model's actor "
+                   "(analysis by synthesis; ~1-3 s per frame)")
     q.set_defaults(func=_predict)
 
 
@@ -83,7 +86,7 @@ def _predict(args) -> int:
     from ..training import open_model, predict_dataset
 
     model = open_model(args.model)
-    motion, quality = predict_dataset(model, args.dataset, mode=args.mode)
+    motion, quality = predict_dataset(model, args.dataset, mode=args.mode, refine=args.refine)
     write_amc(motion, model.skeleton, args.out)
     if args.quality:
         table = {k: np.asarray(v).tolist() for k, v in quality.items()}
