@@ -79,7 +79,7 @@ def _fill_positions(values):
 def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_dir=None,
             background=None, background_frames=None, blend=None, smooth: float = 1.0,
             fps: float = 120.0, mode: str = "fast", batch: int = 128, first_frame: int = 0,
-            refine: bool = False) -> dict:
+            refine: bool = False, refine_starts: int = 0) -> dict:
     """Run a whole capture; returns a summary dict. ``smooth`` is in seconds-free units:
     the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off)."""
     from .calibration import load_calibration
@@ -120,7 +120,7 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
     body = BodyPoints(model)
     refiner = None
     if refine:
-        from .pose_refinement import refine_rotations, refiner_for_model
+        from .pose_refinement import refine_rotations, refiner_for_model, training_neighbor_rotations
 
         refiner = refiner_for_model(model)
     offset = np.array(model.info.get("centroid_root_offset", [0.0, 0.0, 0.0]))
@@ -149,8 +149,11 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
                 world.append(np.full(3, np.nan) if pos is None else np.asarray(pos))
             if refiner is not None:
                 by_name = {c.name: c for c in footage.cameras}
+                starts = (training_neighbor_rotations(estimator, views, refine_starts)
+                          if refine_starts > 0 else None)
                 rotations, world, _ = refine_rotations(refiner, model, rotations, np.array(world),
-                                                       [by_name[n] for n in names], masks_work)
+                                                       [by_name[n] for n in names], masks_work,
+                                                       start_rotations=starts)
             results["world"].extend(list(world))
             results["frames"].extend(frames)
             results["rotations"].append(rotations)

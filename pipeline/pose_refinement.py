@@ -334,10 +334,12 @@ def refiner_for_model(model, **params) -> SilhouetteRefiner:
 
 
 def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
-                     progress=None):
+                     progress=None, start_rotations=None):
     """Refine per-frame local rotations (N, B, 3, 3) in ``model.bone_names`` order and world
     root positions (N, 3) against ``masks_rows[f][c]`` (camera c's mask, or None when the view
     is missing). Frames with no root position or no view are left as they are.
+    ``start_rotations`` (N, K, B, 3, 3): extra starting poses per frame (e.g.
+    :func:`training_neighbor_rotations`), placed at the frame's root.
     Returns refined copies of both and the per-frame info dicts."""
     from .camera import asf_to_world
     from .kinematics import local_rotations, root_translation
@@ -353,8 +355,13 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
         if views and np.all(np.isfinite(world[f])):
             root = world_to_asf_root(world[f:f + 1], model.skeleton.scale)
             motion = rotations_to_motion(model, rotations[f:f + 1], root, [0])
+            starts = []
+            if start_rotations is not None:
+                k = len(start_rotations[f])
+                many = rotations_to_motion(model, start_rotations[f], np.repeat(root, k, 0), np.arange(k))
+                starts = [many.select([j]) for j in range(k)]
             refined, info = refiner.refine(motion, [c for c, _ in views], [m for _, m in views],
-                                           model.skeleton)
+                                           model.skeleton, starts)
             names, local = local_rotations(model.skeleton, refined)
             index = {n: j for j, n in enumerate(names)}
             rotations[f] = local[0, [index[n] for n in model.bone_names]]

@@ -225,9 +225,10 @@ class BodyPoints:
 
 
 def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
-                    refine: bool = False) -> tuple[Motion, dict]:
+                    refine: bool = False, refine_starts: int = 0) -> tuple[Motion, dict]:
     """Poses of every frame of a dataset, with the root placed from the silhouettes;
-    ``refine`` then fits each pose to the silhouettes (:mod:`pipeline.pose_refinement`)."""
+    ``refine`` then fits each pose to the silhouettes (:mod:`pipeline.pose_refinement`),
+    also starting from the ``refine_starts`` nearest training poses."""
     from .root_tracking import RootTracker, world_to_asf_root
 
     dataset = open_dataset(dataset_path)
@@ -250,12 +251,14 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
             if position is not None:
                 world[row] = position
     if refine:
-        from .pose_refinement import refine_rotations, refiner_for_model
+        from .pose_refinement import refine_rotations, refiner_for_model, training_neighbor_rotations
 
+        starts = (training_neighbor_rotations(model.estimator, features, refine_starts)
+                  if refine_starts > 0 else None)
         with Progress(dataset.n_frames, label="refine", unit="frames") as progress:
             rotations, world, _ = refine_rotations(
                 refiner_for_model(model), model, rotations, world, cams,
-                [[m[row] for m in masks] for row in range(dataset.n_frames)], progress)
+                [[m[row] for m in masks] for row in range(dataset.n_frames)], progress, starts)
     root = world_to_asf_root(_fill_gaps(world), model.skeleton.scale)
     return rotations_to_motion(model, rotations, root, dataset.frame_ids), quality
 

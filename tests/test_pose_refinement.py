@@ -71,9 +71,6 @@ def test_refinement_undoes_a_20_degree_perturbation(actor):
     assert info["cost_after"] < info["cost_before"]
     # every major bone stays near the truth (nothing is broken to fit the perturbed ones)
     assert evaluate_motions(actor.skeleton, truth, refined)["bone_axis_deg"] < 6.0
-    # a start at the truth itself is kept as the best hypothesis when offered
-    _, info2 = refiner.refine(bad, cameras, masks, starts=[truth], offset=offset)
-    assert info2["cost_after"] <= info["cost_after"] + 1e-6
     assert concatenate_motions([refined, refined], [1, 2]).n_frames == 2
 
 
@@ -101,9 +98,12 @@ def test_refine_rotations_works_in_model_bone_order_with_a_missing_view(actor, t
     world = np.stack([offset, np.full(3, np.nan)])
     refiner = SilhouetteRefiner(max_nfev=25).fit(actor)
     rows = [[masks[0], None, masks[2], masks[3]], list(masks)]
+    _, good = local_rotations(actor.skeleton, truth)
+    starts = np.stack([good[:, ::-1], rotations])  # (frames, 1 start, bones, 3, 3)
     out, out_world, infos = refine_rotations(refiner, model, np.concatenate([rotations, rotations]),
-                                             world, cameras, rows)
+                                             world, cameras, rows, start_rotations=starts)
     assert np.isnan(infos[1]["cost_before"]) and np.allclose(out[1], rotations[0])
+    assert infos[0]["start"] == 1  # the truth offered as a start fits best
     assert np.isnan(out_world[1]).all() and np.linalg.norm(out_world[0] - offset) < 0.05
     refined = rotations_to_motion(model, out[:1], np.zeros((1, 3)), truth.frame_ids)
     bones = [b for b, _ in PERTURBED]

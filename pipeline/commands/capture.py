@@ -33,6 +33,9 @@ def register(subparsers):
     p.add_argument("--refine", action="store_true",
                    help="fit each estimated pose to the silhouettes by posing the model's actor "
                    "(analysis by synthesis; ~1-3 s per frame)")
+    p.add_argument("--refine-starts", type=int, default=0, metavar="K",
+                   help="with --refine, also start from the K nearest training poses and keep "
+                   "the best fit (K+1 times the cost)")
     p.add_argument("--first-frame", type=int, default=0, help="frame number of a video's first frame")
     p.set_defaults(func=_capture)
 
@@ -44,6 +47,6 @@ def _capture(args) -> int:
                       masks_dir=args.masks, background=args.background,
                       background_frames=args.background_frames, blend=args.blend, smooth=args.smooth,
                       fps=args.fps, mode=args.mode, first_frame=args.first_frame,
-                      refine=args.refine)
+                      refine=args.refine, refine_starts=args.refine_starts)
     print(json.dumps(summary, indent=2))
     return 0

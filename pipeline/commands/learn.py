@@ -48,6 +48,9 @@ def register(subparsers):
     q.add_argument("--refine", action="store_true",
                    help="fit each estimated pose to the silhouettes by posing the model's actor "
                    "(analysis by synthesis; ~1-3 s per frame)")
+    q.add_argument("--refine-starts", type=int, default=0, metavar="K",
+                   help="with --refine, also start from the K nearest training poses and keep "
+                   "the best fit (K+1 times the cost)")
     q.set_defaults(func=_predict)
 
 
@@ -86,7 +89,8 @@ def _predict(args) -> int:
     from ..training import open_model, predict_dataset
 
     model = open_model(args.model)
-    motion, quality = predict_dataset(model, args.dataset, mode=args.mode, refine=args.refine)
+    motion, quality = predict_dataset(model, args.dataset, mode=args.mode, refine=args.refine,
+                                      refine_starts=args.refine_starts)
     write_amc(motion, model.skeleton, args.out)
     if args.quality:
         table = {k: np.asarray(v).tolist() for k, v in quality.items()}
