@@ -7,6 +7,17 @@ For each model (aligned, pca-knn, …) the initial poses come from predict_datas
 the first --frames frames (evenly spread) is refined against the test take's masks, with
 the estimate alone and with its --hypotheses nearest training poses as extra starts.
 Prints mean bone-axis error / MPJPE before and after, and seconds per frame.
+
+Measured (2026-12-14, 2 shared cores, load ~3-4; demo test take = female mesh, 20 of 172
+frames; refiner defaults: 1,500 surface points, 200 contour pixels/view, σ 30°, saturation 10,
+15 iterations):
+
+| model   | hypotheses | before ° | after ° | MPJPE before → after mm | s/frame |
+|---------|------------|----------|---------|-------------------------|---------|
+| aligned | 0          | 34.5     | 25.1    | 243 → 149               | 2.1–3.8 |
+| pca-knn | 0          | 20.4     | 14.7    | 132 → 94                | 1.4–3.9 |
+| aligned | 3          | 34.5     | 20.9    | 243 → 110               | 5.4     |
+| pca-knn | 3          | 20.4     | 14.4    | 132 → 87                | 5.2     |
 """
 
 from __future__ import annotations
