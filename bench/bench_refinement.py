@@ -18,6 +18,11 @@ frames; refiner defaults: 1,500 surface points, 200 contour pixels/view, σ 30°
 | pca-knn | 0          | 20.4     | 14.7    | 132 → 94                | 1.4–3.9 |
 | aligned | 3          | 34.5     | 20.9    | 243 → 110               | 5.4     |
 | pca-knn | 3          | 20.4     | 14.4    | 132 → 87                | 5.2     |
+
+Whole take through the CLI (`pipeline predict MODEL test_take --out E.amc [--refine]`,
+pca-knn, 172 frames): 22.3° → 17.2°, MPJPE 142 → 99 mm, p90 31.1° → 26.7°; refinement
+217 s (1.3 s/frame). `capture --masks` on 5 segmented frames of the demo's colour footage:
+26.9° → 24.8° (--refine), 23.9° (--refine --refine-starts 3).
 """
 
 from __future__ import annotations
