@@ -171,14 +171,15 @@ def main(argv=None):
 
     with timings("figures"):
         plt = pyplot()
-        fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharey=True)
+        fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharey=True, constrained_layout=True)
         strengths = [0.0, *args.strengths]
         for ax, kind in zip(axes.ravel(), KINDS):
             for n in names:
                 ys = [runs["clean"][n]["mean"]] + [runs[f"{kind}@{s:g}"][n]["mean"] for s in args.strengths]
                 ax.plot(strengths, ys, marker="o", label=n, linestyle="--" if "exact" in n else "-")
             ax.set_title(kind, fontsize=10)
-            ax.set_xlabel("strength")
+            if ax in axes[1]:
+                ax.set_xlabel("strength")
             ax.set_yscale("log")
             ax.grid(alpha=0.3, which="both")
         axes[0, 0].set_ylabel("mean lhumerus error (deg)")

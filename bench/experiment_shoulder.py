@@ -418,6 +418,7 @@ def main(argv=None):
                "tuning": tune_rows}
 
     methods = {}
+    val_errors = {"aligned, fast (tuned)": val_err}
     est = pe.AlignedManifoldEstimator(**{k: v for k, v in params.items() if k != "size"}, size=size,
                                       **data.defaults)
     with timings("final fits"):
@@ -429,32 +430,35 @@ def main(argv=None):
     proto = pe.AlignedManifoldEstimator(**PROTOTYPE, size=60, **data.defaults)
     with timings("final fits"):
         proto.fit(data.x("train", 60) if 60 in args.sizes else data.x("train", size), data.rot)
-    methods["aligned, fast (prototype params)"] = (PROTOTYPE, *evaluate(data, proto, 60 if 60 in args.sizes else size))
+    proto_size = 60 if 60 in args.sizes else size
+    methods["aligned, fast (prototype params)"] = (PROTOTYPE, *evaluate(data, proto, proto_size))
+    val_errors["aligned, fast (prototype params)"] = data.val_error(proto, proto_size)
     knn3 = pe.PcaKnnEstimator(k_gen=3, weights="uniform", size=size, **data.defaults)
     knn3.fit(data.x("train", size), data.rot)
     methods["pca-knn, 3 uniform (the report's PCA)"] = ({"k_gen": 3, "weights": "uniform"},
                                                         *evaluate(data, knn3, size))
+    val_errors["pca-knn, 3 uniform (the report's PCA)"] = data.val_error(knn3, size)
     for method in BASELINES:
-        cfg, _ = tune_baseline(method, data, size, timings, args.quick)
+        cfg, val_errors[f"{method} (tuned)"] = tune_baseline(method, data, size, timings, args.quick)
         b = pe.make_estimator(method, size=size, **cfg, **data.defaults)
         with timings("final fits"):
             b.fit(data.x("train", size), data.rot)
         methods[f"{method} (tuned)"] = (cfg, *evaluate(data, b, size))
-    val_errors = {"aligned, fast (tuned)": val_err}
 
     pose_oracle, axis_oracle = oracles(data)
     offsets = {case: bind_offset_deg(actors["train"], actors[case]) for case in CASES}
 
     rows = []
     for label, (cfg, means, frames, extra) in methods.items():
-        rows.append([label] + [f"{means[c]:.2f}" for c in CASES]
+        rows.append([label, f"{val_errors[label]:.2f}" if label in val_errors else "-"]
+                    + [f"{means[c]:.2f}" for c in CASES]
                     + [f"{np.median(frames['product']):.2f} / {np.percentile(frames['product'], 90):.1f}"]
                     + [", ".join(f"{c} {v:.0%}" for c, v in extra.items()) or "-"])
-    rows.append(["oracle: nearest training pose"] + [f"{pose_oracle[c]:.2f}" for c in CASES] + ["-", "-"])
-    rows.append(["oracle: nearest training arm axis"] + [f"{axis_oracle[c]:.2f}" for c in CASES] + ["-", "-"])
-    rows.append(["skeleton-fit offset at bind (a perfect estimator's error)"]
+    rows.append(["oracle: nearest training pose", "-"] + [f"{pose_oracle[c]:.2f}" for c in CASES] + ["-", "-"])
+    rows.append(["oracle: nearest training arm axis", "-"] + [f"{axis_oracle[c]:.2f}" for c in CASES] + ["-", "-"])
+    rows.append(["skeleton-fit offset at bind (a perfect estimator's error)", "-"]
                 + [f"{offsets[c]:.2f}" for c in CASES] + ["-", "-"])
-    table = markdown_table(["method", "product", "generic", "same actor", "product median / p90",
+    table = markdown_table(["method", "validation", "product", "generic", "same actor", "product median / p90",
                             "placed exact"], rows)
     print("\n== mean lhumerus bone-axis error, degrees (evaluate_motions, bones=['lhumerus'])")
     print(table)
