@@ -40,13 +40,17 @@ class StepRunner:
         except (FileNotFoundError, json.JSONDecodeError):
             self.state = {}
 
-    def _digest(self, step: Step) -> str:
-        return hashlib.sha256(json.dumps(step.settings, sort_keys=True, default=str).encode()).hexdigest()
+    def _digest(self, step: Step, upstream: str) -> str:
+        # A step's identity includes everything before it, so re-running a step re-runs
+        # every step after it (a new capture needs a new report).
+        text = json.dumps(step.settings, sort_keys=True, default=str) + upstream
+        return hashlib.sha256(text.encode()).hexdigest()
 
     def run(self, steps: list[Step]) -> None:
         total = len(steps)
+        upstream = ""
         for number, step in enumerate(steps, start=1):
-            digest = self._digest(step)
+            digest = upstream = self._digest(step, upstream)
             done = self.state.get(step.name) == digest and all(p.exists() for p in step.outputs)
             prefix = f"[{number}/{total}] {step.name}"
             if done:
@@ -143,6 +147,7 @@ DEMO = {
     "train_scale": 0.125,
     "footage_scale": 0.25,
     "fps": 60.0,
+    "refine": True,  # analysis-by-synthesis refinement of every captured frame (~1.5 s each)
 }
 
 
@@ -212,7 +217,7 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
 
     def do_capture():
         cli("capture", model, "--cameras", calib, "--frames", frames, "--background", plates, "--out", take,
-            "--blend", out / "scene.blend", "--fps", cfg["fps"])
+            "--blend", out / "scene.blend", "--fps", cfg["fps"], *(["--refine"] if cfg.get("refine") else []))
 
     def do_report():
         write_report(out, cfg)
@@ -232,7 +237,7 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
         Step("render the test take as colour footage", [frames], do_test_set,
              {k: cfg[k] for k in ("test_take", "test_frames", "footage_scale")}),
         Step("capture the take from the footage", [take / "capture.amc", out / "scene.blend"], do_capture,
-             {"fps": cfg["fps"]}),
+             {"fps": cfg["fps"], "refine": bool(cfg.get("refine"))}),
         Step("write the report", [out / "report.html"], do_report, {"v": 2}),
     ]
 

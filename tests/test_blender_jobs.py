@@ -49,3 +49,7 @@ def test_step_runner_reuses_finished_steps(tmp_path):
     (tmp_path / "a.txt").unlink()
     StepRunner(tmp_path).run(steps)
     assert calls == ["a", "b", "a", "b"]
+    # A changed early step re-runs the later ones too.
+    steps[0].settings = {"p": 3}
+    StepRunner(tmp_path).run(steps)
+    assert calls == ["a", "b", "a", "b", "a", "b"]
