@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from .learn import add_refine_arguments
+
 
 def register(subparsers):
     p = subparsers.add_parser(
@@ -30,12 +32,7 @@ def register(subparsers):
                    help="temporal smoothing: 1 removes wiggles faster than 1/12 s; 0 turns it off")
     p.add_argument("--fps", type=float, default=120.0, help="frame rate of the footage (default 120)")
     p.add_argument("--mode", choices=("fast", "exact"), default="fast", help="placement of new frames")
-    p.add_argument("--refine", action="store_true",
-                   help="fit each estimated pose to the silhouettes by posing the model's actor "
-                   "(analysis by synthesis; ~1-3 s per frame)")
-    p.add_argument("--refine-starts", type=int, default=0, metavar="K",
-                   help="with --refine, also start from the K nearest training poses and keep "
-                   "the best fit (K+1 times the cost)")
+    add_refine_arguments(p)
     p.add_argument("--first-frame", type=int, default=0, help="frame number of a video's first frame")
     p.set_defaults(func=_capture)
 

@@ -45,13 +45,18 @@ def register(subparsers):
     q.add_argument("--mode", choices=("fast", "exact"), default="fast",
                    help="fast: out-of-sample placement; exact: the report's enlarged eigenproblem")
     q.add_argument("--quality", metavar="JSON", help="also write per-frame quality measures")
-    q.add_argument("--refine", action="store_true",
-                   help="fit each estimated pose to the silhouettes by posing the model's actor "
-                   "(analysis by synthesis; ~1-3 s per frame)")
-    q.add_argument("--refine-starts", type=int, default=0, metavar="K",
-                   help="with --refine, also start from the K nearest training poses and keep "
-                   "the best fit (K+1 times the cost)")
+    add_refine_arguments(q)
     q.set_defaults(func=_predict)
+
+
+def add_refine_arguments(parser) -> None:
+    """--refine and --refine-starts, shared by ``predict`` and ``capture``."""
+    parser.add_argument("--refine", action="store_true",
+                        help="fit each estimated pose to the silhouettes by posing the model's actor "
+                        "(analysis by synthesis; ~1-3 s per frame)")
+    parser.add_argument("--refine-starts", type=int, default=0, metavar="K",
+                        help="with --refine, also start from the K nearest training poses and keep "
+                        "the best fit (K+1 times the cost)")
 
 
 _PARAMS = {"k_lle": "k_lle", "k_gen": "k_gen", "ratio": "ratio", "size": "size",
