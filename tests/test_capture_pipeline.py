@@ -172,3 +172,23 @@ def test_capture_handles_an_all_white_mask_and_refuses_a_wrong_aspect(trained, t
     proc = run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", wide, "--out", tmp_path / "t2")
     assert proc.returncode == 2 and cams[2] in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "t2").exists()
+
+
+def test_predict_with_refinement_improves_a_poor_estimate(trained, tmp_path):
+    # Pirouette frames were never trained on: the retrieved poses are far off, and fitting
+    # them to the silhouettes must bring them closer.
+    _ok(run_cli("render", "--actor", trained / "actor", "--cameras", CALIB, "--out", tmp_path / "few",
+                "--motion", ASSETS / "cmu" / "pirouette.amc", "--frames", "100:400:100", "--scale", "0.0625"))
+    _ok(run_cli("predict", trained / "model_knn" if (trained / "model_knn").exists() else trained / "model",
+                tmp_path / "few", "--out", tmp_path / "plain.amc"))
+    _ok(run_cli("predict", trained / "model_knn" if (trained / "model_knn").exists() else trained / "model",
+                tmp_path / "few", "--out", tmp_path / "refined.amc", "--refine"))
+
+    def score(path):
+        proc = _ok(run_cli("evaluate", "--asf", tmp_path / "few" / "actor.asf", tmp_path / "few" / "poses.amc", path))
+        return json.loads(proc.stdout)
+
+    plain, refined = score(tmp_path / "plain.amc"), score(tmp_path / "refined.amc")
+    assert refined["frames"] == plain["frames"] == 4
+    assert plain["bone_axis_deg"] > 10.0
+    assert refined["bone_axis_deg"] < plain["bone_axis_deg"] - 2.0
