@@ -12,3 +12,9 @@ def pipeline_module(name: str):
     parent = __package__.rpartition(".")[0]
     base = f"{parent}.pipeline" if parent else "pipeline"
     return importlib.import_module(f"{base}.{name}")
+
+
+def expected_errors() -> tuple:
+    """What an operator reports to the user instead of raising: bad files and impossible
+    requests. Anything else is a bug and keeps its traceback."""
+    return (pipeline_module("errors").PipelineError, OSError, UnicodeError)

@@ -4,13 +4,7 @@ import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from ._core import pipeline_module
-
-
-def _expected_errors():
-    # Bad files and impossible requests are reported; anything else is a bug and should
-    # keep its traceback.
-    return (pipeline_module("errors").PipelineError, OSError, UnicodeError)
+from ._core import expected_errors, pipeline_module
 
 
 class IMPORT_ANIM_OT_acclaim(bpy.types.Operator, ImportHelper):
@@ -45,7 +39,7 @@ class IMPORT_ANIM_OT_acclaim(bpy.types.Operator, ImportHelper):
                 self.filepath, asf_filepath=self.asf_filepath or None,
                 global_scale=self.global_scale, fps=self.fps, frame_start=self.frame_start,
                 use_limits=self.use_limits, context=context)
-        except _expected_errors() as exc:
+        except expected_errors() as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         self.report({"INFO"}, f"Imported {obj.name} ({len(obj.data.bones)} bones)")
@@ -72,7 +66,7 @@ class EXPORT_ANIM_OT_acclaim(bpy.types.Operator, ExportHelper):
         try:
             amc, asf = _worker().export_acclaim(context.active_object, self.filepath,
                                                 degrees=self.use_degrees)
-        except _expected_errors() as exc:
+        except expected_errors() as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         self.report({"INFO"}, f"Wrote {amc.name} and {asf.name}")

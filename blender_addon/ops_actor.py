@@ -20,7 +20,7 @@ import numpy as np
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
-from ._core import pipeline_module
+from ._core import expected_errors, pipeline_module
 
 _AXES = [("AUTO", "Detect", "Detect from the body's shape")] + [
     (a, a, f"{a} axis") for a in ("+X", "-X", "+Y", "-Y", "+Z", "-Z")]
@@ -167,10 +167,9 @@ class IMPORT_MESH_OT_point_cloud(bpy.types.Operator, ImportHelper):
 
     def execute(self, context):
         pointcloud = pipeline_module("pointcloud")
-        errors = pipeline_module("errors")
         try:
             cloud = pointcloud.read_point_cloud(self.filepath)
-        except (errors.PipelineError, OSError, UnicodeError) as exc:
+        except expected_errors() as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         points = cloud.points

@@ -4,7 +4,7 @@ import bpy
 from bpy.props import StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from ._core import pipeline_module
+from ._core import expected_errors, pipeline_module
 
 _CALIBRATION_GLOB = "*.toml;*.json;*.yml;*.yaml"
 
@@ -13,10 +13,6 @@ def _worker():
     from . import cameras_blender
 
     return cameras_blender
-
-
-def _expected_errors():
-    return (pipeline_module("errors").PipelineError, OSError, UnicodeError)
 
 
 class MOCAP_OT_add_calibrated_cameras(bpy.types.Operator, ImportHelper):
@@ -33,7 +29,7 @@ class MOCAP_OT_add_calibrated_cameras(bpy.types.Operator, ImportHelper):
     def execute(self, context):
         try:
             objects = _worker().load_into_scene(context.scene, self.filepath)
-        except _expected_errors() as exc:
+        except expected_errors() as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         self.report({"INFO"}, f"Added {len(objects)} calibrated cameras")
@@ -52,7 +48,7 @@ class MOCAP_OT_export_calibrated_cameras(bpy.types.Operator, ExportHelper):
     def execute(self, context):
         try:
             count = _worker().export_scene_cameras(context.scene, self.filepath)
-        except _expected_errors() as exc:
+        except expected_errors() as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         self.report({"INFO"}, f"Wrote {count} cameras to {self.filepath}")

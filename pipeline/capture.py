@@ -19,7 +19,7 @@ from .bvh import write_bvh
 from .errors import PipelineError
 from .fileio import atomic_directory
 from .progress import Progress
-from .training import BodyPoints, TrainedModel, open_model, rotations_to_motion
+from .training import BodyPoints, TrainedModel, fill_position_gaps, open_model, rotations_to_motion
 
 SEGMENT_SCALE_MIN = 0.25  # segment at no less than 1/4 of the calibrated size (see segmentation)
 
@@ -62,17 +62,6 @@ def _fill_rotations(rotations, valid):
     pick = np.where(np.abs(prev - idx) <= np.abs(nearest - idx), prev, nearest)
     out = rotations.copy()
     out[~valid] = rotations[pick[~valid]]
-    return out
-
-
-def _fill_positions(values):
-    out = values.copy()
-    good = np.all(np.isfinite(out), axis=1)
-    if not good.any():
-        return np.zeros_like(out)
-    idx = np.arange(len(out))
-    for k in range(3):
-        out[:, k] = np.interp(idx, idx[good], out[good, k])
     return out
 
 
@@ -123,7 +112,6 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
         from .pose_refinement import refine_rotations, refiner_for_model, training_neighbor_rotations
 
         refiner = refiner_for_model(model)
-    offset = np.array(model.info.get("centroid_root_offset", [0.0, 0.0, 0.0]))
     total = footage.frame_numbers()
     progress = Progress(len(total) if total else 0, label="capture", unit="frames")
     out = Path(out)
@@ -185,7 +173,7 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
         rotations = _fill_rotations(rotations, valid)
         world = np.array(results["world"]).reshape(-1, 3)
         lost = ~np.all(np.isfinite(world), axis=1)
-        world = _fill_positions(world)
+        world = fill_position_gaps(world)
         raw_root = world_to_asf_root(world, model.skeleton.scale)
         raw = rotations_to_motion(model, rotations, raw_root, frame_ids)
         strength = smooth * fps / 12.0
@@ -197,7 +185,7 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
             smoothed_rot = smooth_rotations(np.where(valid[:, None, None, None], rotations, np.nan),
                                             strength, weights)
             smoothed_world = smooth_translations(np.where(lost[:, None], np.nan, world), strength, weights)
-            smoothed_world = _fill_positions(smoothed_world)
+            smoothed_world = fill_position_gaps(smoothed_world)
             final = rotations_to_motion(model, _fill_rotations(smoothed_rot, np.all(np.isfinite(smoothed_rot), axis=(1, 2, 3))),
                                         world_to_asf_root(smoothed_world, model.skeleton.scale), frame_ids)
         else:

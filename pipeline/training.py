@@ -6,8 +6,7 @@ A MODEL directory holds
 - ``estimator/``: the fitted estimator (``model_io``: model.json + arrays.npz),
 - ``actor.asf``: the skeleton whose bones the estimator's rotations belong to,
 - ``training.json``: format version, camera names and image sizes (the views must come
-  in this order at capture), bone names in estimator order, training datasets, the
-  silhouette-centroid → root offset used to place the root,
+  in this order at capture), bone names in estimator order, training datasets,
 - ``actor/`` (optional): a copy of the actor (mesh, weights, bind pose) so that capture can
   refine the root against the posed body.
 """
@@ -112,23 +111,6 @@ def dataset_rotations(dataset: Dataset, skeleton: Skeleton | None = None) -> tup
     return local_rotations(dataset.skeleton, motion)
 
 
-def centroid_root_offset(dataset: Dataset, sample: int = 200) -> np.ndarray:
-    """Mean world offset from the triangulated silhouette centre to the true root."""
-    from .root_tracking import RootTracker
-
-    cameras = dataset.cameras()
-    rows = np.linspace(0, dataset.n_frames - 1, min(sample, dataset.n_frames)).astype(int)
-    masks = [dataset.masks(c)[rows] for c in range(len(cameras))]
-    tracker = RootTracker()
-    offsets = []
-    truth = dataset.world_roots[rows]
-    for i in range(len(rows)):
-        position = tracker.locate(cameras, {cam.name: masks[c][i] for c, cam in enumerate(cameras)})[0]
-        if position is not None and np.all(np.isfinite(position)):
-            offsets.append(truth[i] - np.asarray(position))
-    return np.mean(offsets, axis=0) if offsets else np.zeros(3)
-
-
 def train_model(dataset_paths, out, method: str = "aligned", extra_motions=(), synthetic: int = 0,
                 seed: int = 0, **params) -> TrainedModel:
     """Fit an estimator on one or more datasets of the same actor and cameras; write MODEL."""
@@ -159,13 +141,11 @@ def train_model(dataset_paths, out, method: str = "aligned", extra_motions=(), s
     print(f"fitting {method} on {features.shape[0]} frames x {features.shape[1]} features"
           + (f" + {len(extra)} extra poses" if extra is not None else ""), flush=True)
     estimator.fit(features, rotations, extra_poses=extra)
-    offset = centroid_root_offset(datasets[0])
     info = {
         "format": TRAINING_FORMAT, "format_version": TRAINING_FORMAT_VERSION, "method": method,
         "cameras": datasets[0].camera_names, "image_sizes": datasets[0].image_sizes,
         "bones": names, "datasets": [str(Path(p).resolve()) for p in dataset_paths],
         "n_frames": int(features.shape[0]), "n_extra_poses": 0 if extra is None else int(len(extra)),
-        "centroid_root_offset": [float(v) for v in offset],
     }
     out = Path(out)
     with atomic_directory(out) as tmp:
@@ -259,11 +239,13 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
             rotations, world, _ = refine_rotations(
                 refiner_for_model(model), model, rotations, world, cams,
                 [[m[row] for m in masks] for row in range(dataset.n_frames)], progress, starts)
-    root = world_to_asf_root(_fill_gaps(world), model.skeleton.scale)
+    root = world_to_asf_root(fill_position_gaps(world), model.skeleton.scale)
     return rotations_to_motion(model, rotations, root, dataset.frame_ids), quality
 
 
-def _fill_gaps(values: np.ndarray) -> np.ndarray:
+def fill_position_gaps(values: np.ndarray) -> np.ndarray:
+    """Rows with a NaN (a frame whose root could not be placed) interpolated linearly from
+    the rows around them; all zeros when no row is known."""
     out = values.copy()
     good = np.all(np.isfinite(out), axis=1)
     if not good.any():
