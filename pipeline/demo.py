@@ -204,15 +204,11 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
             cli("train", train, "--out", out / f"model_{method}", "--method", method)
 
     def do_test_set():
-        background_plates(load_calibration(calib), plates.with_name("plates_full"))
+        background_plates(load_calibration(calib), plates)
         cli("render", "--actor", other_dir, "--cameras", calib, "--out", test, "--overwrite",
             "--motion", ASSETS / "cmu" / cfg["test_take"], "--frames", cfg["test_frames"],
-            "--scale", cfg["footage_scale"], "--rgb", "--background", plates.with_name("plates_full"),
+            "--scale", cfg["footage_scale"], "--rgb", "--background", plates,
             "--workers", 2)
-        import shutil
-
-        shutil.rmtree(plates, ignore_errors=True)
-        shutil.copytree(plates.with_name("plates_full"), plates)
         export_frames(test, frames)
 
     def do_capture():
