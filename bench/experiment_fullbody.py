@@ -62,7 +62,7 @@ def build_data(cfg, timings):
         tests = {case: mesh_actor(name.split("_")[0]) for case, name in CASES.items()}
     actor = load_actor(train_actor)
     skel = actor.skeleton
-    data = {"actor": actor, "takes": {}, "tests": {}, "uniform": None, "mix": {}}
+    data = {"actor": actor, "actor_dir": train_actor, "takes": {}, "tests": {}, "uniform": None, "mix": {}}
     with timings("render"):
         for take in CMU_TAKES:
             poses = poses_from_motions(skel, [ASSETS / "cmu" / take], frames=cfg["train_frames"])
@@ -140,6 +140,7 @@ def run_fold(cfg, data, test_take, synth, timings):
         results[case]["oracle"] = scorers[case](near)
         pw, _ = partwise_nearest(test_rot[case], pool, names, defaults["parents"], parts, defaults["bone_weights"])
         results[case]["part-wise oracle"] = scorers[case](pw)
+    preds = {}
     methods = cfg["methods"] if synth != "mix+pose" else [m for m in cfg["methods"] if m in ("aligned", "parts")]
     for method in methods:
         params = dict(defaults)
@@ -168,11 +169,62 @@ def run_fold(cfg, data, test_take, synth, timings):
                 r = scorers[case](pred)
                 r.update({"fit_s": fit_s, "predict_ms_per_frame": ms})
                 results[case][label] = r
+                preds[case, label] = pred
         log(f"  {take_label(test_take)} / {synth} / {method}: " + ", ".join(
             f"{case} {results[case].get('aligned fast' if method == 'aligned' else method, {}).get('bone_axis_deg', float('nan')):.1f}°"
             for case in CASES))
+    for case in cfg["refine_cases"]:
+        for label in cfg["refine"]:
+            if (case, label) not in preds:
+                continue
+            with timings(f"refine {label}"):
+                t0 = time.monotonic()
+                refined = refine_estimates(data, tests[case], preds[case, label])
+                ms = 1000 * (time.monotonic() - t0) / len(preds[case, label])
+            r = scorers[case](refined)
+            r["refine_ms_per_frame"] = ms
+            results[case][f"{label} + refine"] = r
+            log(f"  {take_label(test_take)} / {synth} / {label} + refine: {case} {r['bone_axis_deg']:.1f}° "
+                f"({ms / 1000:.2f} s per frame)")
     return {"n_train_images": int(x.shape[0]), "n_pose_only": 0 if extra is None else int(len(extra)),
             "results": results}
+
+
+def refine_estimates(data, test_data, rotations):
+    """The product's refinement of a take's estimates, as ``predict --refine`` runs it: roots
+    placed from the silhouettes, then each frame fitted to the test masks starting from the
+    estimate and from the previous frame's answer (tracking)."""
+    from pipeline.pose_refinement import SilhouetteRefiner, refine_rotations
+    from pipeline.training import locate_roots
+
+    model = stub_model(data)
+    if "refiner" not in data:
+        data["refiner"] = SilhouetteRefiner().fit(data["actor"])
+    by_name = {c.name: c for c in test_data.cameras()}
+    cams = [by_name[n] for n in model.camera_names]
+    masks = [test_data.masks(n) for n in model.camera_names]
+    world = locate_roots(model, cams, masks, rotations)
+    rows = [[m[f] for m in masks] for f in range(len(rotations))]
+    refined, _, _ = refine_rotations(data["refiner"], model, rotations, world, cams, rows, track=True)
+    return refined
+
+
+def stub_model(data):
+    """A TrainedModel view of the experiment's training actor (what refinement and root
+    placement read of a model: skeleton, bone and camera order, the actor)."""
+    from pipeline.training import TrainedModel
+
+    if "model" not in data:
+        path = OUT / "fb_model_stub"
+        path.mkdir(parents=True, exist_ok=True)
+        link = path / "actor"
+        if not link.exists():
+            link.symlink_to(data["actor_dir"].resolve(), target_is_directory=True)
+        skel = data["actor"].skeleton
+        some = next(iter(data["takes"].values()))
+        data["model"] = TrainedModel(path, None, skel, {"cameras": some.camera_names,
+                                                         "bones": ["root", *skel.topological_order()]})
+    return data["model"]
 
 
 # --------------------------------------------------------------------------- report
@@ -239,9 +291,9 @@ def per_bone_figure(all_results, synth, label):
 
 # --------------------------------------------------------------------------- main
 
-def config(quick: bool, methods):
+def config(quick: bool, methods, refine=(), refine_cases=("product",)):
     cfg = {"scale": 0.125, "train_frames": "::2", "exact": True,
-           "methods": list(methods),
+           "methods": list(methods), "refine": list(refine), "refine_cases": list(refine_cases),
            "params": {"aligned": {}, "parts": {}, "lle-knn": {}, "kpca": {}}}
     if quick:
         cfg.update(tag="q", test_frames="::12", uniform=300, mix=300, pose_only=600)
@@ -259,8 +311,12 @@ def main(argv=None) -> int:
                         choices=["uniform", "mix", "mix+pose"])
     parser.add_argument("--folds", nargs="+", default=list(CMU_TAKES), help="left-out takes")
     parser.add_argument("--no-exact", action="store_true", help="skip the aligned exact mode")
+    parser.add_argument("--refine", nargs="*", default=["aligned fast", "ridge"], metavar="LABEL",
+                        help="results refined against the test silhouettes (analysis-by-synthesis "
+                             "with tracking, as predict/capture --refine), e.g. 'aligned fast' ridge")
+    parser.add_argument("--refine-cases", nargs="+", default=["product"], choices=list(CASES))
     args = parser.parse_args(argv)
-    cfg = config(args.quick, args.methods)
+    cfg = config(args.quick, args.methods, args.refine, args.refine_cases)
     cfg["exact"] = not args.no_exact
     timings = Timings()
     log(machine_line())
@@ -273,7 +329,8 @@ def main(argv=None) -> int:
             all_results[synth][take] = run_fold(cfg, data, take, synth, timings)
     text = tables(all_results, args.synthetic)
     print(text)
-    order = ["aligned fast", "aligned exact", "parts", *BASELINES, "oracle", "part-wise oracle"]
+    order = ["aligned fast", "aligned exact", "parts", *BASELINES,
+             *[f"{label} + refine" for label in cfg["refine"]], "oracle", "part-wise oracle"]
     figure(all_results, args.synthetic, order)
     best = "mix" if "mix" in all_results else args.synthetic[0]
     if "aligned fast" in next(iter(all_results[best].values()))["results"]["product"]:

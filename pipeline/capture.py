@@ -115,7 +115,8 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
     total = footage.frame_numbers()
     progress = Progress(len(total) if total else 0, label="capture", unit="frames")
     out = Path(out)
-    results = {"frames": [], "rotations": [], "world": [], "quality": [], "views": []}
+    results = {"frames": [], "rotations": [], "world": [], "quality": [], "views": [],
+               "last_refined": None}
     with atomic_directory(out) as tmp:
         mask_dir = tmp / "masks"
         for name in names:
@@ -141,7 +142,9 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
                           if refine_starts > 0 else None)
                 rotations, world, _ = refine_rotations(refiner, model, rotations, np.array(world),
                                                        [by_name[n] for n in names], masks_work,
-                                                       start_rotations=starts)
+                                                       start_rotations=starts, track=True,
+                                                       previous=results["last_refined"])
+                results["last_refined"] = rotations[-1]
             results["world"].extend(list(world))
             results["frames"].extend(frames)
             results["rotations"].append(rotations)

@@ -13,7 +13,7 @@ not depend on the image resolution):
 * **coverage**: every observed silhouette contour pixel should have a projected model point
   near it (the distance to the nearest one), which pulls limbs out to where the footage
   shows them;
-* **prior**: the channel values stay close to the estimator's (σ in degrees / metres).
+* **prior**: the channel values stay close to the starting pose's (σ in degrees / metres).
 
 Parameters are the AMC channels of the major bones (the rotation DOFs the ASF gives them,
 bounded by its limits) plus root orientation and translation; they are optimised with
@@ -32,6 +32,7 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
+from threadpoolctl import threadpool_limits
 
 from .acclaim import ROTATION_DOFS, TRANSLATION_DOFS, Motion, Skeleton
 from .camera import ASF_TO_WORLD
@@ -62,24 +63,34 @@ class _View:
         step = max(1, len(xs) // max(n_contour, 1))
         self.contour = np.stack([xs[::step], ys[::step]], axis=1).astype(float)
 
-    def inside_cost(self, pixels) -> np.ndarray:
+        gy, gx = np.gradient(self.dt)
+        self.grad = (gx, gy)
+
+    def inside(self, pixels):
+        """Outside distance (units) at each pixel (P, 2) and its gradient (P, 2): bilinear in
+        the image, plus the straight-line distance beyond its border."""
         x, y = pixels[:, 0], pixels[:, 1]
         h, w = self.dt.shape
-        value = map_coordinates(self.dt, [np.clip(y, 0, h - 1), np.clip(x, 0, w - 1)],
-                                order=1, mode="nearest")
-        beyond = np.hypot(np.maximum(0, -x) + np.maximum(0, x - (w - 1)),
-                          np.maximum(0, -y) + np.maximum(0, y - (h - 1)))
-        return value + beyond / self.unit
+        cx, cy = np.clip(x, 0, w - 1), np.clip(y, 0, h - 1)
+        coords = [cy, cx]
+        value = map_coordinates(self.dt, coords, order=1, mode="nearest")
+        grad = np.stack([map_coordinates(g, coords, order=1, mode="nearest") for g in self.grad], axis=1)
+        ex, ey = x - cx, y - cy
+        beyond = np.hypot(ex, ey)
+        out = beyond > 0
+        # along a clipped axis the image value is constant; the border distance takes over
+        grad[ex != 0, 0] = 0.0
+        grad[ey != 0, 1] = 0.0
+        grad[out] += np.stack([ex[out], ey[out]], axis=1) / beyond[out, None] / self.unit
+        return value + beyond / self.unit, grad
 
-    def coverage_cost(self, pixels, candidates: int = 8) -> np.ndarray:
-        """(n, C) for projected points (n, P, 2): distance from each contour pixel to the
-        nearest point, searched among the ``candidates`` nearest in the first row's
-        projection (the rows of a finite-difference batch barely differ from it)."""
-        k = min(candidates, pixels.shape[1])
-        _, idx = cKDTree(pixels[0]).query(self.contour, k=k)
-        idx = idx.reshape(len(self.contour), k)
-        d = np.linalg.norm(pixels[:, idx] - self.contour[None, :, None], axis=-1)
-        return d.min(axis=2) / self.unit
+    def coverage(self, pixels):
+        """Distance (units) from each contour pixel to the nearest projected point, the
+        index of that point and the unit direction from the contour pixel to it."""
+        dist, idx = cKDTree(pixels).query(self.contour, k=1)
+        diff = pixels[idx] - self.contour
+        norm = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
+        return dist / self.unit, idx, diff / norm[:, None]
 
 
 class SilhouetteRefiner:
@@ -96,12 +107,15 @@ class SilhouetteRefiner:
     max_nfev : iterations of least_squares per starting pose.
     saturation : if > 0, each distance d (1 % of silhouette height units) counts as
         saturation·tanh(d / saturation), so far-off pixels (segmentation errors) stop pulling.
+    limit_margin_deg : the ASF limits are widened by this much on both sides: performers
+        leave the template's limits (pirouette and backflip by up to 60° after wrapping),
+        and a bound that excludes the truth costs more than one that lets a joint overbend.
     """
 
     def __init__(self, bones=MAJOR_BONES, n_points: int = 1500, n_contour: int = 200,
                  rotation_sigma_deg: float = 30.0, translation_sigma: float = 0.1,
                  coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
-                 saturation: float = 10.0):
+                 saturation: float = 10.0, limit_margin_deg: float = 60.0):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -111,6 +125,7 @@ class SilhouetteRefiner:
         self.max_nfev = max_nfev
         self.step_deg = step_deg
         self.saturation = saturation
+        self.limit_margin_deg = limit_margin_deg
 
     # ------------------------------------------------------------------ setup
     def fit(self, actor) -> "SilhouetteRefiner":
@@ -137,7 +152,8 @@ class SilhouetteRefiner:
             for i, d in enumerate(bone.dofs):
                 if d in ROTATION_DOFS:
                     lim = bone.limits[i] if i < len(bone.limits) else (-np.inf, np.inf)
-                    layout.append((name, i, "r", (float(lim[0]), float(lim[1]))))
+                    pad = np.radians(self.limit_margin_deg)
+                    layout.append((name, i, "r", (float(lim[0]) - pad, float(lim[1]) + pad)))
         return layout
 
     def _check_fitted(self):
@@ -166,23 +182,42 @@ class SilhouetteRefiner:
         return self.skin_.deform(pose.rotations, pose.starts, transform=ASF_TO_WORLD,
                                  offsets=offsets)
 
-    def _residuals(self, views, points) -> np.ndarray:
-        """(n, R) data residuals for world points (n, P, 3)."""
-        n, p = points.shape[:2]
-        out = []
-        flat = points.reshape(-1, 3)
+    def _data_terms(self, views, points, derivatives=None):
+        """Data residuals (R,) of world points (P, 3) and, given the points' derivatives
+        (n, P, 3) with respect to the n parameters, their Jacobian (R, n) by the chain rule:
+        residual ← pixel (distance-transform gradient / contour direction) ← point (the
+        camera's projection, differentiated numerically per point) ← parameter."""
+        p = len(points)
+        s = self.saturation
+        res, jac = [], []
         for view in views:
-            pix = view.camera.project(flat).reshape(n, p, 2)
-            inside = np.stack([view.inside_cost(q) for q in pix]) / np.sqrt(p)
-            cover = view.coverage_cost(pix)
-            cover *= np.sqrt(self.coverage_weight / max(len(view.contour), 1))
-            if self.saturation:
-                # distances beyond ~saturation (segmentation blobs, shadows, holes) stop pulling
-                inside = self.saturation * np.tanh(inside * np.sqrt(p) / self.saturation) / np.sqrt(p)
-                c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
-                cover = self.saturation * c * np.tanh(cover / c / self.saturation)
-            out += [inside, cover]
-        return np.concatenate(out, axis=1)
+            pix = view.camera.project(points)
+            if derivatives is not None:
+                eps = 1e-5
+                dproj = np.stack([(view.camera.project(points + eps * np.eye(3)[k]) - pix) / eps
+                                  for k in range(3)], axis=2)  # (P, 2, 3)
+            value, grad = view.inside(pix)
+            # distances beyond ~saturation (segmentation blobs, shadows, holes) stop pulling
+            slope = np.ones_like(value)
+            if s:
+                t = np.tanh(value / s)
+                value, slope = s * t, 1.0 - t * t
+            res.append(value / np.sqrt(p))
+            if derivatives is not None:
+                row = np.sum((grad * (slope / np.sqrt(p))[:, None])[:, :, None] * dproj, axis=1)
+                jac.append(np.sum(derivatives * row[None], axis=2).T)
+            dist, idx, direction = view.coverage(pix)
+            c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
+            slope = np.ones_like(dist)
+            if s:
+                t = np.tanh(dist / s)
+                dist, slope = s * t, 1.0 - t * t
+            res.append(c * dist)
+            if derivatives is not None:
+                row = np.sum((direction * (c * slope / view.unit)[:, None])[:, :, None] * dproj[idx], axis=1)
+                jac.append(np.sum(derivatives[:, idx] * row[None], axis=2).T)
+        residuals = np.concatenate(res)
+        return residuals if derivatives is None else (residuals, np.concatenate(jac, axis=0))
 
     def _sigmas(self):
         scale = self.skeleton_.scale
@@ -200,8 +235,9 @@ class SilhouetteRefiner:
         """Refined one-frame motion (on ``skeleton``) and an info dict.
 
         ``motion``: the estimate (one frame; its root placed); ``masks``: one per camera;
-        ``starts``: extra one-frame motions (same skeleton) tried as starting points, the
-        prior stays centred on ``motion``; ``offset``: world offset added after ASF → world.
+        ``starts``: extra one-frame motions (same skeleton) tried as starting points (each
+        held near itself by the prior; the lowest cost wins); ``offset``: world offset
+        added after ASF → world.
         """
         self._check_fitted()
         t0 = time.perf_counter()
@@ -220,45 +256,54 @@ class SilhouetteRefiner:
         if not views:
             return motion, {"cost_before": np.nan, "cost_after": np.nan, "seconds": 0.0,
                             "start": -1, "nfev": 0}
-        x_prior = self._get(base)
-        sigma = self._sigmas()
-        steps = self._steps()
         lo = np.array([b[0] for *_, b in self.layout_])
         hi = np.array([b[1] for *_, b in self.layout_])
+        rotation = np.array([k == "r" for _, _, k, _ in self.layout_])
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        centre = np.where(finite, 0.5 * (np.where(finite, lo, 0) + np.where(finite, hi, 0)), 0.0)
+        # angles are periodic and motions are unwrapped over frames (a channel may read
+        # 480°): compare and bound every angle as its equivalent nearest the limits' centre
+        x_prior = np.where(rotation, centre + _wrap(self._get(base) - centre), self._get(base))
+        sigma = self._sigmas()
+        steps = self._steps()
 
-        def fun_batch(params):
-            data = self._residuals(views, self._points(base, params, offset))
-            prior = (params - x_prior) / sigma
-            return np.concatenate([data, prior], axis=1)
+        def fun(x, centre):
+            data = self._data_terms(views, self._points(base, x[None], offset)[0])
+            return np.concatenate([data, (x - centre) / sigma])
 
-        def fun(x):
-            return fun_batch(x[None])[0]
-
-        def jac(x, f0=None):
+        def jac(x, *_):
+            # skinning is linear in the bone transforms, so one batched pass over x and its
+            # n one-step perturbations gives every point's derivative to first order
             xs = x[None] + np.diag(steps)
-            # step backwards where the forward step would leave the bounds
-            back = xs.diagonal() > hi
+            back = xs.diagonal() > hi  # step backwards where the forward step leaves the bounds
             xs[back, back] = x[back] - steps[back]
             h = np.where(back, -steps, steps)
-            f = fun_batch(np.vstack([x[None], xs]))
-            return ((f[1:] - f[0]) / h[:, None]).T
+            pts = self._points(base, np.vstack([x[None], xs]), offset)
+            derivatives = (pts[1:] - pts[0]) / h[:, None, None]
+            _, data_jac = self._data_terms(views, pts[0], derivatives)
+            return np.vstack([data_jac, np.diag(1.0 / sigma)])
 
         results = []
         for s, start in enumerate([base, *[to_actor(m) for m in starts]]):
             x0 = self._get(start)
+            x0 = np.where(rotation, x_prior + _wrap(x0 - x_prior), x0)
             span = hi - lo
             margin = np.where(np.isfinite(span), np.minimum(1e-6, span * 1e-3), 0)
             x0 = np.clip(x0, lo + margin, hi - margin)
-            cost0 = 0.5 * float(np.sum(fun(x0) ** 2))
-            res = least_squares(fun, x0, jac=jac, bounds=(lo, hi), x_scale=sigma,
-                                max_nfev=self.max_nfev, method="trf", tr_solver="lsmr")
+            # each start is held near itself: the prior regularises what silhouettes cannot
+            # see (spine twist, clavicles), and a far-off estimate must not drag a good
+            # start (e.g. the previous frame's answer) towards it
+            cost0 = 0.5 * float(np.sum(fun(x0, x0) ** 2))
+            with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
+                res = least_squares(fun, x0, jac=jac, bounds=(lo, hi), x_scale=sigma, args=(x0,),
+                                    max_nfev=self.max_nfev, method="trf", tr_solver="exact")
             results.append((float(res.cost), s, res, cost0))
         cost, s, res, _ = min(results, key=lambda r: r[0])
         refined = self._motion(base, res.x[None])
         refined.frame_ids = motion.frame_ids.copy()
         if not own:
             refined = retarget(self.skeleton_, refined, skeleton)
-        info = {"cost_before": 0.5 * float(np.sum(fun(x_prior) ** 2)), "cost_after": cost,
+        info = {"cost_before": 0.5 * float(np.sum(fun(x_prior, x_prior) ** 2)), "cost_after": cost,
                 "start": s, "nfev": int(sum(r[2].nfev for r in results)),
                 "seconds": time.perf_counter() - t0}
         return refined, info
@@ -278,6 +323,11 @@ class SilhouetteRefiner:
             if progress is not None:
                 progress.update(1)
         return concatenate_motions(frames, motion.frame_ids), infos
+
+
+def _wrap(angles):
+    """Angles brought into [-π, π)."""
+    return (np.asarray(angles) + np.pi) % (2 * np.pi) - np.pi
 
 
 def concatenate_motions(frames, frame_ids) -> Motion:
@@ -334,12 +384,16 @@ def refiner_for_model(model, **params) -> SilhouetteRefiner:
 
 
 def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
-                     progress=None, start_rotations=None):
+                     progress=None, start_rotations=None, track: bool = False, previous=None):
     """Refine per-frame local rotations (N, B, 3, 3) in ``model.bone_names`` order and world
     root positions (N, 3) against ``masks_rows[f][c]`` (camera c's mask, or None when the view
     is missing). Frames with no root position or no view are left as they are.
     ``start_rotations`` (N, K, B, 3, 3): extra starting poses per frame (e.g.
     :func:`training_neighbor_rotations`), placed at the frame's root.
+    ``track``: also start each frame from the previous frame's refined pose (``previous``,
+    (B, 3, 3), stands in for the frame before the first, e.g. the last of an earlier batch):
+    footage moves little between frames, so the last answer is usually closer than any
+    retrieved pose, and the estimate stays a start so a lost track can recover.
     Returns refined copies of both and the per-frame info dicts."""
     from .camera import asf_to_world
     from .kinematics import local_rotations, root_translation
@@ -349,23 +403,30 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     rotations = np.array(rotations, dtype=float)
     world = np.array(world, dtype=float)
     infos = []
+    last = None if previous is None else np.asarray(previous, dtype=float)
     for f in range(len(rotations)):
         views = [(c, m) for c, m in zip(cameras, masks_rows[f]) if m is not None]
         info = {"cost_before": np.nan, "cost_after": np.nan, "seconds": 0.0, "start": -1, "nfev": 0}
         if views and np.all(np.isfinite(world[f])):
             root = world_to_asf_root(world[f:f + 1], model.skeleton.scale)
             motion = rotations_to_motion(model, rotations[f:f + 1], root, [0])
-            starts = []
+            extra = []
+            if track and last is not None:
+                extra.append(last[None])
             if start_rotations is not None:
-                k = len(start_rotations[f])
-                many = rotations_to_motion(model, start_rotations[f], np.repeat(root, k, 0), np.arange(k))
-                starts = [many.select([j]) for j in range(k)]
+                extra.append(np.asarray(start_rotations[f]))
+            starts = []
+            if extra:
+                extra = np.concatenate(extra)
+                many = rotations_to_motion(model, extra, np.repeat(root, len(extra), 0), np.arange(len(extra)))
+                starts = [many.select([j]) for j in range(len(extra))]
             refined, info = refiner.refine(motion, [c for c, _ in views], [m for _, m in views],
                                            model.skeleton, starts)
             names, local = local_rotations(model.skeleton, refined)
             index = {n: j for j, n in enumerate(names)}
             rotations[f] = local[0, [index[n] for n in model.bone_names]]
             world[f] = asf_to_world(root_translation(model.skeleton, refined)[0] * model.skeleton.scale)
+            last = rotations[f].copy()
         infos.append(info)
         if progress is not None:
             progress.update(1)

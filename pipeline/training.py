@@ -209,7 +209,7 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
     """Poses of every frame of a dataset, with the root placed from the silhouettes;
     ``refine`` then fits each pose to the silhouettes (:mod:`pipeline.pose_refinement`),
     also starting from the ``refine_starts`` nearest training poses."""
-    from .root_tracking import RootTracker, world_to_asf_root
+    from .root_tracking import world_to_asf_root
 
     dataset = open_dataset(dataset_path)
     prep = model.estimator._preprocessor()
@@ -218,18 +218,8 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
     rotations, quality = model.estimator.predict_with_quality(features, mode=mode)
     cameras = {c.name: c for c in dataset.cameras()}
     cams = [cameras[name] for name in model.camera_names]
-    tracker = RootTracker()
-    body = BodyPoints(model)
-    world = np.full((dataset.n_frames, 3), np.nan)
     masks = [dataset.masks(name) for name in model.camera_names]
-    for start in range(0, dataset.n_frames, 256):
-        rows = np.arange(start, min(start + 256, dataset.n_frames))
-        points = body(rotations[rows])
-        for i, row in enumerate(rows):
-            position = tracker.locate(cams, {n: masks[c][row] for c, n in enumerate(model.camera_names)},
-                                      points[i])[0]
-            if position is not None:
-                world[row] = position
+    world = locate_roots(model, cams, masks, rotations)
     if refine:
         from .pose_refinement import refine_rotations, refiner_for_model, training_neighbor_rotations
 
@@ -238,9 +228,30 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
         with Progress(dataset.n_frames, label="refine", unit="frames") as progress:
             rotations, world, _ = refine_rotations(
                 refiner_for_model(model), model, rotations, world, cams,
-                [[m[row] for m in masks] for row in range(dataset.n_frames)], progress, starts)
+                [[m[row] for m in masks] for row in range(dataset.n_frames)], progress, starts,
+                track=True)
     root = world_to_asf_root(fill_position_gaps(world), model.skeleton.scale)
     return rotations_to_motion(model, rotations, root, dataset.frame_ids), quality
+
+
+def locate_roots(model: TrainedModel, cameras, masks, rotations, batch: int = 256) -> np.ndarray:
+    """(N, 3) world root positions of posed frames from their silhouettes (``masks[c][f]``
+    for camera c in ``model.camera_names`` order); NaN where a frame cannot be placed."""
+    from .root_tracking import RootTracker
+
+    tracker = RootTracker()
+    body = BodyPoints(model)
+    n = len(rotations)
+    world = np.full((n, 3), np.nan)
+    for start in range(0, n, batch):
+        rows = np.arange(start, min(start + batch, n))
+        points = body(rotations[rows])
+        for i, row in enumerate(rows):
+            position = tracker.locate(cameras, {name: masks[c][row] for c, name in enumerate(model.camera_names)},
+                                      points[i])[0]
+            if position is not None:
+                world[row] = position
+    return world
 
 
 def fill_position_gaps(values: np.ndarray) -> np.ndarray:

@@ -110,3 +110,74 @@ def test_refine_rotations_works_in_model_bone_order_with_a_missing_view(actor, t
     before = evaluate_motions(actor.skeleton, truth, bad, bones=bones)["bone_axis_deg"]
     after = evaluate_motions(actor.skeleton, truth, refined, bones=bones)["bone_axis_deg"]
     assert after < 0.5 * before, (before, after)
+
+
+def test_chain_rule_jacobian_agrees_with_numerical_differences(actor):
+    """The Jacobian (distance-transform gradient · projection · skinning derivatives) against
+    central differences of the residuals. The objective is only piecewise smooth (bilinear
+    distance transform, nearest-point coverage), so agreement is measured as the cosine of
+    the two matrices and of the predicted and actual change of the inside residuals."""
+    from pipeline.pose_refinement import _View
+
+    cameras, truth, offset, masks = _scene(actor)
+    bad = _perturb(actor, truth, degrees=10.0)
+    refiner = SilhouetteRefiner(saturation=0.0).fit(actor)
+    views = [_View(c, m, refiner.n_contour) for c, m in zip(cameras, masks)]
+    x = refiner._get(bad)
+    steps = refiner._steps()
+
+    def residuals(params):
+        return refiner._data_terms(views, refiner._points(bad, params[None], offset)[0])
+
+    pts = refiner._points(bad, np.vstack([x[None], x[None] + np.diag(steps)]), offset)
+    r0, jac = refiner._data_terms(views, pts[0], (pts[1:] - pts[0]) / steps[:, None, None])
+    eye = np.eye(len(x))
+    numeric = np.stack([(residuals(x + steps[j] * eye[j]) - residuals(x - steps[j] * eye[j])) / (2 * steps[j])
+                        for j in range(len(x))], axis=1)
+
+    def cosine(a, b):
+        return float(np.sum(a * b) / (np.linalg.norm(a) * np.linalg.norm(b)))
+
+    assert cosine(jac, numeric) > 0.85
+    n_points = len(pts[0])
+    inside = np.zeros(len(r0), bool)
+    start = 0
+    for view in views:
+        inside[start:start + n_points] = True
+        start += n_points + len(view.contour)
+    rng = np.random.default_rng(0)
+    cosines = []
+    for _ in range(6):
+        delta = rng.normal(size=len(x)) * steps
+        cosines.append(cosine((residuals(x + delta) - r0)[inside], (jac @ delta)[inside]))
+    assert np.median(cosines) > 0.85, cosines
+
+
+def test_tracking_carries_a_good_pose_into_frames_with_a_bad_estimate(actor, tmp_path):
+    """Three frames: the first estimate is the truth, the next two are far off. With
+    ``track`` each frame also starts from the previous answer and stays on the person."""
+    from pipeline.kinematics import local_rotations
+    from pipeline.pose_refinement import refine_rotations
+    from pipeline.training import TrainedModel
+
+    cameras, truth, offset, masks = _scene(actor)
+    names, good = local_rotations(actor.skeleton, truth)
+    _, far = local_rotations(actor.skeleton, _perturb(actor, truth, degrees=70.0))
+    model = TrainedModel(tmp_path, None, actor.skeleton, {"bones": names})
+    rotations = np.concatenate([good, far, far])
+    world = np.repeat(offset[None], 3, axis=0)
+    rows = [list(masks)] * 3
+    refiner = SilhouetteRefiner(max_nfev=10).fit(actor)
+    errors = {}
+    for track in (False, True):
+        out, _, infos = refine_rotations(refiner, model, rotations, world, cameras, rows, track=track)
+        from pipeline.training import rotations_to_motion
+
+        motion = rotations_to_motion(model, out, np.zeros((3, 3)), [1, 2, 3])
+        errors[track] = [evaluate_motions(actor.skeleton, truth, motion.select([f]).__class__(
+            truth.frame_ids.copy(), {k: v[f:f + 1] for k, v in motion.channels.items()}))["bone_axis_deg"]
+            for f in range(3)]
+        if track:
+            assert [i["start"] for i in infos[1:]] == [1, 1]  # the previous answer won
+    assert max(errors[True]) < 4.0, errors
+    assert min(errors[False][1:]) > 2 * max(errors[True][1:]), errors
