@@ -404,9 +404,16 @@ def _consume(results, bar, totals, n_cam):
 
 
 def pose_bytes(pose_set: PoseSet) -> bytes:
-    """The poses' identity for the settings digest: frame ids, offsets and channels."""
-    parts = [pose_set.motion.frame_ids.tobytes(), pose_set.offsets.tobytes()]
-    parts += [name.encode() + pose_set.motion.channels[name].tobytes()
+    """The poses' identity for the settings digest: frame ids, offsets and channels.
+
+    Values are rounded to 1e-9 first: the same take loaded twice can differ in the last bit
+    (BLAS rounding varies with threads and alignment), which must not make a resumed render
+    refuse its own settings."""
+    def exact(values):
+        return (np.round(np.asarray(values, dtype=float), 9) + 0.0).tobytes()  # + 0.0: no −0
+
+    parts = [pose_set.motion.frame_ids.tobytes(), exact(pose_set.offsets)]
+    parts += [name.encode() + exact(pose_set.motion.channels[name])
               for name in sorted(pose_set.motion.channels)]
     return b"".join(parts)
 

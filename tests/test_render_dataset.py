@@ -334,3 +334,22 @@ def test_background_specs():
     for bad in ("#12345", "1,2", "300,0,0", "no-such-file.png"):
         with pytest.raises(PipelineError, match="--background"):
             load_backgrounds(bad, cams)
+
+
+def test_pose_identity_ignores_last_bit_rounding_but_not_real_changes():
+    """The same take loaded twice may differ in the last bit (BLAS rounding); a resumed
+    render must still recognise its poses, and a real change must still be seen."""
+    from pipeline.acclaim import Motion
+    from pipeline.render_dataset import pose_bytes
+    from pipeline.training_poses import PoseSet
+
+    skel, walk = load_motion(ASSETS / "cmu" / "02_01.amc")
+    motion = walk.select(np.arange(0, 40, 4))
+    base = PoseSet(skel, motion, np.zeros((motion.n_frames, 3)), [str(i) for i in motion.frame_ids])
+    ulp = {k: np.nextafter(v, np.inf) for k, v in motion.channels.items()}
+    nudged = PoseSet(skel, Motion(motion.frame_ids.copy(), ulp), base.offsets + 1e-17, base.sources)
+    assert pose_bytes(nudged) == pose_bytes(base)
+    moved = {k: v.copy() for k, v in motion.channels.items()}
+    moved["lhumerus"][3, 0] += 1e-6
+    changed = PoseSet(skel, Motion(motion.frame_ids.copy(), moved), base.offsets, base.sources)
+    assert pose_bytes(changed) != pose_bytes(base)
