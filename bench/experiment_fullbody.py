@@ -179,7 +179,7 @@ def run_fold(cfg, data, test_take, synth, timings):
                 continue
             with timings(f"refine {label}"):
                 t0 = time.monotonic()
-                refined = refine_estimates(data, tests[case], preds[case, label])
+                refined = refine_estimates(data, tests[case], preds[case, label], cfg["refine_passes"])
                 ms = 1000 * (time.monotonic() - t0) / len(preds[case, label])
             r = scorers[case](refined)
             r["refine_ms_per_frame"] = ms
@@ -190,11 +190,11 @@ def run_fold(cfg, data, test_take, synth, timings):
             "results": results}
 
 
-def refine_estimates(data, test_data, rotations):
+def refine_estimates(data, test_data, rotations, passes):
     """The product's refinement of a take's estimates, as ``predict --refine`` runs it: roots
     placed from the silhouettes, then each frame fitted to the test masks starting from the
-    estimate and from the previous frame's answer (tracking)."""
-    from pipeline.pose_refinement import SilhouetteRefiner, refine_rotations
+    estimate and from its neighbour's answer, ``passes`` times (forwards, backwards, …)."""
+    from pipeline.pose_refinement import SilhouetteRefiner, refine_sequence
     from pipeline.training import locate_roots
 
     model = stub_model(data)
@@ -205,7 +205,7 @@ def refine_estimates(data, test_data, rotations):
     masks = [test_data.masks(n) for n in model.camera_names]
     world = locate_roots(model, cams, masks, rotations)
     rows = [[m[f] for m in masks] for f in range(len(rotations))]
-    refined, _, _ = refine_rotations(data["refiner"], model, rotations, world, cams, rows, track=True)
+    refined, _, _ = refine_sequence(data["refiner"], model, rotations, world, cams, rows, passes)
     return refined
 
 
@@ -270,20 +270,23 @@ def figure(all_results, synths, methods_order):
     return save_figure(fig, "fullbody_methods")
 
 
-def per_bone_figure(all_results, synth, label):
+def per_bone_figure(all_results, synth, labels):
+    """Per-bone error of the product's case for each label (e.g. before and after refinement)."""
     from pipeline.metrics import MAJOR_BONES
 
     plt = pyplot()
     folds = all_results[synth]
     fig, ax = plt.subplots(figsize=(10, 3.5))
-    for i, case in enumerate(CASES):
-        vals = [np.mean([folds[t]["results"][case][label]["per_bone"][b]["bone_axis_deg"] for t in folds])
+    width = 0.8 / len(labels)
+    for i, label in enumerate(labels):
+        vals = [np.mean([folds[t]["results"]["product"][label]["per_bone"][b]["bone_axis_deg"] for t in folds])
                 for b in MAJOR_BONES]
-        ax.bar(np.arange(len(MAJOR_BONES)) + (i - 0.5) * 0.4, vals, 0.4, label=case)
+        ax.bar(np.arange(len(MAJOR_BONES)) + (i - (len(labels) - 1) / 2) * width, vals, width, label=label)
     ax.set_xticks(np.arange(len(MAJOR_BONES)))
     ax.set_xticklabels(MAJOR_BONES, rotation=45, ha="right", fontsize=8)
     ax.set_ylabel("bone-axis error (°)")
-    ax.set_title(f"{label}, synthetic = {synth}: per bone (mean of 4 folds)")
+    ax.set_title(f"product's case, synthetic = {synth}: per bone (mean of {len(folds)} folds)")
+    ax.axhline(10, color="k", lw=0.8, ls="--")
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     return save_figure(fig, "fullbody_per_bone")
@@ -315,9 +318,31 @@ def main(argv=None) -> int:
                         help="results refined against the test silhouettes (analysis-by-synthesis "
                              "with tracking, as predict/capture --refine), e.g. 'aligned fast' ridge")
     parser.add_argument("--refine-cases", nargs="+", default=["product"], choices=list(CASES))
+    parser.add_argument("--refine-passes", type=int, default=3)
+    parser.add_argument("--tag", default="", help="suffix of the results JSON (a part of the folds)")
+    parser.add_argument("--merge", nargs="+", metavar="TAG",
+                        help="only report: put together the results of runs made with these --tag")
     args = parser.parse_args(argv)
     cfg = config(args.quick, args.methods, args.refine, args.refine_cases)
+    cfg["refine_passes"] = args.refine_passes
     cfg["exact"] = not args.no_exact
+    name = "experiment_fullbody" + ("_quick" if args.quick else "") + (f"_{args.tag}" if args.tag else "")
+    if args.merge:
+        # folds run as separate processes (one per core), put together into one report
+        import json
+
+        all_results, timings_s = {}, {}
+        for other in args.merge:
+            prefix = "experiment_fullbody" + ("_quick" if args.quick else "")
+            saved = json.loads((OUT / f"{prefix}_{other}.json").read_text())
+            for synth, folds in saved["results"].items():
+                all_results.setdefault(synth, {}).update(folds)
+            for k, v in saved["timings"].items():
+                timings_s[k] = timings_s.get(k, 0.0) + v
+        report(all_results, list(all_results), saved["config"]["refine"])
+        print(markdown_table(["stage", "wall s (summed over the runs)"],
+                             [[k, f"{v:.1f}"] for k, v in timings_s.items()]))
+        return 0
     timings = Timings()
     log(machine_line())
     data = build_data(cfg, timings)
@@ -327,24 +352,24 @@ def main(argv=None) -> int:
         for take in args.folds:
             log(f"fold: test {take_label(take)}, synthetic {synth}")
             all_results[synth][take] = run_fold(cfg, data, take, synth, timings)
-    text = tables(all_results, args.synthetic)
-    print(text)
-    order = ["aligned fast", "aligned exact", "parts", *BASELINES,
-             *[f"{label} + refine" for label in cfg["refine"]], "oracle", "part-wise oracle"]
-    figure(all_results, args.synthetic, order)
-    best = "mix" if "mix" in all_results else args.synthetic[0]
-    if "aligned fast" in next(iter(all_results[best].values()))["results"]["product"]:
-        per_bone_figure(all_results, best, "aligned fast")
+    report(all_results, args.synthetic, cfg["refine"])
     print(timings.table())
-    slim = {s: {t: {"n_train_images": f["n_train_images"], "n_pose_only": f["n_pose_only"],
-                    "results": {c: {m: {k: v for k, v in r.items() if k != "per_bone"} for m, r in rs.items()}
-                                for c, rs in f["results"].items()}}
-                for t, f in folds.items()} for s, folds in all_results.items()}
-    path = write_results("experiment_fullbody" + ("_quick" if args.quick else ""),
-                         {"config": cfg, "machine": machine_line(), "results": slim,
-                          "timings": timings.seconds})
+    path = write_results(name, {"config": cfg, "machine": machine_line(), "results": all_results,
+                                "timings": timings.seconds})
     log(f"results -> {path.relative_to(REPO)}")
     return 0
+
+
+def report(all_results, synths, refined):
+    print(tables(all_results, synths))
+    order = ["aligned fast", "aligned exact", "parts", *BASELINES,
+             *[f"{label} + refine" for label in refined], "oracle", "part-wise oracle"]
+    figure(all_results, synths, order)
+    best = "mix" if "mix" in all_results else synths[0]
+    product = next(iter(all_results[best].values()))["results"]["product"]
+    labels = [m for m in ("aligned fast", "aligned fast + refine") if m in product]
+    if labels:
+        per_bone_figure(all_results, best, labels)
 
 
 if __name__ == "__main__":

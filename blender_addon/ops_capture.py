@@ -18,7 +18,7 @@ import threading
 from pathlib import Path
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ._core import pipeline_module
 
@@ -62,7 +62,7 @@ def pipeline_python(context) -> str:
 
 
 def capture_command(python, model, cameras, input_kind, input_path, out, background="",
-                    smooth=1.0, fps=120.0, blend="") -> list[str]:
+                    smooth=1.0, fps=120.0, blend="", refine=False, refine_passes=3) -> list[str]:
     cmd = [python, "-m", "pipeline", "capture", model, "--cameras", cameras]
     source = Path(input_path)
     if input_kind == "VIDEOS":
@@ -79,6 +79,8 @@ def capture_command(python, model, cameras, input_kind, input_path, out, backgro
     cmd += ["--out", out, "--smooth", str(smooth), "--fps", str(fps)]
     if blend:
         cmd += ["--blend", blend]
+    if refine:
+        cmd += ["--refine", "--refine-passes", str(int(refine_passes))]
     return cmd
 
 
@@ -164,6 +166,11 @@ class MOCAP_OT_capture(bpy.types.Operator):
     out: StringProperty(name="Take Folder", subtype="DIR_PATH", description="TAKE_DIR to write")
     smooth: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=10.0)
     fps: FloatProperty(name="Frame Rate", default=120.0, min=0.01)
+    refine: BoolProperty(name="Refine", default=True,
+                         description="Fit every frame to the silhouettes by posing the model's actor "
+                                     "(much more accurate; ~1.3 s per frame and pass)")
+    refine_passes: IntProperty(name="Passes", default=3, min=1, soft_max=6,
+                               description="Refinement passes over the take, forwards and backwards")
 
     _process = None
     _timer = None
@@ -177,7 +184,7 @@ class MOCAP_OT_capture(bpy.types.Operator):
                                bpy.path.abspath(self.cameras), self.input_kind,
                                bpy.path.abspath(self.input_path), bpy.path.abspath(self.out),
                                bpy.path.abspath(self.background) if self.background else "",
-                               self.smooth, self.fps)
+                               self.smooth, self.fps, refine=self.refine, refine_passes=self.refine_passes)
 
     def _start(self, context):
         env = dict(os.environ)

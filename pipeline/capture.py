@@ -68,7 +68,7 @@ def _fill_rotations(rotations, valid):
 def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_dir=None,
             background=None, background_frames=None, blend=None, smooth: float = 1.0,
             fps: float = 120.0, mode: str = "fast", batch: int = 128, first_frame: int = 0,
-            refine: bool = False, refine_starts: int = 0) -> dict:
+            refine: bool = False, refine_starts: int = 0, refine_passes: int = 3) -> dict:
     """Run a whole capture; returns a summary dict. ``smooth`` is in seconds-free units:
     the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off)."""
     from .calibration import load_calibration
@@ -84,6 +84,8 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
         raise PipelineError(f"--smooth must be 0 or more, got {smooth}")
     if fps <= 0:
         raise PipelineError(f"--fps must be positive, got {fps}")
+    if refine and refine_passes < 1:
+        raise PipelineError(f"--refine-passes must be 1 or more, got {refine_passes}")
     model = open_model(model_path)
     cams, model_scale = _model_cameras(model, load_calibration(cameras_path))
     work_scale = min(1.0, max(model_scale, SEGMENT_SCALE_MIN))
@@ -109,7 +111,7 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
     body = BodyPoints(model)
     refiner = None
     if refine:
-        from .pose_refinement import refine_rotations, refiner_for_model, training_neighbor_rotations
+        from .pose_refinement import refine_sequence, refiner_for_model, training_neighbor_rotations
 
         refiner = refiner_for_model(model)
     total = footage.frame_numbers()
@@ -140,10 +142,10 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
                 by_name = {c.name: c for c in footage.cameras}
                 starts = (training_neighbor_rotations(estimator, views, refine_starts)
                           if refine_starts > 0 else None)
-                rotations, world, _ = refine_rotations(refiner, model, rotations, np.array(world),
-                                                       [by_name[n] for n in names], masks_work,
-                                                       start_rotations=starts, track=True,
-                                                       previous=results["last_refined"])
+                rotations, world, _ = refine_sequence(refiner, model, rotations, np.array(world),
+                                                      [by_name[n] for n in names], masks_work,
+                                                      refine_passes, start_rotations=starts,
+                                                      previous=results["last_refined"])
                 results["last_refined"] = rotations[-1]
             results["world"].extend(list(world))
             results["frames"].extend(frames)

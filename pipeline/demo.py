@@ -147,7 +147,8 @@ DEMO = {
     "train_scale": 0.125,
     "footage_scale": 0.25,
     "fps": 60.0,
-    "refine": True,  # analysis-by-synthesis refinement of every captured frame (~1.5 s each)
+    "refine": True,  # analysis-by-synthesis refinement of every captured frame
+    "refine_passes": 3,  # tracking passes (forwards, backwards, forwards), ~1.3 s per frame each
 }
 
 
@@ -213,7 +214,8 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
 
     def do_capture():
         cli("capture", model, "--cameras", calib, "--frames", frames, "--background", plates, "--out", take,
-            "--blend", out / "scene.blend", "--fps", cfg["fps"], *(["--refine"] if cfg.get("refine") else []))
+            "--blend", out / "scene.blend", "--fps", cfg["fps"],
+            *(["--refine", "--refine-passes", cfg.get("refine_passes", 3)] if cfg.get("refine") else []))
 
     def do_report():
         write_report(out, cfg)
@@ -233,7 +235,7 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
         Step("render the test take as colour footage", [frames], do_test_set,
              {k: cfg[k] for k in ("test_take", "test_frames", "footage_scale")}),
         Step("capture the take from the footage", [take / "capture.amc", out / "scene.blend"], do_capture,
-             {"fps": cfg["fps"], "refine": bool(cfg.get("refine"))}),
+             {"fps": cfg["fps"], "refine": bool(cfg.get("refine")), "passes": cfg.get("refine_passes", 3), "v": 2}),
         Step("write the report", [out / "report.html"], do_report, {"v": 2}),
     ]
 

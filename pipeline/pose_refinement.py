@@ -431,3 +431,30 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
         if progress is not None:
             progress.update(1)
     return rotations, world, infos
+
+
+def refine_sequence(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
+                    passes: int = 3, progress=None, start_rotations=None, previous=None):
+    """Refine consecutive frames of a take with tracking, ``passes`` times, alternating
+    forwards and backwards. A frame that converged hands its pose to its neighbours in both
+    directions, so one well-fitted frame repairs the frames before it as well as after it;
+    each pass starts from the last one's answers. ``previous`` (B, 3, 3) precedes the first
+    frame in the first pass (e.g. the last frame of an earlier batch). Arguments and
+    returns as :func:`refine_rotations`; the infos are the last pass's."""
+    if passes < 1:
+        raise PipelineError(f"refinement passes must be 1 or more, got {passes}")
+    rotations = np.array(rotations, dtype=float)
+    world = np.array(world, dtype=float)
+    n = len(rotations)
+    infos = []
+    for p in range(passes):
+        order = np.arange(n) if p % 2 == 0 else np.arange(n)[::-1]
+        starts = None if start_rotations is None or p > 0 else start_rotations
+        out, out_world, infos = refine_rotations(
+            refiner, model, rotations[order], world[order], cameras, [masks_rows[i] for i in order],
+            None, starts, track=True, previous=previous if p == 0 else None)
+        rotations[order], world[order] = out, out_world
+        infos = [infos[i] for i in np.argsort(order)]
+        if progress is not None:
+            progress.update(n)
+    return rotations, world, infos

@@ -205,10 +205,12 @@ class BodyPoints:
 
 
 def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
-                    refine: bool = False, refine_starts: int = 0) -> tuple[Motion, dict]:
+                    refine: bool = False, refine_starts: int = 0,
+                    refine_passes: int = 3) -> tuple[Motion, dict]:
     """Poses of every frame of a dataset, with the root placed from the silhouettes;
-    ``refine`` then fits each pose to the silhouettes (:mod:`pipeline.pose_refinement`),
-    also starting from the ``refine_starts`` nearest training poses."""
+    ``refine`` then fits each pose to the silhouettes (:mod:`pipeline.pose_refinement`,
+    ``refine_passes`` tracking passes), also starting from the ``refine_starts`` nearest
+    training poses."""
     from .root_tracking import world_to_asf_root
 
     dataset = open_dataset(dataset_path)
@@ -221,15 +223,15 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
     masks = [dataset.masks(name) for name in model.camera_names]
     world = locate_roots(model, cams, masks, rotations)
     if refine:
-        from .pose_refinement import refine_rotations, refiner_for_model, training_neighbor_rotations
+        from .pose_refinement import refine_sequence, refiner_for_model, training_neighbor_rotations
 
         starts = (training_neighbor_rotations(model.estimator, features, refine_starts)
                   if refine_starts > 0 else None)
-        with Progress(dataset.n_frames, label="refine", unit="frames") as progress:
-            rotations, world, _ = refine_rotations(
+        with Progress(dataset.n_frames * refine_passes, label="refine", unit="frames") as progress:
+            rotations, world, _ = refine_sequence(
                 refiner_for_model(model), model, rotations, world, cams,
-                [[m[row] for m in masks] for row in range(dataset.n_frames)], progress, starts,
-                track=True)
+                [[m[row] for m in masks] for row in range(dataset.n_frames)], refine_passes,
+                progress, starts)
     root = world_to_asf_root(fill_position_gaps(world), model.skeleton.scale)
     return rotations_to_motion(model, rotations, root, dataset.frame_ids), quality
 

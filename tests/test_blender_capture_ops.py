@@ -59,3 +59,19 @@ except RuntimeError as exc:
 """)
     assert result["raised"] and "Capture failed" in result["message"]
     assert "Traceback" not in result["message"]
+
+
+def test_capture_operator_asks_for_refinement_by_default(tmp_path):
+    result = run_bpy(f"""
+import blender_addon
+from blender_addon import ops_capture
+blender_addon.register()
+props = {{p.identifier: p.default for p in bpy.ops.mocap.capture.get_rna_type().properties
+          if p.identifier in ("refine", "refine_passes")}}
+cmd = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r}, "T", refine=True, refine_passes=2)
+plain = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r}, "T")
+emit({{"props": props, "cmd": cmd, "plain": plain}})
+""")
+    assert result["props"] == {"refine": True, "refine_passes": 3}
+    assert result["cmd"][-3:] == ["--refine", "--refine-passes", "2"]
+    assert "--refine" not in result["plain"]

@@ -192,3 +192,7 @@ def test_predict_with_refinement_improves_a_poor_estimate(trained, tmp_path):
     assert refined["frames"] == plain["frames"] == 4
     assert plain["bone_axis_deg"] > 10.0
     assert refined["bone_axis_deg"] < plain["bone_axis_deg"] - 2.0
+    bad = run_cli("predict", trained / "model", tmp_path / "few", "--out", tmp_path / "none.amc",
+                  "--refine", "--refine-passes", "0")
+    assert bad.returncode == 2 and "passes" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "none.amc").exists()

@@ -181,3 +181,34 @@ def test_tracking_carries_a_good_pose_into_frames_with_a_bad_estimate(actor, tmp
             assert [i["start"] for i in infos[1:]] == [1, 1]  # the previous answer won
     assert max(errors[True]) < 4.0, errors
     assert min(errors[False][1:]) > 2 * max(errors[True][1:]), errors
+
+
+def test_a_backward_pass_repairs_the_frames_before_a_good_one(actor, tmp_path):
+    """Frames [far, far, truth]: one forward pass cannot help the first two (nothing good
+    precedes them); the backward second pass hands the third frame's pose back to them."""
+    from pipeline.kinematics import local_rotations
+    from pipeline.pose_refinement import refine_sequence
+    from pipeline.training import TrainedModel, rotations_to_motion
+
+    cameras, truth, offset, masks = _scene(actor)
+    names, good = local_rotations(actor.skeleton, truth)
+    _, far = local_rotations(actor.skeleton, _perturb(actor, truth, degrees=70.0))
+    model = TrainedModel(tmp_path, None, actor.skeleton, {"bones": names})
+    rotations = np.concatenate([far, far, good])
+    world = np.repeat(offset[None], 3, axis=0)
+    refiner = SilhouetteRefiner(max_nfev=10).fit(actor)
+
+    def errors(out):
+        motion = rotations_to_motion(model, out, np.zeros((3, 3)), [1, 2, 3])
+        return [evaluate_motions(actor.skeleton, truth, type(truth)(
+            truth.frame_ids.copy(), {k: v[f:f + 1] for k, v in motion.channels.items()}))["bone_axis_deg"]
+            for f in range(3)]
+
+    one = errors(refine_sequence(refiner, model, rotations, world, cameras, [list(masks)] * 3, passes=1)[0])
+    two, _, infos = refine_sequence(refiner, model, rotations, world, cameras, [list(masks)] * 3, passes=2)
+    two = errors(two)
+    assert max(two) < 4.0, (one, two)
+    assert min(one[:2]) > 2 * max(two), (one, two)
+    assert len(infos) == 3
+    with pytest.raises(PipelineError):
+        refine_sequence(refiner, model, rotations, world, cameras, [list(masks)] * 3, passes=0)

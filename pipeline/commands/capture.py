@@ -44,6 +44,7 @@ def _capture(args) -> int:
                       masks_dir=args.masks, background=args.background,
                       background_frames=args.background_frames, blend=args.blend, smooth=args.smooth,
                       fps=args.fps, mode=args.mode, first_frame=args.first_frame,
-                      refine=args.refine, refine_starts=args.refine_starts)
+                      refine=args.refine, refine_starts=args.refine_starts,
+                      refine_passes=args.refine_passes)
     print(json.dumps(summary, indent=2))
     return 0

@@ -50,13 +50,16 @@ def register(subparsers):
 
 
 def add_refine_arguments(parser) -> None:
-    """--refine and --refine-starts, shared by ``predict`` and ``capture``."""
+    """--refine, --refine-starts and --refine-passes, shared by ``predict`` and ``capture``."""
     parser.add_argument("--refine", action="store_true",
                         help="fit each estimated pose to the silhouettes by posing the model's actor "
-                        "(analysis by synthesis; ~1-3 s per frame)")
+                        "(analysis by synthesis; ~1.3 s per frame and pass)")
     parser.add_argument("--refine-starts", type=int, default=0, metavar="K",
                         help="with --refine, also start from the K nearest training poses and keep "
                         "the best fit (K+1 times the cost)")
+    parser.add_argument("--refine-passes", type=int, default=3, metavar="N",
+                        help="with --refine, passes over the take, alternately forwards and backwards, "
+                        "each frame also starting from its neighbour's answer (default 3; N times the cost)")
 
 
 _PARAMS = {"k_lle": "k_lle", "k_gen": "k_gen", "ratio": "ratio", "size": "size",
@@ -90,12 +93,15 @@ def _predict(args) -> int:
     import numpy as np
 
     from ..acclaim import write_amc
+    from ..errors import PipelineError
     from ..fileio import write_text_atomic
     from ..training import open_model, predict_dataset
 
+    if args.refine and args.refine_passes < 1:
+        raise PipelineError(f"--refine-passes must be 1 or more, got {args.refine_passes}")
     model = open_model(args.model)
     motion, quality = predict_dataset(model, args.dataset, mode=args.mode, refine=args.refine,
-                                      refine_starts=args.refine_starts)
+                                      refine_starts=args.refine_starts, refine_passes=args.refine_passes)
     write_amc(motion, model.skeleton, args.out)
     if args.quality:
         table = {k: np.asarray(v).tolist() for k, v in quality.items()}
