@@ -108,14 +108,15 @@ class SilhouetteRefiner:
     saturation : if > 0, each distance d (1 % of silhouette height units) counts as
         saturation·tanh(d / saturation), so far-off pixels (segmentation errors) stop pulling.
     limit_margin_deg : the ASF limits are widened by this much on both sides: performers
-        leave the template's limits (pirouette and backflip by up to 60° after wrapping),
-        and a bound that excludes the truth costs more than one that lets a joint overbend.
+        leave the template's limits (clipping pirouette and backflip to them costs 5° and 2°
+        of bone-axis error, 3.6° and 1° with 20°); wider margins let the poorly seen bones
+        (clavicles, feet, a hinge bending backwards) run off (60° did, by 100° and more).
     """
 
     def __init__(self, bones=MAJOR_BONES, n_points: int = 1500, n_contour: int = 200,
                  rotation_sigma_deg: float = 30.0, translation_sigma: float = 0.1,
                  coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
-                 saturation: float = 10.0, limit_margin_deg: float = 60.0):
+                 saturation: float = 10.0, limit_margin_deg: float = 20.0):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -231,13 +232,14 @@ class SilhouetteRefiner:
 
     # ------------------------------------------------------------------ solving
     def refine(self, motion: Motion, cameras, masks, skeleton: Skeleton | None = None,
-               starts=(), offset=None):
+               starts=(), offset=None, previous: Motion | None = None):
         """Refined one-frame motion (on ``skeleton``) and an info dict.
 
         ``motion``: the estimate (one frame; its root placed); ``masks``: one per camera;
-        ``starts``: extra one-frame motions (same skeleton) tried as starting points (each
-        held near itself by the prior; the lowest cost wins); ``offset``: world offset
-        added after ASF → world.
+        ``starts``: extra one-frame motions (same skeleton) tried as starting points;
+        ``offset``: world offset added after ASF → world; ``previous``: the neighbouring
+        frame's answer (tracking), tried as a start too. Each start is held near itself by
+        the prior; the lowest cost wins.
         """
         self._check_fitted()
         t0 = time.perf_counter()
@@ -264,8 +266,16 @@ class SilhouetteRefiner:
         # angles are periodic and motions are unwrapped over frames (a channel may read
         # 480°): compare and bound every angle as its equivalent nearest the limits' centre
         x_prior = np.where(rotation, centre + _wrap(self._get(base) - centre), self._get(base))
+
+        def near_prior(m):
+            x = self._get(to_actor(m))
+            return np.where(rotation, x_prior + _wrap(x - x_prior), x)
+
         sigma = self._sigmas()
         steps = self._steps()
+        candidates = [base, *[to_actor(m) for m in starts]]
+        if previous is not None:
+            candidates.append(to_actor(previous))
 
         def fun(x, centre):
             data = self._data_terms(views, self._points(base, x[None], offset)[0])
@@ -284,21 +294,18 @@ class SilhouetteRefiner:
             return np.vstack([data_jac, np.diag(1.0 / sigma)])
 
         results = []
-        for s, start in enumerate([base, *[to_actor(m) for m in starts]]):
-            x0 = self._get(start)
-            x0 = np.where(rotation, x_prior + _wrap(x0 - x_prior), x0)
-            span = hi - lo
-            margin = np.where(np.isfinite(span), np.minimum(1e-6, span * 1e-3), 0)
-            x0 = np.clip(x0, lo + margin, hi - margin)
+        span = hi - lo
+        margin = np.where(np.isfinite(span), np.minimum(1e-6, span * 1e-3), 0)
+        for s, start in enumerate(candidates):
+            x0 = np.clip(near_prior(start) if s else x_prior, lo + margin, hi - margin)
             # each start is held near itself: the prior regularises what silhouettes cannot
             # see (spine twist, clavicles), and a far-off estimate must not drag a good
-            # start (e.g. the previous frame's answer) towards it
-            cost0 = 0.5 * float(np.sum(fun(x0, x0) ** 2))
+            # start (the neighbour's answer) towards it, nor a bad neighbour a good estimate
             with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
                 res = least_squares(fun, x0, jac=jac, bounds=(lo, hi), x_scale=sigma, args=(x0,),
                                     max_nfev=self.max_nfev, method="trf", tr_solver="exact")
-            results.append((float(res.cost), s, res, cost0))
-        cost, s, res, _ = min(results, key=lambda r: r[0])
+            results.append((float(res.cost), s, res))
+        cost, s, res = min(results, key=lambda r: r[0])
         refined = self._motion(base, res.x[None])
         refined.frame_ids = motion.frame_ids.copy()
         if not own:
@@ -390,10 +397,9 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     is missing). Frames with no root position or no view are left as they are.
     ``start_rotations`` (N, K, B, 3, 3): extra starting poses per frame (e.g.
     :func:`training_neighbor_rotations`), placed at the frame's root.
-    ``track``: also start each frame from the previous frame's refined pose (``previous``,
-    (B, 3, 3), stands in for the frame before the first, e.g. the last of an earlier batch):
-    footage moves little between frames, so the last answer is usually closer than any
-    retrieved pose, and the estimate stays a start so a lost track can recover.
+    ``track``: the previous frame's refined pose (``previous``, (B, 3, 3), stands in for the
+    frame before the first, e.g. the last of an earlier batch) is also a start: footage moves little between frames, so the last answer is usually closer
+    than any retrieved pose, and the estimate stays a start so a lost track can recover.
     Returns refined copies of both and the per-frame info dicts."""
     from .camera import asf_to_world
     from .kinematics import local_rotations, root_translation
@@ -410,18 +416,17 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
         if views and np.all(np.isfinite(world[f])):
             root = world_to_asf_root(world[f:f + 1], model.skeleton.scale)
             motion = rotations_to_motion(model, rotations[f:f + 1], root, [0])
-            extra = []
-            if track and last is not None:
-                extra.append(last[None])
-            if start_rotations is not None:
-                extra.append(np.asarray(start_rotations[f]))
             starts = []
-            if extra:
-                extra = np.concatenate(extra)
-                many = rotations_to_motion(model, extra, np.repeat(root, len(extra), 0), np.arange(len(extra)))
-                starts = [many.select([j]) for j in range(len(extra))]
+            if start_rotations is not None:
+                k = len(start_rotations[f])
+                many = rotations_to_motion(model, np.asarray(start_rotations[f]), np.repeat(root, k, 0),
+                                           np.arange(k))
+                starts = [many.select([j]) for j in range(k)]
+            before = None
+            if track and last is not None:
+                before = rotations_to_motion(model, last[None], root, [0])
             refined, info = refiner.refine(motion, [c for c, _ in views], [m for _, m in views],
-                                           model.skeleton, starts)
+                                           model.skeleton, starts, previous=before)
             names, local = local_rotations(model.skeleton, refined)
             index = {n: j for j, n in enumerate(names)}
             rotations[f] = local[0, [index[n] for n in model.bone_names]]

@@ -179,8 +179,9 @@ def test_tracking_carries_a_good_pose_into_frames_with_a_bad_estimate(actor, tmp
             for f in range(3)]
         if track:
             assert [i["start"] for i in infos[1:]] == [1, 1]  # the previous answer won
-    assert max(errors[True]) < 4.0, errors
-    assert min(errors[False][1:]) > 2 * max(errors[True][1:]), errors
+    # the estimate's (weak) prior still pulls a little towards the 70°-off estimate
+    assert max(errors[True]) < 8.0, errors
+    assert min(errors[False][1:]) > 3 * max(errors[True][1:]), errors
 
 
 def test_a_backward_pass_repairs_the_frames_before_a_good_one(actor, tmp_path):
@@ -207,8 +208,8 @@ def test_a_backward_pass_repairs_the_frames_before_a_good_one(actor, tmp_path):
     one = errors(refine_sequence(refiner, model, rotations, world, cameras, [list(masks)] * 3, passes=1)[0])
     two, _, infos = refine_sequence(refiner, model, rotations, world, cameras, [list(masks)] * 3, passes=2)
     two = errors(two)
-    assert max(two) < 4.0, (one, two)
-    assert min(one[:2]) > 2 * max(two), (one, two)
+    assert max(two) < 8.0, (one, two)
+    assert min(one[:2]) > 3 * max(two), (one, two)
     assert len(infos) == 3
     with pytest.raises(PipelineError):
         refine_sequence(refiner, model, rotations, world, cameras, [list(masks)] * 3, passes=0)
