@@ -8,6 +8,11 @@ the first --frames frames (evenly spread) is refined against the test take's mas
 the estimate alone and with its --hypotheses nearest training poses as extra starts.
 Prints mean bone-axis error / MPJPE before and after, and seconds per frame.
 
+Frames are refined one by one here (no tracking: they are far apart), so this measures the
+single-frame refiner; ``predict/capture --refine`` track through consecutive frames in
+passes (docs/experiments_fullbody.md has those figures). The table below was measured with
+the first session's refiner (finite-difference Jacobian, the ASF limits as hard bounds).
+
 Measured (2026-12-14, 2 shared cores, load ~3-4; demo test take = female mesh, 20 of 172
 frames; refiner defaults: 1,500 surface points, 200 contour pixels/view, σ 30°, saturation 10,
 15 iterations):
