@@ -319,12 +319,18 @@ def main(argv=None) -> int:
                              "with tracking, as predict/capture --refine), e.g. 'aligned fast' ridge")
     parser.add_argument("--refine-cases", nargs="+", default=["product"], choices=list(CASES))
     parser.add_argument("--refine-passes", type=int, default=3)
+    parser.add_argument("--aligned", nargs="+", default=[], metavar="NAME=VALUE",
+                        help="aligned estimator parameters, e.g. n_components=96 mu=10000 k_lle=40 "
+                             "(bench/experiment_aligned_params.py's whole-body choice)")
     parser.add_argument("--tag", default="", help="suffix of the results JSON (a part of the folds)")
     parser.add_argument("--merge", nargs="+", metavar="TAG",
                         help="only report: put together the results of runs made with these --tag")
     args = parser.parse_args(argv)
     cfg = config(args.quick, args.methods, args.refine, args.refine_cases)
     cfg["refine_passes"] = args.refine_passes
+    for item in args.aligned:
+        key, _, value = item.partition("=")
+        cfg["params"]["aligned"][key] = float(value) if "." in value or "e" in value else int(value)
     cfg["exact"] = not args.no_exact
     name = "experiment_fullbody" + ("_quick" if args.quick else "") + (f"_{args.tag}" if args.tag else "")
     if args.merge:

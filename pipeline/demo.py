@@ -141,6 +141,9 @@ DEMO = {
     "synthetic": 0,  # poses sampled uniformly within the ASF limits (unnatural: they dilute)
     "mix": 1500,  # mix-and-match poses: body parts of different training frames, random yaw
     "method": "aligned",
+    # whole-body setting of bench/experiment_aligned_params.py (chosen on the charleston1
+    # fold, never on the walk): 47.0° → 36.4° on the held-out folds against d 12, μ 100, k_lle 20
+    "method_params": {"n-components": 96, "mu": 10000, "k-lle": 40},
     "baselines": ["pca-knn", "ridge"],  # also trained, scored on the clean test silhouettes
     "test_take": "02_01.amc",
     "test_frames": "1::2",
@@ -198,7 +201,8 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
             "--scale", cfg["train_scale"], "--workers", 2)
 
     def do_model():
-        cli("train", train, "--out", model, "--method", cfg.get("method", "aligned"))
+        params = [a for k, v in cfg.get("method_params", {}).items() for a in (f"--{k}", v)]
+        cli("train", train, "--out", model, "--method", cfg.get("method", "aligned"), *params)
 
     def do_baselines():
         for method in cfg.get("baselines", ()):
@@ -229,7 +233,8 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
         Step("render the training silhouettes", [train / "manifest.json"], do_train_set,
              {k: cfg.get(k) for k in ("training_takes", "training_frames", "synthetic", "mix", "train_scale")}),
         Step(f"train the {cfg.get('method', 'aligned')} model", [model / "training.json"], do_model,
-             {"v": 1, "method": cfg.get("method", "aligned"), "mix": cfg.get("mix"), "synthetic": cfg["synthetic"]}),
+             {"v": 1, "method": cfg.get("method", "aligned"), "mix": cfg.get("mix"), "synthetic": cfg["synthetic"],
+              "params": cfg.get("method_params", {})}),
         Step("train the baselines", [out / f"model_{m}" / "training.json" for m in cfg.get("baselines", ())],
              do_baselines, {"baselines": list(cfg.get("baselines", ())), "mix": cfg.get("mix")}),
         Step("render the test take as colour footage", [frames], do_test_set,
