@@ -153,30 +153,44 @@ def test_chain_rule_jacobian_agrees_with_numerical_differences(actor):
     assert np.median(cosines) > 0.85, cosines
 
 
+class _ThreeFrames:
+    """Three frames of the same scene whose estimates are the truth or 70° off, the model
+    view the refinement reads, and each frame's bone-axis error of an answer."""
+
+    def __init__(self, actor, tmp_path, pattern):
+        from pipeline.kinematics import local_rotations
+        from pipeline.training import TrainedModel
+
+        self.actor = actor
+        self.cameras, self.truth, offset, masks = _scene(actor)
+        names, good = local_rotations(actor.skeleton, self.truth)
+        _, far = local_rotations(actor.skeleton, _perturb(actor, self.truth, degrees=70.0))
+        self.model = TrainedModel(tmp_path, None, actor.skeleton, {"bones": names})
+        self.rotations = np.concatenate([good if p == "good" else far for p in pattern])
+        self.world = np.repeat(offset[None], 3, axis=0)
+        self.rows = [list(masks)] * 3
+        self.refiner = SilhouetteRefiner(max_nfev=10).fit(actor)
+
+    def errors(self, out):
+        from pipeline.training import rotations_to_motion
+
+        motion = rotations_to_motion(self.model, out, np.zeros((3, 3)), [1, 2, 3])
+        return [evaluate_motions(self.actor.skeleton, self.truth, type(self.truth)(
+            self.truth.frame_ids.copy(), {k: v[f:f + 1] for k, v in motion.channels.items()}))["bone_axis_deg"]
+            for f in range(3)]
+
+
 def test_tracking_carries_a_good_pose_into_frames_with_a_bad_estimate(actor, tmp_path):
     """Three frames: the first estimate is the truth, the next two are far off. With
     ``track`` each frame also starts from the previous answer and stays on the person."""
-    from pipeline.kinematics import local_rotations
     from pipeline.pose_refinement import refine_rotations
-    from pipeline.training import TrainedModel
 
-    cameras, truth, offset, masks = _scene(actor)
-    names, good = local_rotations(actor.skeleton, truth)
-    _, far = local_rotations(actor.skeleton, _perturb(actor, truth, degrees=70.0))
-    model = TrainedModel(tmp_path, None, actor.skeleton, {"bones": names})
-    rotations = np.concatenate([good, far, far])
-    world = np.repeat(offset[None], 3, axis=0)
-    rows = [list(masks)] * 3
-    refiner = SilhouetteRefiner(max_nfev=10).fit(actor)
+    case = _ThreeFrames(actor, tmp_path, ("good", "far", "far"))
     errors = {}
     for track in (False, True):
-        out, _, infos = refine_rotations(refiner, model, rotations, world, cameras, rows, track=track)
-        from pipeline.training import rotations_to_motion
-
-        motion = rotations_to_motion(model, out, np.zeros((3, 3)), [1, 2, 3])
-        errors[track] = [evaluate_motions(actor.skeleton, truth, motion.select([f]).__class__(
-            truth.frame_ids.copy(), {k: v[f:f + 1] for k, v in motion.channels.items()}))["bone_axis_deg"]
-            for f in range(3)]
+        out, _, infos = refine_rotations(case.refiner, case.model, case.rotations, case.world,
+                                         case.cameras, case.rows, track=track)
+        errors[track] = case.errors(out)
         if track:
             assert [i["start"] for i in infos[1:]] == [1, 1]  # the previous answer won
     # the estimate's (weak) prior still pulls a little towards the 70°-off estimate
@@ -187,29 +201,15 @@ def test_tracking_carries_a_good_pose_into_frames_with_a_bad_estimate(actor, tmp
 def test_a_backward_pass_repairs_the_frames_before_a_good_one(actor, tmp_path):
     """Frames [far, far, truth]: one forward pass cannot help the first two (nothing good
     precedes them); the backward second pass hands the third frame's pose back to them."""
-    from pipeline.kinematics import local_rotations
     from pipeline.pose_refinement import refine_sequence
-    from pipeline.training import TrainedModel, rotations_to_motion
 
-    cameras, truth, offset, masks = _scene(actor)
-    names, good = local_rotations(actor.skeleton, truth)
-    _, far = local_rotations(actor.skeleton, _perturb(actor, truth, degrees=70.0))
-    model = TrainedModel(tmp_path, None, actor.skeleton, {"bones": names})
-    rotations = np.concatenate([far, far, good])
-    world = np.repeat(offset[None], 3, axis=0)
-    refiner = SilhouetteRefiner(max_nfev=10).fit(actor)
-
-    def errors(out):
-        motion = rotations_to_motion(model, out, np.zeros((3, 3)), [1, 2, 3])
-        return [evaluate_motions(actor.skeleton, truth, type(truth)(
-            truth.frame_ids.copy(), {k: v[f:f + 1] for k, v in motion.channels.items()}))["bone_axis_deg"]
-            for f in range(3)]
-
-    one = errors(refine_sequence(refiner, model, rotations, world, cameras, [list(masks)] * 3, passes=1)[0])
-    two, _, infos = refine_sequence(refiner, model, rotations, world, cameras, [list(masks)] * 3, passes=2)
-    two = errors(two)
+    case = _ThreeFrames(actor, tmp_path, ("far", "far", "good"))
+    args = (case.refiner, case.model, case.rotations, case.world, case.cameras, case.rows)
+    one = case.errors(refine_sequence(*args, passes=1)[0])
+    two, _, infos = refine_sequence(*args, passes=2)
+    two = case.errors(two)
     assert max(two) < 8.0, (one, two)
     assert min(one[:2]) > 3 * max(two), (one, two)
     assert len(infos) == 3
     with pytest.raises(PipelineError):
-        refine_sequence(refiner, model, rotations, world, cameras, [list(masks)] * 3, passes=0)
+        refine_sequence(*args, passes=0)
