@@ -117,8 +117,7 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
     total = footage.frame_numbers()
     progress = Progress(len(total) if total else 0, label="capture", unit="frames")
     out = Path(out)
-    results = {"frames": [], "rotations": [], "world": [], "quality": [], "views": [],
-               "last_refined": None}
+    results = {"frames": [], "rotations": [], "world": [], "quality": [], "views": []}
     with atomic_directory(out) as tmp:
         mask_dir = tmp / "masks"
         for name in names:
@@ -140,13 +139,14 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
                 world.append(np.full(3, np.nan) if pos is None else np.asarray(pos))
             if refiner is not None:
                 by_name = {c.name: c for c in footage.cameras}
+                # the track goes on from the last frame of the batch before
+                previous = results["rotations"][-1][-1] if results["rotations"] else None
                 starts = (training_neighbor_rotations(estimator, views, refine_starts)
                           if refine_starts > 0 else None)
                 rotations, world, _ = refine_sequence(refiner, model, rotations, np.array(world),
                                                       [by_name[n] for n in names], masks_work,
                                                       refine_passes, start_rotations=starts,
-                                                      previous=results["last_refined"])
-                results["last_refined"] = rotations[-1]
+                                                      previous=previous)
             results["world"].extend(list(world))
             results["frames"].extend(frames)
             results["rotations"].append(rotations)

@@ -16,11 +16,12 @@ not depend on the image resolution):
 * **prior**: the channel values stay close to the starting pose's (σ in degrees / metres).
 
 Parameters are the AMC channels of the major bones (the rotation DOFs the ASF gives them,
-bounded by its limits) plus root orientation and translation; they are optimised with
-``scipy.optimize.least_squares`` whose finite-difference Jacobian is evaluated as one
-batched forward-kinematics + skinning pass (all perturbed poses as frames of one motion).
-Several starting poses (the estimator's and, e.g., its nearest training poses) may be
-refined; the lowest-cost result wins.
+bounded by its limits widened by ``limit_margin_deg``, angles wrapped) plus root orientation
+and translation; they are optimised with ``scipy.optimize.least_squares`` and a chain-rule
+Jacobian (see :meth:`SilhouetteRefiner._data_terms`). Several starting poses (the
+estimator's, the neighbouring frame's answer when tracking, e.g. its nearest training
+poses) may be refined; the lowest-cost result wins. :func:`refine_sequence` tracks through
+a take in alternating passes.
 """
 
 from __future__ import annotations
@@ -198,21 +199,14 @@ class SilhouetteRefiner:
                 dproj = np.stack([(view.camera.project(points + eps * np.eye(3)[k]) - pix) / eps
                                   for k in range(3)], axis=2)  # (P, 2, 3)
             value, grad = view.inside(pix)
-            # distances beyond ~saturation (segmentation blobs, shadows, holes) stop pulling
-            slope = np.ones_like(value)
-            if s:
-                t = np.tanh(value / s)
-                value, slope = s * t, 1.0 - t * t
+            value, slope = _saturate(value, s)
             res.append(value / np.sqrt(p))
             if derivatives is not None:
                 row = np.sum((grad * (slope / np.sqrt(p))[:, None])[:, :, None] * dproj, axis=1)
                 jac.append(np.sum(derivatives * row[None], axis=2).T)
             dist, idx, direction = view.coverage(pix)
             c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
-            slope = np.ones_like(dist)
-            if s:
-                t = np.tanh(dist / s)
-                dist, slope = s * t, 1.0 - t * t
+            dist, slope = _saturate(dist, s)
             res.append(c * dist)
             if derivatives is not None:
                 row = np.sum((direction * (c * slope / view.unit)[:, None])[:, :, None] * dproj[idx], axis=1)
@@ -332,6 +326,15 @@ class SilhouetteRefiner:
         return concatenate_motions(frames, motion.frame_ids), infos
 
 
+def _saturate(distances, s):
+    """s·tanh(d / s) and its slope: distances beyond ~s (segmentation blobs, shadows, holes)
+    stop pulling; s = 0 leaves them as they are."""
+    if not s:
+        return distances, np.ones_like(distances)
+    t = np.tanh(distances / s)
+    return s * t, 1.0 - t * t
+
+
 def _wrap(angles):
     """Angles brought into [-π, π)."""
     return (np.asarray(angles) + np.pi) % (2 * np.pi) - np.pi
@@ -398,8 +401,9 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     ``start_rotations`` (N, K, B, 3, 3): extra starting poses per frame (e.g.
     :func:`training_neighbor_rotations`), placed at the frame's root.
     ``track``: the previous frame's refined pose (``previous``, (B, 3, 3), stands in for the
-    frame before the first, e.g. the last of an earlier batch) is also a start: footage moves little between frames, so the last answer is usually closer
-    than any retrieved pose, and the estimate stays a start so a lost track can recover.
+    frame before the first, e.g. the last of an earlier batch) is also a start: footage
+    moves little between frames, so the last answer is usually closer than any retrieved
+    pose, and the estimate stays a start so a lost track can recover.
     Returns refined copies of both and the per-frame info dicts."""
     from .camera import asf_to_world
     from .kinematics import local_rotations, root_translation
@@ -454,7 +458,7 @@ def refine_sequence(refiner: SilhouetteRefiner, model, rotations, world, cameras
     infos = []
     for p in range(passes):
         order = np.arange(n) if p % 2 == 0 else np.arange(n)[::-1]
-        starts = None if start_rotations is None or p > 0 else start_rotations
+        starts = start_rotations if p == 0 else None
         out, out_world, infos = refine_rotations(
             refiner, model, rotations[order], world[order], cameras, [masks_rows[i] for i in order],
             None, starts, track=True, previous=previous if p == 0 else None)

@@ -213,6 +213,8 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
     training poses."""
     from .root_tracking import world_to_asf_root
 
+    if refine and refine_passes < 1:
+        raise PipelineError(f"--refine-passes must be 1 or more, got {refine_passes}")
     dataset = open_dataset(dataset_path)
     prep = model.estimator._preprocessor()
     with Progress(dataset.n_frames, label="features", unit="frames") as progress:

@@ -93,12 +93,9 @@ def _predict(args) -> int:
     import numpy as np
 
     from ..acclaim import write_amc
-    from ..errors import PipelineError
     from ..fileio import write_text_atomic
     from ..training import open_model, predict_dataset
 
-    if args.refine and args.refine_passes < 1:
-        raise PipelineError(f"--refine-passes must be 1 or more, got {args.refine_passes}")
     model = open_model(args.model)
     motion, quality = predict_dataset(model, args.dataset, mode=args.mode, refine=args.refine,
                                       refine_starts=args.refine_starts, refine_passes=args.refine_passes)
