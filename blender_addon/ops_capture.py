@@ -168,7 +168,7 @@ class MOCAP_OT_capture(bpy.types.Operator):
     fps: FloatProperty(name="Frame Rate", default=120.0, min=0.01)
     refine: BoolProperty(name="Refine", default=True,
                          description="Fit every frame to the silhouettes by posing the model's actor "
-                                     "(much more accurate; ~1.3 s per frame and pass)")
+                                     "(much more accurate; 1–1.7 s per frame and pass)")
     refine_passes: IntProperty(name="Passes", default=3, min=1, soft_max=6,
                                description="Refinement passes over the take, forwards and backwards")
 

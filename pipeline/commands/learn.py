@@ -53,7 +53,7 @@ def add_refine_arguments(parser) -> None:
     """--refine, --refine-starts and --refine-passes, shared by ``predict`` and ``capture``."""
     parser.add_argument("--refine", action="store_true",
                         help="fit each estimated pose to the silhouettes by posing the model's actor "
-                        "(analysis by synthesis; ~1.3 s per frame and pass)")
+                        "(analysis by synthesis; 1–1.7 s per frame and pass)")
     parser.add_argument("--refine-starts", type=int, default=0, metavar="K",
                         help="with --refine, also start from the K nearest training poses and keep "
                         "the best fit (K+1 times the cost)")
