@@ -67,7 +67,7 @@ class _View:
         gy, gx = np.gradient(self.dt)
         self.grad = (gx, gy)
 
-    def inside(self, pixels):
+    def inside(self, pixels, gradient: bool = True):
         """Outside distance (units) at each pixel (P, 2) and its gradient (P, 2): bilinear in
         the image, plus the straight-line distance beyond its border."""
         x, y = pixels[:, 0], pixels[:, 1]
@@ -75,8 +75,10 @@ class _View:
         cx, cy = np.clip(x, 0, w - 1), np.clip(y, 0, h - 1)
         coords = [cy, cx]
         value = map_coordinates(self.dt, coords, order=1, mode="nearest")
-        grad = np.stack([map_coordinates(g, coords, order=1, mode="nearest") for g in self.grad], axis=1)
         ex, ey = x - cx, y - cy
+        if not gradient:
+            return value + np.hypot(ex, ey) / self.unit
+        grad = np.stack([map_coordinates(g, coords, order=1, mode="nearest") for g in self.grad], axis=1)
         beyond = np.hypot(ex, ey)
         out = beyond > 0
         # along a clipped axis the image value is constant; the border distance takes over
@@ -112,12 +114,19 @@ class SilhouetteRefiner:
         leave the template's limits (clipping pirouette and backflip to them costs 5° and 2°
         of bone-axis error, 3.6° and 1° with 20°); wider margins let the poorly seen bones
         (clavicles, feet, a hinge bending backwards) run off (60° did, by 100° and more).
+    part_candidates : limb configurations (farthest-point samples of the ``poses`` given to
+        :meth:`fit`, e.g. the training poses) tried for each limb of the estimate before the
+        local solve, keeping whichever lowers the data cost: a limb that retrieval put on
+        the wrong side is a local minimum the solver cannot climb out of. 0 turns it off.
+    search_orientation : the estimate's body is also tried turned about its root by 47
+        rotations; if one fits better (before solving), it is solved as another start.
     """
 
     def __init__(self, bones=MAJOR_BONES, n_points: int = 1500, n_contour: int = 200,
                  rotation_sigma_deg: float = 30.0, translation_sigma: float = 0.1,
                  coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
-                 saturation: float = 10.0, limit_margin_deg: float = 20.0):
+                 saturation: float = 10.0, limit_margin_deg: float = 20.0, part_candidates: int = 200,
+                 search_orientation: bool = True):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -128,10 +137,13 @@ class SilhouetteRefiner:
         self.step_deg = step_deg
         self.saturation = saturation
         self.limit_margin_deg = limit_margin_deg
+        self.part_candidates = part_candidates
+        self.search_orientation = search_orientation
 
     # ------------------------------------------------------------------ setup
-    def fit(self, actor) -> "SilhouetteRefiner":
-        """Prepare the actor's subsampled skin."""
+    def fit(self, actor, poses: Motion | None = None) -> "SilhouetteRefiner":
+        """Prepare the actor's subsampled skin and, given ``poses`` (a motion on the actor's
+        skeleton, e.g. the training poses), each limb's candidate configurations."""
         skin = actor.skin
         step = max(1, len(skin.rest_vertices) // max(int(self.n_points), 1))
         keep = np.arange(0, len(skin.rest_vertices), step)
@@ -140,7 +152,31 @@ class SilhouetteRefiner:
         self.skin_ = LinearBlendSkin(skin.rest_vertices[keep], skin.weights[keep], skin.bone_names,
                                      skin.rest_rotations, skin.rest_origins, batch_frames=256)
         self.layout_ = self._layout(actor.skeleton)
+        self.n_points_used_ = len(keep)
+        self.parts_ = []
+        if poses is not None and self.part_candidates > 0 and poses.n_frames:
+            self.parts_ = self._limb_candidates(poses)
         return self
+
+    def _limb_candidates(self, poses: Motion):
+        """(columns, candidate values (K, c), moving-point mask, skin of the moving points)
+        per limb: farthest-point samples of the limb's channels in ``poses``."""
+        from .pose_mixing import TRUNK, body_parts
+
+        values = self._params(poses)
+        bone_index = {n: i for i, n in enumerate(self.skin_.bone_names)}
+        out = []
+        for part, bones in body_parts(self.skeleton_).items():
+            cols = np.array([k for k, (s, *_) in enumerate(self.layout_) if s in bones], dtype=int)
+            if part == TRUNK or not len(cols):
+                continue
+            chosen = _farthest_points(values[:, cols], int(self.part_candidates))
+            moving = self.skin_.weights[:, [bone_index[b] for b in bones if b in bone_index]].sum(axis=1) > 0
+            skin = self.skin_
+            sub = LinearBlendSkin(skin.rest_vertices[moving], skin.weights[moving], skin.bone_names,
+                                  skin.rest_rotations, skin.rest_origins, batch_frames=256)
+            out.append((cols, values[chosen][:, cols], moving, sub))
+        return out
 
     def _layout(self, skeleton: Skeleton):
         """(segment, channel index, kind) of every optimised parameter; kind r/t."""
@@ -164,8 +200,13 @@ class SilhouetteRefiner:
 
     # ------------------------------------------------------------------ objective
     def _get(self, motion: Motion) -> np.ndarray:
-        return np.array([motion.channels[s][0, i] if s in motion.channels else 0.0
-                         for s, i, _, _ in self.layout_])
+        return self._params(motion.select([0]))[0]
+
+    def _params(self, motion: Motion) -> np.ndarray:
+        """(F, n) optimised parameters of every frame."""
+        zero = np.zeros(motion.n_frames)
+        return np.stack([motion.channels[s][:, i] if s in motion.channels else zero
+                         for s, i, _, _ in self.layout_], axis=1)
 
     def _motion(self, base: Motion, params: np.ndarray) -> Motion:
         """``base`` (one frame) repeated for every row of params (n, P)."""
@@ -224,16 +265,72 @@ class SilhouetteRefiner:
         return np.array([0.005 / scale if k == "t" else np.radians(self.step_deg)
                          for _, _, k, _ in self.layout_])
 
+    def _turned(self, x, turns):
+        """``x`` with the root orientation pre-multiplied by each rotation in ``turns``
+        (K, 3, 3, ASF axes): the whole body turned about its root."""
+        from .kinematics import axis_matrix
+        from .rotations import euler_to_matrix, matrix_to_euler
+
+        cols = [k for k, (seg, _, kind, _) in enumerate(self.layout_) if seg == "root" and kind == "r"]
+        order = "".join(self.skeleton_.root.order[self.layout_[k][1]][1].upper() for k in cols)
+        c = axis_matrix(self.skeleton_, "root")
+        local = c @ euler_to_matrix(x[cols], order) @ c.T
+        angles = matrix_to_euler(c.T @ (np.asarray(turns) @ local) @ c, order)
+        xs = np.repeat(x[None], len(turns), axis=0)
+        xs[:, cols] = x[cols] + _wrap(angles - x[cols])
+        return xs
+
+    def _search_orientation(self, base, x, views, offset):
+        """The whole body turned by each of 47 rotations (the cube's 24 and those turned 45°
+        about the vertical, identity left out), scored by the data cost: the orientation
+        of lowest cost and its cost, and the cost of ``x`` itself. A body turned 180°
+        about the vertical (or upside down in a flip) casts much the same silhouettes,
+        and the local solve cannot turn it back."""
+        xs = self._turned(x, _TURNS)
+        pts = self._points(base, np.vstack([x[None], xs]), offset)
+        cost = np.array([float(np.sum(self._data_terms(views, p) ** 2)) for p in pts])
+        best = int(np.argmin(cost[1:]))
+        return xs[best], float(cost[1 + best]), float(cost[0])
+
+    def _search_limbs(self, base, x, views, offset, lo, hi):
+        """``x`` with each limb in turn replaced by the candidate configuration of lowest
+        data cost (the current one included, so the cost never rises). Only the limb's own
+        points move, so only they are skinned and scored; the coverage distances of the
+        rest of the body are computed once per limb."""
+        p = self.n_points_used_
+        s = self.saturation
+        for cols, values, moving, skin in self.parts_:
+            xs = np.repeat(x[None], len(values) + 1, axis=0)
+            xs[1:, cols] = np.clip(x[cols] + _wrap(values - x[cols]), lo[cols], hi[cols])
+            pose = forward_kinematics(self.skeleton_, self._motion(base, xs))
+            pts = skin.deform(pose.rotations, pose.starts, transform=ASF_TO_WORLD,
+                              offsets=np.broadcast_to(offset, (len(xs), 3)))  # (K, m, 3)
+            fixed = self._points(base, x[None], offset)[0][~moving]
+            cost = np.zeros(len(xs))
+            for view in views:
+                pix = view.camera.project(pts.reshape(-1, 3))
+                inside = _saturate(view.inside(pix, gradient=False), s)[0].reshape(len(xs), -1)
+                cost += np.sum(inside ** 2, axis=1) / p
+                rest = (cKDTree(view.camera.project(fixed)).query(view.contour, k=1)[0] if len(fixed)
+                        else np.full(len(view.contour), np.inf))
+                c = self.coverage_weight / max(len(view.contour), 1)
+                for k, limb in enumerate(pix.reshape(len(xs), -1, 2)):
+                    d = np.minimum(rest, cKDTree(limb).query(view.contour, k=1)[0]) / view.unit
+                    cost[k] += c * np.sum(_saturate(d, s)[0] ** 2)
+            x = xs[int(np.argmin(cost))]
+        return x
+
     # ------------------------------------------------------------------ solving
     def refine(self, motion: Motion, cameras, masks, skeleton: Skeleton | None = None,
-               starts=(), offset=None, previous: Motion | None = None):
+               starts=(), offset=None, previous: Motion | None = None, search: bool = True):
         """Refined one-frame motion (on ``skeleton``) and an info dict.
 
         ``motion``: the estimate (one frame; its root placed); ``masks``: one per camera;
         ``starts``: extra one-frame motions (same skeleton) tried as starting points;
         ``offset``: world offset added after ASF → world; ``previous``: the neighbouring
         frame's answer (tracking), tried as a start too. Each start is held near itself by
-        the prior; the lowest cost wins.
+        the prior; the lowest cost wins. ``search``: the estimate's limbs are first searched
+        over the candidates of :meth:`fit` (if it was given poses).
         """
         self._check_fitted()
         t0 = time.perf_counter()
@@ -251,7 +348,7 @@ class SilhouetteRefiner:
         offset = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
         if not views:
             return motion, {"cost_before": np.nan, "cost_after": np.nan, "seconds": 0.0,
-                            "start": -1, "nfev": 0}
+                            "start": -1, "turned": False, "nfev": 0}
         lo = np.array([b[0] for *_, b in self.layout_])
         hi = np.array([b[1] for *_, b in self.layout_])
         rotation = np.array([k == "r" for _, _, k, _ in self.layout_])
@@ -290,8 +387,17 @@ class SilhouetteRefiner:
         results = []
         span = hi - lo
         margin = np.where(np.isfinite(span), np.minimum(1e-6, span * 1e-3), 0)
-        for s, start in enumerate(candidates):
-            x0 = np.clip(near_prior(start) if s else x_prior, lo + margin, hi - margin)
+        x_starts = [np.clip(near_prior(start) if s else x_prior, lo + margin, hi - margin)
+                    for s, start in enumerate(candidates)]
+        turned = None
+        if search and self.search_orientation:
+            x_turned, cost_turned, cost_own = self._search_orientation(base, x_starts[0], views, offset)
+            if cost_turned < cost_own:  # only then is a turned body worth a solve of its own
+                turned = len(x_starts)
+                x_starts.append(x_turned)
+        for s, x0 in enumerate(x_starts):
+            if (s == 0 or s == turned) and search and self.parts_:
+                x0 = self._search_limbs(base, x0, views, offset, lo + margin, hi - margin)
             # each start is held near itself: the prior regularises what silhouettes cannot
             # see (spine twist, clavicles), and a far-off estimate must not drag a good
             # start (the neighbour's answer) towards it, nor a bad neighbour a good estimate
@@ -305,7 +411,7 @@ class SilhouetteRefiner:
         if not own:
             refined = retarget(self.skeleton_, refined, skeleton)
         info = {"cost_before": 0.5 * float(np.sum(fun(x_prior, x_prior) ** 2)), "cost_after": cost,
-                "start": s, "nfev": int(sum(r[2].nfev for r in results)),
+                "start": s, "turned": s == turned, "nfev": int(sum(r[2].nfev for r in results)),
                 "seconds": time.perf_counter() - t0}
         return refined, info
 
@@ -333,6 +439,46 @@ def _saturate(distances, s):
         return distances, np.ones_like(distances)
     t = np.tanh(distances / s)
     return s * t, 1.0 - t * t
+
+
+def _cube_turns() -> np.ndarray:
+    """The 24 rotations of the cube and the same turned 45° about the ASF vertical (y),
+    identity excluded: (47, 3, 3)."""
+    import itertools
+
+    cube = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            m = np.zeros((3, 3))
+            m[range(3), perm] = signs
+            if np.linalg.det(m) > 0:
+                cube.append(m)
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    yaw = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    turns = np.concatenate([np.array(cube), yaw @ np.array(cube)])
+    keep = ~np.all(np.isclose(turns, np.eye(3)), axis=(1, 2))
+    return turns[keep]
+
+
+_TURNS = _cube_turns()
+
+
+def _farthest_points(values, k: int) -> np.ndarray:
+    """Indices of k rows of ``values`` (angles) chosen by farthest-point sampling (wrapped
+    distances), starting from the row nearest the mean: a spread of configurations that
+    keeps the rare ones, which uniform subsampling of a take would drop."""
+    values = np.asarray(values, dtype=float)
+    k = min(k, len(values))
+    first = int(np.argmin(np.linalg.norm(_wrap(values - values.mean(axis=0)), axis=1)))
+    chosen = [first]
+    dist = np.linalg.norm(_wrap(values - values[first]), axis=1)
+    for _ in range(k - 1):
+        j = int(np.argmax(dist))
+        if dist[j] <= 0:
+            break
+        chosen.append(j)
+        dist = np.minimum(dist, np.linalg.norm(_wrap(values - values[j]), axis=1))
+    return np.array(chosen, dtype=int)
 
 
 def _wrap(angles):
@@ -383,18 +529,37 @@ def training_pose_starts(model, dataset_path, k: int, estimate: Motion, rows) ->
     return out
 
 
+def training_pose_pool(estimator):
+    """(N, B, 3, 3) local rotations of the poses an estimator was trained on (the aligned
+    method's pose nodes include its extra poses), or None if it keeps none (ridge, kpca)."""
+    for name in ("node_rotations_", "rotations_"):
+        if hasattr(estimator, name):
+            return np.asarray(getattr(estimator, name))
+    return None
+
+
 def refiner_for_model(model, **params) -> SilhouetteRefiner:
-    """A refiner fitted to the model's own copy of its actor (``model.actor_dir``)."""
+    """A refiner fitted to the model's own copy of its actor (``model.actor_dir``), its
+    limb candidates drawn from the model's training poses when the estimator keeps them."""
     from .actor import load_actor
+    from .training import rotations_to_motion
 
     if model.actor_dir is None:
         raise PipelineError(f"{model.path}: the model keeps no actor, so its poses cannot be "
                             "refined against silhouettes (train it from datasets with an actor)")
-    return SilhouetteRefiner(**params).fit(load_actor(model.actor_dir))
+    actor = load_actor(model.actor_dir)
+    pool = training_pose_pool(model.estimator) if model.estimator is not None else None
+    poses = None
+    if pool is not None:
+        poses = rotations_to_motion(model, pool, np.zeros((len(pool), 3)), np.arange(len(pool)))
+        if model.skeleton is not actor.skeleton:
+            poses = retarget(model.skeleton, poses, actor.skeleton)
+    return SilhouetteRefiner(**params).fit(actor, poses)
 
 
 def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
-                     progress=None, start_rotations=None, track: bool = False, previous=None):
+                     progress=None, start_rotations=None, track: bool = False, previous=None,
+                     search: bool = True):
     """Refine per-frame local rotations (N, B, 3, 3) in ``model.bone_names`` order and world
     root positions (N, 3) against ``masks_rows[f][c]`` (camera c's mask, or None when the view
     is missing). Frames with no root position or no view are left as they are.
@@ -404,6 +569,7 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     frame before the first, e.g. the last of an earlier batch) is also a start: footage
     moves little between frames, so the last answer is usually closer than any retrieved
     pose, and the estimate stays a start so a lost track can recover.
+    ``search``: limb search of each estimate (see :class:`SilhouetteRefiner`).
     Returns refined copies of both and the per-frame info dicts."""
     from .camera import asf_to_world
     from .kinematics import local_rotations, root_translation
@@ -416,7 +582,8 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     last = None if previous is None else np.asarray(previous, dtype=float)
     for f in range(len(rotations)):
         views = [(c, m) for c, m in zip(cameras, masks_rows[f]) if m is not None]
-        info = {"cost_before": np.nan, "cost_after": np.nan, "seconds": 0.0, "start": -1, "nfev": 0}
+        info = {"cost_before": np.nan, "cost_after": np.nan, "seconds": 0.0, "start": -1, "turned": False,
+                "nfev": 0}
         if views and np.all(np.isfinite(world[f])):
             root = world_to_asf_root(world[f:f + 1], model.skeleton.scale)
             motion = rotations_to_motion(model, rotations[f:f + 1], root, [0])
@@ -430,7 +597,7 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
             if track and last is not None:
                 before = rotations_to_motion(model, last[None], root, [0])
             refined, info = refiner.refine(motion, [c for c, _ in views], [m for _, m in views],
-                                           model.skeleton, starts, previous=before)
+                                           model.skeleton, starts, previous=before, search=search)
             names, local = local_rotations(model.skeleton, refined)
             index = {n: j for j, n in enumerate(names)}
             rotations[f] = local[0, [index[n] for n in model.bone_names]]
@@ -443,12 +610,14 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
 
 
 def refine_sequence(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
-                    passes: int = 3, progress=None, start_rotations=None, previous=None):
+                    passes: int = 3, progress=None, start_rotations=None, previous=None,
+                    search_passes: int = 1):
     """Refine consecutive frames of a take with tracking, ``passes`` times, alternating
     forwards and backwards. A frame that converged hands its pose to its neighbours in both
     directions, so one well-fitted frame repairs the frames before it as well as after it;
     each pass starts from the last one's answers. ``previous`` (B, 3, 3) precedes the first
-    frame in the first pass (e.g. the last frame of an earlier batch). Arguments and
+    frame in the first pass (e.g. the last frame of an earlier batch). The first
+    ``search_passes`` passes search the limbs of their starting estimates. Arguments and
     returns as :func:`refine_rotations`; the infos are the last pass's."""
     if passes < 1:
         raise PipelineError(f"refinement passes must be 1 or more, got {passes}")
@@ -461,7 +630,7 @@ def refine_sequence(refiner: SilhouetteRefiner, model, rotations, world, cameras
         starts = start_rotations if p == 0 else None
         out, out_world, infos = refine_rotations(
             refiner, model, rotations[order], world[order], cameras, [masks_rows[i] for i in order],
-            None, starts, track=True, previous=previous if p == 0 else None)
+            None, starts, track=True, previous=previous if p == 0 else None, search=p < search_passes)
         rotations[order], world[order] = out, out_world
         infos = [infos[i] for i in np.argsort(order)]
         if progress is not None:

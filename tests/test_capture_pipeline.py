@@ -174,6 +174,21 @@ def test_capture_handles_an_all_white_mask_and_refuses_a_wrong_aspect(trained, t
     assert not (tmp_path / "t2").exists()
 
 
+def test_the_refiner_searches_limbs_over_the_models_training_poses(trained):
+    from pipeline.pose_refinement import refiner_for_model
+    from pipeline.training import open_model
+
+    model = open_model(trained / "model")
+    refiner = refiner_for_model(model, part_candidates=30)
+    # arms and legs, each with distinct configurations of the training poses
+    assert len(refiner.parts_) == 4
+    n_poses = len(model.estimator.node_rotations_)
+    for cols, values, moving, _ in refiner.parts_:
+        assert len(values) == min(30, n_poses) and len(np.unique(values.round(6), axis=0)) == len(values)
+        assert 0 < moving.sum() < len(moving)
+    assert refiner_for_model(model, part_candidates=0).parts_ == []
+
+
 def test_predict_with_refinement_improves_a_poor_estimate(trained, tmp_path):
     # Pirouette frames were never trained on: the retrieved poses are far off, and fitting
     # them to the silhouettes must bring them closer.

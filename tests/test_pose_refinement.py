@@ -213,3 +213,81 @@ def test_a_backward_pass_repairs_the_frames_before_a_good_one(actor, tmp_path):
     assert len(infos) == 3
     with pytest.raises(PipelineError):
         refine_sequence(*args, passes=0)
+
+
+def test_farthest_point_sampling_keeps_the_rare_configurations():
+    from pipeline.pose_refinement import _farthest_points
+
+    rng = np.random.default_rng(0)
+    common = rng.normal(0.0, 0.05, size=(200, 3))
+    rare = np.array([[2.0, 0.0, 0.0], [0.0, -2.0, 0.0]])
+    values = np.concatenate([common, rare, [[np.pi - 0.01, 0.0, 0.0]]])
+    chosen = _farthest_points(values, 4)
+    assert len(set(chosen.tolist())) == 4
+    assert {200, 201, 202} <= set(chosen.tolist())
+    # angles wrap: -π + 0.01 is next to π - 0.01, so only one of the two is picked
+    wrapped = np.concatenate([values, [[-np.pi + 0.01, 0.0, 0.0]]])
+    assert len({202, 203} & set(_farthest_points(wrapped, 4).tolist())) == 1
+    assert len(_farthest_points(values[:3], 10)) == 3
+
+
+def test_limb_search_puts_back_a_limb_the_local_solve_cannot_reach(actor):
+    """The left arm and right leg of the estimate are far off (another configuration, not a
+    small error): the local solve alone stays in that basin; searching each limb over the
+    configurations of other walk frames (frame 60's neighbourhood left out) finds it."""
+    from pipeline.pose_refinement import _View
+
+    cameras, truth, offset, masks = _scene(actor)
+    skel, walk = load_motion(WALK)
+    frames = [f for f in range(0, walk.n_frames, 3) if abs(f - 60) > 12]
+    pool = actor.motion_for(walk.select(frames), skel)
+    bad = truth.select([0])
+    bad.channels["lhumerus"][0, 0] -= np.radians(80)
+    bad.channels["lradius"][0, 0] = np.radians(100)
+    bad.channels["rfemur"][0, 0] -= np.radians(60)
+    bad.channels["rtibia"][0, 0] = np.radians(90)
+    bones = ["lhumerus", "lradius", "rfemur", "rtibia"]
+    before = evaluate_motions(actor.skeleton, truth, bad, bones=bones)["bone_axis_deg"]
+    errors = {}
+    for k in (0, 60):
+        refiner = SilhouetteRefiner(max_nfev=15, part_candidates=k).fit(actor, pool)
+        assert len(refiner.parts_) == (4 if k else 0)
+        refined, _ = refiner.refine(bad, cameras, masks, offset=offset)
+        errors[k] = evaluate_motions(actor.skeleton, truth, refined, bones=bones)["bone_axis_deg"]
+    assert before > 40.0
+    assert errors[60] < 10.0, (before, errors)
+    assert errors[0] > 2 * errors[60], (before, errors)
+    # the search scores only a limb's own points; its choice never raises the whole cost
+    views = [_View(c, m, refiner.n_contour) for c, m in zip(cameras, masks)]
+    x = refiner._get(bad)
+    lo = np.array([b[0] for *_, b in refiner.layout_])
+    hi = np.array([b[1] for *_, b in refiner.layout_])
+    searched = refiner._search_limbs(bad, x, views, offset, lo, hi)
+
+    def cost(params):
+        return float(np.sum(refiner._data_terms(views, refiner._points(bad, params[None], offset)[0]) ** 2))
+
+    assert cost(searched) < 0.5 * cost(x)
+
+
+def test_a_body_turned_about_its_root_is_turned_back(actor):
+    """The estimate faces the wrong way (turned 180° about the vertical, then 30° more) or
+    lies on its side: the silhouettes are much alike and the local solve stays turned;
+    the orientation search offers the turned-back body as a start of its own."""
+    from pipeline.pose_refinement import _TURNS
+    from pipeline.rotations import axis_rotation
+
+    cameras, truth, offset, masks = _scene(actor)
+    assert len(_TURNS) == 47 and np.allclose(np.linalg.det(_TURNS), 1.0)
+    for turn in (axis_rotation("y", np.radians(210.0)), axis_rotation("x", np.radians(90.0))):
+        errors, infos = {}, {}
+        for search in (False, True):
+            refiner = SilhouetteRefiner(max_nfev=15, search_orientation=search).fit(actor)
+            bad = refiner._motion(truth, refiner._turned(refiner._get(truth), turn[None]))
+            bad.frame_ids = truth.frame_ids.copy()
+            before = evaluate_motions(actor.skeleton, truth, bad)["bone_axis_deg"]
+            refined, infos[search] = refiner.refine(bad, cameras, masks, offset=offset)
+            errors[search] = evaluate_motions(actor.skeleton, truth, refined)["bone_axis_deg"]
+        assert before > 40.0
+        assert errors[True] < 6.0 and infos[True]["turned"], (before, errors)
+        assert errors[False] > 3 * errors[True], (before, errors)
