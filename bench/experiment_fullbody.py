@@ -72,7 +72,7 @@ def build_data(cfg, timings):
             test_skel = load_actor(test_dir).skeleton
             for take in CMU_TAKES:
                 poses = poses_from_motions(test_skel, [ASSETS / "cmu" / take], frames=cfg["test_frames"])
-                data["tests"][case, take] = render_cached(f"fb_test_{case}_{take_label(take)}_{cfg['tag']}", test_dir,
+                data["tests"][case, take] = render_cached(f"fb_test_{case}_{take_label(take)}_{test_set_tag(cfg)}", test_dir,
                                                           poses, cfg["scale"])
         uniform = sample_synthetic_poses(skel, cfg["uniform"], bind=actor.bind, seed=1)
         data["uniform"] = render_cached(f"fb_uniform{cfg['uniform']}", train_actor, uniform, cfg["scale"])
@@ -82,6 +82,15 @@ def build_data(cfg, timings):
             data["mix"][take] = render_cached(f"fb_mix{cfg['mix']}_no_{take_label(take)}", train_actor, mix,
                                               cfg["scale"])
     return data
+
+
+def test_set_tag(cfg) -> str:
+    """The cached test sets' name: the run size's tag, plus the frames when they are not
+    that size's default (so a custom slice does not overwrite the default sets)."""
+    default = config(cfg["tag"] == "q", [])["test_frames"]
+    if cfg["test_frames"] == default:
+        return cfg["tag"]
+    return cfg["tag"] + "_" + "".join(c if c.isalnum() else "-" for c in cfg["test_frames"])
 
 
 def mix_source(skeleton, test_take):
@@ -179,7 +188,8 @@ def run_fold(cfg, data, test_take, synth, timings):
                 continue
             with timings(f"refine {label}"):
                 t0 = time.monotonic()
-                refined = refine_estimates(data, tests[case], preds[case, label], cfg["refine_passes"])
+                refined = refine_estimates(data, tests[case], preds[case, label], cfg["refine_passes"], pool,
+                                           cfg["limb_candidates"], cfg["search_passes"])
                 ms = 1000 * (time.monotonic() - t0) / len(preds[case, label])
             r = scorers[case](refined)
             r["refine_ms_per_frame"] = ms
@@ -190,22 +200,25 @@ def run_fold(cfg, data, test_take, synth, timings):
             "results": results}
 
 
-def refine_estimates(data, test_data, rotations, passes):
+def refine_estimates(data, test_data, rotations, passes, pool, limb_candidates, search_passes):
     """The product's refinement of a take's estimates, as ``predict --refine`` runs it: roots
     placed from the silhouettes, then each frame fitted to the test masks starting from the
-    estimate and from its neighbour's answer, ``passes`` times (forwards, backwards, …)."""
+    estimate (its limbs searched over ``limb_candidates`` configurations of the fold's
+    training poses ``pool``) and from its neighbour's answer, ``passes`` times (forwards,
+    backwards, …)."""
     from pipeline.pose_refinement import SilhouetteRefiner, refine_sequence
-    from pipeline.training import locate_roots
+    from pipeline.training import locate_roots, rotations_to_motion
 
     model = stub_model(data)
-    if "refiner" not in data:
-        data["refiner"] = SilhouetteRefiner().fit(data["actor"])
+    poses = rotations_to_motion(model, pool, np.zeros((len(pool), 3)), np.arange(len(pool)))
+    refiner = SilhouetteRefiner(part_candidates=limb_candidates).fit(data["actor"], poses)
     by_name = {c.name: c for c in test_data.cameras()}
     cams = [by_name[n] for n in model.camera_names]
     masks = [test_data.masks(n) for n in model.camera_names]
     world = locate_roots(model, cams, masks, rotations)
     rows = [[m[f] for m in masks] for f in range(len(rotations))]
-    refined, _, _ = refine_sequence(data["refiner"], model, rotations, world, cams, rows, passes)
+    refined, _, _ = refine_sequence(refiner, model, rotations, world, cams, rows, passes,
+                                    search_passes=search_passes)
     return refined
 
 
@@ -319,6 +332,11 @@ def main(argv=None) -> int:
                              "with tracking, as predict/capture --refine), e.g. 'aligned fast' ridge")
     parser.add_argument("--refine-cases", nargs="+", default=["product"], choices=list(CASES))
     parser.add_argument("--refine-passes", type=int, default=3)
+    parser.add_argument("--limb-candidates", type=int, default=200,
+                        help="limb configurations searched per limb before each local solve (0: none)")
+    parser.add_argument("--search-passes", type=int, default=1, help="passes that search the limbs")
+    parser.add_argument("--test-frames", help="test frames of each take, e.g. ::4 (default) or 0:160:4; "
+                                              "a slice other than the default renders its own test sets")
     parser.add_argument("--aligned", nargs="+", default=[], metavar="NAME=VALUE",
                         help="aligned estimator parameters, e.g. n_components=96 mu=10000 k_lle=40 "
                              "(bench/experiment_aligned_params.py's whole-body choice)")
@@ -328,6 +346,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     cfg = config(args.quick, args.methods, args.refine, args.refine_cases)
     cfg["refine_passes"] = args.refine_passes
+    cfg["limb_candidates"] = args.limb_candidates
+    cfg["search_passes"] = args.search_passes
+    if args.test_frames:
+        cfg["test_frames"] = args.test_frames
     for item in args.aligned:
         key, _, value = item.partition("=")
         cfg["params"]["aligned"][key] = float(value) if "." in value or "e" in value else int(value)
