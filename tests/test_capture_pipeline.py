@@ -57,10 +57,10 @@ def test_model_baselines_train_and_load(trained):
     assert proc.returncode == 2 and "--k-lle" in proc.stderr
 
 
-def _write_masks(dataset, folder, drop=None, blank=None, resize=None):
+def _write_masks(dataset, folder, drop=None, blank=None, resize=None, limit=None):
     for cam in dataset.camera_names:
         (folder / cam).mkdir(parents=True)
-        for fid, mask in zip(dataset.frame_ids, dataset.masks(cam)):
+        for fid, mask in list(zip(dataset.frame_ids, dataset.masks(cam)))[:limit]:
             if drop == (cam, int(fid)):
                 continue
             if blank == (cam, int(fid)):
@@ -105,6 +105,34 @@ bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
 emit({{"rigs": len([o for o in bpy.data.objects if o.type == 'ARMATURE']), "actions": len(bpy.data.actions)}})
 """)
     assert again["rigs"] == 1 and again["actions"] == info["actions"] + 1
+
+
+def test_refined_capture_carries_its_track_across_batches(trained, tmp_path, monkeypatch):
+    """The take is refined in batches (2 frames here): each batch's track starts from the
+    last refined pose of the batch before, and every frame comes out."""
+    from pipeline import pose_refinement
+    from pipeline.acclaim import load_motion
+    from pipeline.capture import capture
+
+    calls = []
+    real = pose_refinement.refine_sequence
+
+    def recording(*args, previous=None, **kwargs):
+        out = real(*args, previous=previous, **kwargs)
+        calls.append((None if previous is None else np.array(previous), out[0].copy()))
+        return out
+
+    monkeypatch.setattr(pose_refinement, "refine_sequence", recording)
+    test = open_dataset(trained / "test")
+    _write_masks(test, tmp_path / "masks", limit=5)
+    capture(trained / "model", CALIB, tmp_path / "take", masks_dir=tmp_path / "masks", batch=2,
+            refine=True, refine_passes=1, smooth=0)
+    assert [len(out) for _, out in calls] == [2, 2, 1]
+    assert calls[0][0] is None
+    for (_, before), (previous, _) in zip(calls, calls[1:]):
+        np.testing.assert_allclose(previous, before[-1])
+    _, motion = load_motion(tmp_path / "take" / "capture_raw.amc")
+    assert motion.n_frames == 5
 
 
 def test_capture_refuses_bad_input_cleanly(trained, tmp_path):
