@@ -111,9 +111,40 @@ def dataset_rotations(dataset: Dataset, skeleton: Skeleton | None = None) -> tup
     return local_rotations(dataset.skeleton, motion)
 
 
+# the aligned method's whole-body setting (bench/experiment_aligned_params.py, scored on one
+# left-out take and checked on three others); the estimator's own defaults are the
+# single-joint setting of the report's shoulder experiment
+WHOLE_BODY_PARAMS = {"n_components": 96, "mu": 1e4, "k_lle": 40}
+
+
+def moving_bones(skeleton: Skeleton, rotations, names, degrees: float = 15.0) -> list[str]:
+    """Bones (root excluded) whose local rotation strays more than ``degrees`` from its
+    first training pose in at least a tenth of the poses (N, B, 3, 3)."""
+    from .rotations import rotation_angle
+
+    rotations = np.asarray(rotations)
+    rel = np.einsum("bji,nbjk->nbik", rotations[0], rotations)
+    spread = np.percentile(np.degrees(rotation_angle(rel)), 90, axis=0)
+    return [n for n, s in zip(names, spread) if n != "root" and s > degrees]
+
+
+def method_defaults(method: str, skeleton: Skeleton, rotations, names) -> tuple[dict, str]:
+    """Parameters the data calls for beyond the estimator's defaults, and why: the aligned
+    method gets the whole-body setting when four or more bones move and there are at least
+    1,000 training poses to embed in its 96 dimensions."""
+    if method != "aligned":
+        return {}, ""
+    moving = moving_bones(skeleton, rotations, names)
+    if len(moving) >= 4 and len(rotations) >= 1000:
+        return dict(WHOLE_BODY_PARAMS), (f"{len(moving)} bones move: whole-body setting d 96, "
+                                         "mu 1e4, k_lle 40 (any of them given on the command line wins)")
+    return {}, ""
+
+
 def train_model(dataset_paths, out, method: str = "aligned", extra_motions=(), synthetic: int = 0,
                 seed: int = 0, **params) -> TrainedModel:
-    """Fit an estimator on one or more datasets of the same actor and cameras; write MODEL."""
+    """Fit an estimator on one or more datasets of the same actor and cameras; write MODEL.
+    Parameters not given take :func:`method_defaults` where the data calls for them."""
     from .training_poses import poses_from_motions, sample_synthetic_poses
 
     datasets = [open_dataset(p) for p in dataset_paths]
@@ -122,13 +153,16 @@ def train_model(dataset_paths, out, method: str = "aligned", extra_motions=(), s
     names = ["root", *skeleton.topological_order()]
     defaults = {"parents": skeleton_parents(skeleton, names).tolist(),
                 "bone_weights": bone_weights(skeleton, names).tolist()}
-    estimator = make_estimator(method, **{**defaults, **params})
+    rotations = np.concatenate([dataset_rotations(d, skeleton)[1] for d in datasets])
+    chosen, why = method_defaults(method, skeleton, rotations, names)
+    if why:
+        print(f"parameters: {why}", flush=True)
+    estimator = make_estimator(method, **{**defaults, **chosen, **params})
     prep = estimator._preprocessor()
     total = sum(d.n_frames for d in datasets)
     with Progress(total, label="features", unit="frames") as progress:
         parts = [dataset_features(d, prep, datasets[0].camera_names, progress) for d in datasets]
     features = np.concatenate([p[0] for p in parts])
-    rotations = np.concatenate([dataset_rotations(d, skeleton)[1] for d in datasets])
     extra = None
     extra_sets = []
     if extra_motions:
@@ -146,6 +180,7 @@ def train_model(dataset_paths, out, method: str = "aligned", extra_motions=(), s
         "cameras": datasets[0].camera_names, "image_sizes": datasets[0].image_sizes,
         "bones": names, "datasets": [str(Path(p).resolve()) for p in dataset_paths],
         "n_frames": int(features.shape[0]), "n_extra_poses": 0 if extra is None else int(len(extra)),
+        "params": {**chosen, **params},
     }
     out = Path(out)
     with atomic_directory(out) as tmp:

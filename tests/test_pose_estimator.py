@@ -299,3 +299,29 @@ def test_unknown_method_and_parameters():
         pe.PcaKnnEstimator().predict(np.zeros((1, 4)))
     with pytest.raises(PipelineError, match="rotation"):
         pe.PcaKnnEstimator().fit(np.zeros((5, 4)), np.ones((5, 2, 3, 3)))
+
+
+def test_train_picks_the_whole_body_setting_only_when_the_body_moves():
+    from conftest import ASSETS
+    from pipeline.acclaim import read_asf
+    from pipeline.training import WHOLE_BODY_PARAMS, method_defaults, moving_bones
+
+    skeleton = read_asf(ASSETS / "cmu" / "02.asf")
+    names = ["root", *skeleton.topological_order()]
+    rng = np.random.default_rng(0)
+
+    def poses(n, moving):
+        rot = np.broadcast_to(np.eye(3), (n, len(names), 3, 3)).copy()
+        for b in moving:
+            rot[:, names.index(b)] = euler_to_matrix(rng.uniform(-0.8, 0.8, (n, 3)), "XYZ")
+        rot[:, 0] = euler_to_matrix(rng.uniform(-3, 3, (n, 3)), "XYZ")  # the root does not count
+        return rot
+
+    arm = poses(1500, ["lhumerus"])
+    assert moving_bones(skeleton, arm, names) == ["lhumerus"]
+    assert method_defaults("aligned", skeleton, arm, names) == ({}, "")
+    body = poses(1500, ["lhumerus", "rhumerus", "lfemur", "rfemur", "lowerback"])
+    chosen, why = method_defaults("aligned", skeleton, body, names)
+    assert chosen == WHOLE_BODY_PARAMS and "5 bones" in why
+    assert method_defaults("aligned", skeleton, body[:300], names) == ({}, "")  # too few poses for d 96
+    assert method_defaults("ridge", skeleton, body, names) == ({}, "")
