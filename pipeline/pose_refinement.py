@@ -20,8 +20,11 @@ bounded by its limits widened by ``limit_margin_deg``, angles wrapped) plus root
 and translation; they are optimised with ``scipy.optimize.least_squares`` and a chain-rule
 Jacobian (see :meth:`SilhouetteRefiner._data_terms`). Several starting poses (the
 estimator's, the neighbouring frame's answer when tracking, e.g. its nearest training
-poses) may be refined; the lowest-cost result wins. :func:`refine_sequence` tracks through
-a take in alternating passes.
+poses) may be refined; the lowest-cost result wins. Before solving, the estimate's limbs
+are searched over configurations of the training poses and its body over turns about the
+root (:meth:`SilhouetteRefiner._search_limbs`, :meth:`SilhouetteRefiner._search_orientation`):
+the local solve cannot leave a limb on the wrong side or a body facing the wrong way.
+:func:`refine_sequence` tracks through a take in alternating passes.
 """
 
 from __future__ import annotations
