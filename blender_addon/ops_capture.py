@@ -62,7 +62,8 @@ def pipeline_python(context) -> str:
 
 
 def capture_command(python, model, cameras, input_kind, input_path, out, background="",
-                    smooth=1.0, fps=120.0, blend="", refine=False, refine_passes=3) -> list[str]:
+                    smooth=1.0, fps=120.0, blend="", refine=False, refine_passes=3,
+                    refine_search=True) -> list[str]:
     cmd = [python, "-m", "pipeline", "capture", model, "--cameras", cameras]
     source = Path(input_path)
     if input_kind == "VIDEOS":
@@ -81,6 +82,8 @@ def capture_command(python, model, cameras, input_kind, input_path, out, backgro
         cmd += ["--blend", blend]
     if refine:
         cmd += ["--refine", "--refine-passes", str(int(refine_passes))]
+        if not refine_search:
+            cmd.append("--no-refine-search")
     return cmd
 
 
@@ -168,9 +171,13 @@ class MOCAP_OT_capture(bpy.types.Operator):
     fps: FloatProperty(name="Frame Rate", default=120.0, min=0.01)
     refine: BoolProperty(name="Refine", default=True,
                          description="Fit every frame to the silhouettes by posing the model's actor "
-                                     "(much more accurate; 1–1.7 s per frame and pass)")
+                                     "(much more accurate; 5–7 s per frame for 3 passes on 2 cores)")
     refine_passes: IntProperty(name="Passes", default=3, min=1, soft_max=6,
                                description="Refinement passes over the take, forwards and backwards")
+    refine_search: BoolProperty(name="Search", default=True,
+                                description="Before the first pass's solves, try each limb in the training "
+                                            "poses' configurations and the body turned about its root "
+                                            "(slower; without it a limb on the wrong side stays so)")
 
     _process = None
     _timer = None
@@ -184,7 +191,8 @@ class MOCAP_OT_capture(bpy.types.Operator):
                                bpy.path.abspath(self.cameras), self.input_kind,
                                bpy.path.abspath(self.input_path), bpy.path.abspath(self.out),
                                bpy.path.abspath(self.background) if self.background else "",
-                               self.smooth, self.fps, refine=self.refine, refine_passes=self.refine_passes)
+                               self.smooth, self.fps, refine=self.refine, refine_passes=self.refine_passes,
+                               refine_search=self.refine_search)
 
     def _start(self, context):
         env = dict(os.environ)

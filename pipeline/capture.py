@@ -68,7 +68,8 @@ def _fill_rotations(rotations, valid):
 def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_dir=None,
             background=None, background_frames=None, blend=None, smooth: float = 1.0,
             fps: float = 120.0, mode: str = "fast", batch: int = 128, first_frame: int = 0,
-            refine: bool = False, refine_starts: int = 0, refine_passes: int = 3) -> dict:
+            refine: bool = False, refine_starts: int = 0, refine_passes: int = 3,
+            refine_search: bool = True) -> dict:
     """Run a whole capture; returns a summary dict. ``smooth`` is in seconds-free units:
     the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off)."""
     from .calibration import load_calibration
@@ -113,7 +114,7 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
     if refine:
         from .pose_refinement import refine_sequence, refiner_for_model, training_neighbor_rotations
 
-        refiner = refiner_for_model(model)
+        refiner = refiner_for_model(model, search=refine_search)
     total = footage.frame_numbers()
     progress = Progress(len(total) if total else 0, label="capture", unit="frames")
     out = Path(out)

@@ -541,9 +541,10 @@ def training_pose_pool(estimator):
     return None
 
 
-def refiner_for_model(model, **params) -> SilhouetteRefiner:
+def refiner_for_model(model, search: bool = True, **params) -> SilhouetteRefiner:
     """A refiner fitted to the model's own copy of its actor (``model.actor_dir``), its
-    limb candidates drawn from the model's training poses when the estimator keeps them."""
+    limb candidates drawn from the model's training poses when the estimator keeps them;
+    ``search=False`` turns the limb and orientation searches off."""
     from .actor import load_actor
     from .training import rotations_to_motion
 
@@ -557,6 +558,8 @@ def refiner_for_model(model, **params) -> SilhouetteRefiner:
         poses = rotations_to_motion(model, pool, np.zeros((len(pool), 3)), np.arange(len(pool)))
         if model.skeleton is not actor.skeleton:
             poses = retarget(model.skeleton, poses, actor.skeleton)
+    if not search:
+        params.update(part_candidates=0, search_orientation=False)
     return SilhouetteRefiner(**params).fit(actor, poses)
 
 

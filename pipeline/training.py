@@ -241,11 +241,12 @@ class BodyPoints:
 
 def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
                     refine: bool = False, refine_starts: int = 0,
-                    refine_passes: int = 3) -> tuple[Motion, dict]:
+                    refine_passes: int = 3, refine_search: bool = True) -> tuple[Motion, dict]:
     """Poses of every frame of a dataset, with the root placed from the silhouettes;
     ``refine`` then fits each pose to the silhouettes (:mod:`pipeline.pose_refinement`,
-    ``refine_passes`` tracking passes), also starting from the ``refine_starts`` nearest
-    training poses."""
+    ``refine_passes`` tracking passes, the limb and orientation searches unless
+    ``refine_search`` is off), also starting from the ``refine_starts`` nearest training
+    poses."""
     from .root_tracking import world_to_asf_root
 
     if refine and refine_passes < 1:
@@ -266,7 +267,7 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
                   if refine_starts > 0 else None)
         with Progress(dataset.n_frames * refine_passes, label="refine", unit="frames") as progress:
             rotations, world, _ = refine_sequence(
-                refiner_for_model(model), model, rotations, world, cams,
+                refiner_for_model(model, search=refine_search), model, rotations, world, cams,
                 [[m[row] for m in masks] for row in range(dataset.n_frames)], refine_passes,
                 progress, starts)
     root = world_to_asf_root(fill_position_gaps(world), model.skeleton.scale)

@@ -67,11 +67,14 @@ import blender_addon
 from blender_addon import ops_capture
 blender_addon.register()
 props = {{p.identifier: p.default for p in bpy.ops.mocap.capture.get_rna_type().properties
-          if p.identifier in ("refine", "refine_passes")}}
+          if p.identifier in ("refine", "refine_passes", "refine_search")}}
 cmd = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r}, "T", refine=True, refine_passes=2)
+quick = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r}, "T", refine=True,
+                                    refine_search=False)
 plain = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r}, "T")
-emit({{"props": props, "cmd": cmd, "plain": plain}})
+emit({{"props": props, "cmd": cmd, "quick": quick, "plain": plain}})
 """)
-    assert result["props"] == {"refine": True, "refine_passes": 3}
+    assert result["props"] == {"refine": True, "refine_passes": 3, "refine_search": True}
     assert result["cmd"][-3:] == ["--refine", "--refine-passes", "2"]
+    assert result["quick"][-4:] == ["--refine", "--refine-passes", "3", "--no-refine-search"]
     assert "--refine" not in result["plain"]

@@ -215,6 +215,8 @@ def test_the_refiner_searches_limbs_over_the_models_training_poses(trained):
         assert len(values) == min(30, n_poses) and len(np.unique(values.round(6), axis=0)) == len(values)
         assert 0 < moving.sum() < len(moving)
     assert refiner_for_model(model, part_candidates=0).parts_ == []
+    off = refiner_for_model(model, search=False)  # predict/capture --no-refine-search
+    assert off.parts_ == [] and not off.search_orientation
 
 
 def test_predict_with_refinement_improves_a_poor_estimate(trained, tmp_path):
@@ -231,8 +233,10 @@ def test_predict_with_refinement_improves_a_poor_estimate(trained, tmp_path):
         proc = _ok(run_cli("evaluate", "--asf", tmp_path / "few" / "actor.asf", tmp_path / "few" / "poses.amc", path))
         return json.loads(proc.stdout)
 
+    _ok(run_cli("predict", trained / "model", tmp_path / "few", "--out", tmp_path / "quick.amc",
+                "--refine", "--refine-passes", "1", "--no-refine-search"))
     plain, refined = score(tmp_path / "plain.amc"), score(tmp_path / "refined.amc")
-    assert refined["frames"] == plain["frames"] == 4
+    assert refined["frames"] == plain["frames"] == score(tmp_path / "quick.amc")["frames"] == 4
     assert plain["bone_axis_deg"] > 10.0
     assert refined["bone_axis_deg"] < plain["bone_axis_deg"] - 2.0
     bad = run_cli("predict", trained / "model", tmp_path / "few", "--out", tmp_path / "none.amc",

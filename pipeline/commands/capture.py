@@ -45,6 +45,6 @@ def _capture(args) -> int:
                       background_frames=args.background_frames, blend=args.blend, smooth=args.smooth,
                       fps=args.fps, mode=args.mode, first_frame=args.first_frame,
                       refine=args.refine, refine_starts=args.refine_starts,
-                      refine_passes=args.refine_passes)
+                      refine_passes=args.refine_passes, refine_search=args.refine_search)
     print(json.dumps(summary, indent=2))
     return 0

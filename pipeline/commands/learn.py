@@ -53,7 +53,11 @@ def add_refine_arguments(parser) -> None:
     """--refine, --refine-starts and --refine-passes, shared by ``predict`` and ``capture``."""
     parser.add_argument("--refine", action="store_true",
                         help="fit each estimated pose to the silhouettes by posing the model's actor "
-                        "(analysis by synthesis; 1–1.7 s per frame and pass)")
+                        "(analysis by synthesis; 5–7 s per frame for 3 passes on 2 cores)")
+    parser.add_argument("--no-refine-search", dest="refine_search", action="store_false",
+                        help="with --refine, skip the searches before the first pass's solves (each limb "
+                        "over the training poses, the body turned about its root): faster, but a limb on "
+                        "the wrong side or a body facing the wrong way stays so")
     parser.add_argument("--refine-starts", type=int, default=0, metavar="K",
                         help="with --refine, also start from the K nearest training poses and keep "
                         "the best fit (K+1 times the cost)")
@@ -98,7 +102,8 @@ def _predict(args) -> int:
 
     model = open_model(args.model)
     motion, quality = predict_dataset(model, args.dataset, mode=args.mode, refine=args.refine,
-                                      refine_starts=args.refine_starts, refine_passes=args.refine_passes)
+                                      refine_starts=args.refine_starts, refine_passes=args.refine_passes,
+                                      refine_search=args.refine_search)
     write_amc(motion, model.skeleton, args.out)
     if args.quality:
         table = {k: np.asarray(v).tolist() for k, v in quality.items()}
