@@ -189,7 +189,8 @@ def run_fold(cfg, data, test_take, synth, timings):
             with timings(f"refine {label}"):
                 t0 = time.monotonic()
                 refined = refine_estimates(data, tests[case], preds[case, label], cfg["refine_passes"], pool,
-                                           cfg["limb_candidates"], cfg["search_passes"])
+                                           cfg["limb_candidates"], cfg["search_passes"],
+                                           cfg["orientation_search"])
                 ms = 1000 * (time.monotonic() - t0) / len(preds[case, label])
             r = scorers[case](refined)
             r["refine_ms_per_frame"] = ms
@@ -200,7 +201,8 @@ def run_fold(cfg, data, test_take, synth, timings):
             "results": results}
 
 
-def refine_estimates(data, test_data, rotations, passes, pool, limb_candidates, search_passes):
+def refine_estimates(data, test_data, rotations, passes, pool, limb_candidates, search_passes,
+                     orientation_search=True):
     """The product's refinement of a take's estimates, as ``predict --refine`` runs it: roots
     placed from the silhouettes, then each frame fitted to the test masks starting from the
     estimate (its limbs searched over ``limb_candidates`` configurations of the fold's
@@ -211,7 +213,8 @@ def refine_estimates(data, test_data, rotations, passes, pool, limb_candidates, 
 
     model = stub_model(data)
     poses = rotations_to_motion(model, pool, np.zeros((len(pool), 3)), np.arange(len(pool)))
-    refiner = SilhouetteRefiner(part_candidates=limb_candidates).fit(data["actor"], poses)
+    refiner = SilhouetteRefiner(part_candidates=limb_candidates,
+                                search_orientation=orientation_search).fit(data["actor"], poses)
     by_name = {c.name: c for c in test_data.cameras()}
     cams = [by_name[n] for n in model.camera_names]
     masks = [test_data.masks(n) for n in model.camera_names]
@@ -335,6 +338,8 @@ def main(argv=None) -> int:
     parser.add_argument("--limb-candidates", type=int, default=200,
                         help="limb configurations searched per limb before each local solve (0: none)")
     parser.add_argument("--search-passes", type=int, default=1, help="passes that search the limbs")
+    parser.add_argument("--no-orientation-search", action="store_true",
+                        help="do not try the estimate's body turned about its root")
     parser.add_argument("--test-frames", help="test frames of each take, e.g. ::4 (default) or 0:160:4; "
                                               "a slice other than the default renders its own test sets")
     parser.add_argument("--aligned", nargs="+", default=[], metavar="NAME=VALUE",
@@ -348,6 +353,7 @@ def main(argv=None) -> int:
     cfg["refine_passes"] = args.refine_passes
     cfg["limb_candidates"] = args.limb_candidates
     cfg["search_passes"] = args.search_passes
+    cfg["orientation_search"] = not args.no_orientation_search
     if args.test_frames:
         cfg["test_frames"] = args.test_frames
     for item in args.aligned:
