@@ -202,7 +202,7 @@ def run_fold(cfg, data, test_take, synth, timings):
 
 
 def refine_estimates(data, test_data, rotations, passes, pool, limb_candidates, search_passes,
-                     orientation_search=True):
+                     orientation_search=False):
     """The product's refinement of a take's estimates, as ``predict --refine`` runs it: roots
     placed from the silhouettes, then each frame fitted to the test masks starting from the
     estimate (its limbs searched over ``limb_candidates`` configurations of the fold's
@@ -338,8 +338,8 @@ def main(argv=None) -> int:
     parser.add_argument("--limb-candidates", type=int, default=200,
                         help="limb configurations searched per limb before each local solve (0: none)")
     parser.add_argument("--search-passes", type=int, default=1, help="passes that search the limbs")
-    parser.add_argument("--no-orientation-search", action="store_true",
-                        help="do not try the estimate's body turned about its root")
+    parser.add_argument("--orientation-search", action="store_true",
+                        help="also try the estimate's body turned about its root (off in the product)")
     parser.add_argument("--test-frames", help="test frames of each take, e.g. ::4 (default) or 0:160:4; "
                                               "a slice other than the default renders its own test sets")
     parser.add_argument("--aligned", nargs="+", default=[], metavar="NAME=VALUE",
@@ -353,7 +353,7 @@ def main(argv=None) -> int:
     cfg["refine_passes"] = args.refine_passes
     cfg["limb_candidates"] = args.limb_candidates
     cfg["search_passes"] = args.search_passes
-    cfg["orientation_search"] = not args.no_orientation_search
+    cfg["orientation_search"] = args.orientation_search
     if args.test_frames:
         cfg["test_frames"] = args.test_frames
     for item in args.aligned:

@@ -176,8 +176,8 @@ class MOCAP_OT_capture(bpy.types.Operator):
                                description="Refinement passes over the take, forwards and backwards")
     refine_search: BoolProperty(name="Search", default=True,
                                 description="Before the first pass's solves, try each limb in the training "
-                                            "poses' configurations and the body turned about its root "
-                                            "(slower; without it a limb on the wrong side stays so)")
+                                            "poses' configurations (slower; without it a limb on the "
+                                            "wrong side stays so)")
 
     _process = None
     _timer = None

@@ -23,7 +23,8 @@ estimator's, the neighbouring frame's answer when tracking, e.g. its nearest tra
 poses) may be refined; the lowest-cost result wins. Before solving, the estimate's limbs
 are searched over configurations of the training poses and its body over turns about the
 root (:meth:`SilhouetteRefiner._search_limbs`, :meth:`SilhouetteRefiner._search_orientation`):
-the local solve cannot leave a limb on the wrong side or a body facing the wrong way.
+the local solve cannot leave a limb on the wrong side or a body facing the wrong way (the
+orientation search is opt-in).
 :func:`refine_sequence` tracks through a take in alternating passes.
 """
 
@@ -122,14 +123,18 @@ class SilhouetteRefiner:
         local solve, keeping whichever lowers the data cost: a limb that retrieval put on
         the wrong side is a local minimum the solver cannot climb out of. 0 turns it off.
     search_orientation : the estimate's body is also tried turned about its root by 47
-        rotations; if one fits better (before solving), it is solved as another start.
+        rotations; if one fits better (before solving), it is solved as another start. Off
+        by default: it turns back a body that faces the wrong way (tested), but on real
+        takes a turned body often fits the silhouettes of the wrong actor better than the
+        right orientation does (first 40 charleston1 frames: 10.0° with the limb search
+        alone, 25.9° with both).
     """
 
     def __init__(self, bones=MAJOR_BONES, n_points: int = 1500, n_contour: int = 200,
                  rotation_sigma_deg: float = 30.0, translation_sigma: float = 0.1,
                  coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
                  saturation: float = 10.0, limit_margin_deg: float = 20.0, part_candidates: int = 200,
-                 search_orientation: bool = True):
+                 search_orientation: bool = False):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -544,7 +549,8 @@ def training_pose_pool(estimator):
 def refiner_for_model(model, search: bool = True, **params) -> SilhouetteRefiner:
     """A refiner fitted to the model's own copy of its actor (``model.actor_dir``), its
     limb candidates drawn from the model's training poses when the estimator keeps them;
-    ``search=False`` turns the limb and orientation searches off."""
+    ``search=False`` turns the limb search (and an orientation search asked for in
+    ``params``) off."""
     from .actor import load_actor
     from .training import rotations_to_motion
 

@@ -55,9 +55,9 @@ def add_refine_arguments(parser) -> None:
                         help="fit each estimated pose to the silhouettes by posing the model's actor "
                         "(analysis by synthesis; 5–7 s per frame for 3 passes on 2 cores)")
     parser.add_argument("--no-refine-search", dest="refine_search", action="store_false",
-                        help="with --refine, skip the searches before the first pass's solves (each limb "
-                        "over the training poses, the body turned about its root): faster, but a limb on "
-                        "the wrong side or a body facing the wrong way stays so")
+                        help="with --refine, skip the search before the first pass's solves (each limb "
+                        "tried in the configurations of the training poses): faster, but a limb on the "
+                        "wrong side stays so")
     parser.add_argument("--refine-starts", type=int, default=0, metavar="K",
                         help="with --refine, also start from the K nearest training poses and keep "
                         "the best fit (K+1 times the cost)")
