@@ -49,15 +49,19 @@ class StepRunner:
     def run(self, steps: list[Step]) -> None:
         total = len(steps)
         upstream = ""
+        ran = False
         for number, step in enumerate(steps, start=1):
             digest = upstream = self._digest(step, upstream)
-            done = self.state.get(step.name) == digest and all(p.exists() for p in step.outputs)
+            # a step that ran (e.g. its output was deleted) feeds new results to the later ones
+            done = (not ran and self.state.get(step.name) == digest
+                    and all(p.exists() for p in step.outputs))
             prefix = f"[{number}/{total}] {step.name}"
             if done:
                 print(f"{prefix}: already done, reusing {', '.join(p.name for p in step.outputs)}", flush=True)
                 continue
             print(f"{prefix} ...", flush=True)
             start = time.monotonic()
+            ran = True
             step.run()
             missing = [str(p) for p in step.outputs if not p.exists()]
             if missing:

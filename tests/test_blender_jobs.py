@@ -53,3 +53,7 @@ def test_step_runner_reuses_finished_steps(tmp_path):
     steps[0].settings = {"p": 3}
     StepRunner(tmp_path).run(steps)
     assert calls == ["a", "b", "a", "b", "a", "b"]
+    # So does an early step whose output was deleted (same settings, new results).
+    (tmp_path / "a.txt").unlink()
+    StepRunner(tmp_path).run(steps)
+    assert calls == ["a", "b", "a", "b", "a", "b", "a", "b"]
