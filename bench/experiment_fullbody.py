@@ -208,13 +208,12 @@ def refine_estimates(data, test_data, rotations, passes, pool, limb_candidates, 
     estimate (its limbs searched over ``limb_candidates`` configurations of the fold's
     training poses ``pool``) and from its neighbour's answer, ``passes`` times (forwards,
     backwards, …)."""
-    from pipeline.pose_refinement import SilhouetteRefiner, refine_sequence
-    from pipeline.training import locate_roots, rotations_to_motion
+    from pipeline.pose_refinement import fit_refiner, refine_sequence
+    from pipeline.training import locate_roots
 
     model = stub_model(data)
-    poses = rotations_to_motion(model, pool, np.zeros((len(pool), 3)), np.arange(len(pool)))
-    refiner = SilhouetteRefiner(part_candidates=limb_candidates,
-                                search_orientation=orientation_search).fit(data["actor"], poses)
+    refiner = fit_refiner(model, data["actor"], pool, part_candidates=limb_candidates,
+                          search_orientation=orientation_search)
     by_name = {c.name: c for c in test_data.cameras()}
     cams = [by_name[n] for n in model.camera_names]
     masks = [test_data.masks(n) for n in model.camera_names]

@@ -155,7 +155,7 @@ DEMO = {
     "footage_scale": 0.25,
     "fps": 60.0,
     "refine": True,  # analysis-by-synthesis refinement of every captured frame
-    "refine_passes": 3,  # tracking passes (forwards, backwards, forwards), 1–1.7 s per frame each (measured)
+    "refine_passes": 3,  # tracking passes (forwards, backwards, forwards); the first also searches the limbs
 }
 
 

@@ -73,7 +73,8 @@ class _View:
 
     def inside(self, pixels, gradient: bool = True):
         """Outside distance (units) at each pixel (P, 2) and its gradient (P, 2): bilinear in
-        the image, plus the straight-line distance beyond its border."""
+        the image, plus the straight-line distance beyond its border. ``gradient=False``:
+        the distance alone."""
         x, y = pixels[:, 0], pixels[:, 1]
         h, w = self.dt.shape
         cx, cy = np.clip(x, 0, w - 1), np.clip(y, 0, h - 1)
@@ -160,7 +161,6 @@ class SilhouetteRefiner:
         self.skin_ = LinearBlendSkin(skin.rest_vertices[keep], skin.weights[keep], skin.bone_names,
                                      skin.rest_rotations, skin.rest_origins, batch_frames=256)
         self.layout_ = self._layout(actor.skeleton)
-        self.n_points_used_ = len(keep)
         self.parts_ = []
         if poses is not None and self.part_candidates > 0 and poses.n_frames:
             self.parts_ = self._limb_candidates(poses)
@@ -305,7 +305,7 @@ class SilhouetteRefiner:
         data cost (the current one included, so the cost never rises). Only the limb's own
         points move, so only they are skinned and scored; the coverage distances of the
         rest of the body are computed once per limb."""
-        p = self.n_points_used_
+        p = len(self.skin_.rest_vertices)
         s = self.saturation
         for cols, values, moving, skin in self.parts_:
             xs = np.repeat(x[None], len(values) + 1, axis=0)
@@ -552,13 +552,20 @@ def refiner_for_model(model, search: bool = True, **params) -> SilhouetteRefiner
     ``search=False`` turns the limb search (and an orientation search asked for in
     ``params``) off."""
     from .actor import load_actor
-    from .training import rotations_to_motion
 
     if model.actor_dir is None:
         raise PipelineError(f"{model.path}: the model keeps no actor, so its poses cannot be "
                             "refined against silhouettes (train it from datasets with an actor)")
-    actor = load_actor(model.actor_dir)
     pool = training_pose_pool(model.estimator) if model.estimator is not None else None
+    return fit_refiner(model, load_actor(model.actor_dir), pool, search, **params)
+
+
+def fit_refiner(model, actor, pool=None, search: bool = True, **params) -> SilhouetteRefiner:
+    """A refiner fitted to ``actor``, its limb candidates drawn from ``pool`` (N, B, 3, 3)
+    local rotations in ``model.bone_names`` order, if given; ``search`` as
+    :func:`refiner_for_model`."""
+    from .training import rotations_to_motion
+
     poses = None
     if pool is not None:
         poses = rotations_to_motion(model, pool, np.zeros((len(pool), 3)), np.arange(len(pool)))

@@ -117,7 +117,7 @@ def dataset_rotations(dataset: Dataset, skeleton: Skeleton | None = None) -> tup
 WHOLE_BODY_PARAMS = {"n_components": 96, "mu": 1e4, "k_lle": 40}
 
 
-def moving_bones(skeleton: Skeleton, rotations, names, degrees: float = 15.0) -> list[str]:
+def moving_bones(rotations, names, degrees: float = 15.0) -> list[str]:
     """Bones (root excluded) whose local rotation strays more than ``degrees`` from its
     first training pose in at least a tenth of the poses (N, B, 3, 3)."""
     from .rotations import rotation_angle
@@ -128,13 +128,13 @@ def moving_bones(skeleton: Skeleton, rotations, names, degrees: float = 15.0) ->
     return [n for n, s in zip(names, spread) if n != "root" and s > degrees]
 
 
-def method_defaults(method: str, skeleton: Skeleton, rotations, names) -> tuple[dict, str]:
+def method_defaults(method: str, rotations, names) -> tuple[dict, str]:
     """Parameters the data calls for beyond the estimator's defaults, and why: the aligned
     method gets the whole-body setting when four or more bones move and there are at least
     1,000 training poses to embed in its 96 dimensions."""
     if method != "aligned":
         return {}, ""
-    moving = moving_bones(skeleton, rotations, names)
+    moving = moving_bones(rotations, names)
     if len(moving) >= 4 and len(rotations) >= 1000:
         return dict(WHOLE_BODY_PARAMS), (f"{len(moving)} bones move: whole-body setting d 96, "
                                          "mu 1e4, k_lle 40 (any of them given on the command line wins)")
@@ -154,7 +154,7 @@ def train_model(dataset_paths, out, method: str = "aligned", extra_motions=(), s
     defaults = {"parents": skeleton_parents(skeleton, names).tolist(),
                 "bone_weights": bone_weights(skeleton, names).tolist()}
     rotations = np.concatenate([dataset_rotations(d, skeleton)[1] for d in datasets])
-    chosen, why = method_defaults(method, skeleton, rotations, names)
+    chosen, why = method_defaults(method, rotations, names)
     if why:
         print(f"parameters: {why}", flush=True)
     estimator = make_estimator(method, **{**defaults, **chosen, **params})

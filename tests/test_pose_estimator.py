@@ -318,10 +318,10 @@ def test_train_picks_the_whole_body_setting_only_when_the_body_moves():
         return rot
 
     arm = poses(1500, ["lhumerus"])
-    assert moving_bones(skeleton, arm, names) == ["lhumerus"]
-    assert method_defaults("aligned", skeleton, arm, names) == ({}, "")
+    assert moving_bones(arm, names) == ["lhumerus"]
+    assert method_defaults("aligned", arm, names) == ({}, "")
     body = poses(1500, ["lhumerus", "rhumerus", "lfemur", "rfemur", "lowerback"])
-    chosen, why = method_defaults("aligned", skeleton, body, names)
+    chosen, why = method_defaults("aligned", body, names)
     assert chosen == WHOLE_BODY_PARAMS and "5 bones" in why
-    assert method_defaults("aligned", skeleton, body[:300], names) == ({}, "")  # too few poses for d 96
-    assert method_defaults("ridge", skeleton, body, names) == ({}, "")
+    assert method_defaults("aligned", body[:300], names) == ({}, "")  # too few poses for d 96
+    assert method_defaults("ridge", body, names) == ({}, "")

@@ -50,7 +50,8 @@ def register(subparsers):
 
 
 def add_refine_arguments(parser) -> None:
-    """--refine, --refine-starts and --refine-passes, shared by ``predict`` and ``capture``."""
+    """--refine, --no-refine-search, --refine-starts and --refine-passes, shared by
+    ``predict`` and ``capture``."""
     parser.add_argument("--refine", action="store_true",
                         help="fit each estimated pose to the silhouettes by posing the model's actor "
                         "(analysis by synthesis; 5–7 s per frame for 3 passes on 2 cores)")
