@@ -189,8 +189,7 @@ def run_fold(cfg, data, test_take, synth, timings):
             with timings(f"refine {label}"):
                 t0 = time.monotonic()
                 refined = refine_estimates(data, tests[case], preds[case, label], cfg["refine_passes"], pool,
-                                           cfg["limb_candidates"], cfg["search_passes"],
-                                           cfg["orientation_search"])
+                                           cfg["search_passes"], cfg["extrapolate"], **cfg["refiner"])
                 ms = 1000 * (time.monotonic() - t0) / len(preds[case, label])
             r = scorers[case](refined)
             r["refine_ms_per_frame"] = ms
@@ -201,26 +200,24 @@ def run_fold(cfg, data, test_take, synth, timings):
             "results": results}
 
 
-def refine_estimates(data, test_data, rotations, passes, pool, limb_candidates, search_passes,
-                     orientation_search=False):
+def refine_estimates(data, test_data, rotations, passes, pool, search_passes, extrapolate=False, **refiner_params):
     """The product's refinement of a take's estimates, as ``predict --refine`` runs it: roots
     placed from the silhouettes, then each frame fitted to the test masks starting from the
-    estimate (its limbs searched over ``limb_candidates`` configurations of the fold's
-    training poses ``pool``) and from its neighbour's answer, ``passes`` times (forwards,
-    backwards, …)."""
+    estimate (its limbs searched over configurations of the fold's training poses ``pool``)
+    and from its neighbour's answer, ``passes`` times (forwards, backwards, …).
+    ``refiner_params``: :class:`SilhouetteRefiner` settings other than the defaults."""
     from pipeline.pose_refinement import fit_refiner, refine_sequence
     from pipeline.training import locate_roots
 
     model = stub_model(data)
-    refiner = fit_refiner(model, data["actor"], pool, part_candidates=limb_candidates,
-                          search_orientation=orientation_search)
+    refiner = fit_refiner(model, data["actor"], pool, **refiner_params)
     by_name = {c.name: c for c in test_data.cameras()}
     cams = [by_name[n] for n in model.camera_names]
     masks = [test_data.masks(n) for n in model.camera_names]
     world = locate_roots(model, cams, masks, rotations)
     rows = [[m[f] for m in masks] for f in range(len(rotations))]
     refined, _, _ = refine_sequence(refiner, model, rotations, world, cams, rows, passes,
-                                    search_passes=search_passes)
+                                    search_passes=search_passes, extrapolate=extrapolate)
     return refined
 
 
@@ -339,6 +336,11 @@ def main(argv=None) -> int:
     parser.add_argument("--search-passes", type=int, default=1, help="passes that search the limbs")
     parser.add_argument("--orientation-search", action="store_true",
                         help="also try the estimate's body turned about its root (off in the product)")
+    parser.add_argument("--heading-window", type=int, default=5,
+                        help="frames the reversed-heading track must fit better to take over (0: off)")
+    parser.add_argument("--extrapolate", action="store_true",
+                        help="also start each frame from the last two answers' motion carried on "
+                             "(off in the product)")
     parser.add_argument("--test-frames", help="test frames of each take, e.g. ::4 (default) or 0:160:4; "
                                               "a slice other than the default renders its own test sets")
     parser.add_argument("--aligned", nargs="+", default=[], metavar="NAME=VALUE",
@@ -350,9 +352,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     cfg = config(args.quick, args.methods, args.refine, args.refine_cases)
     cfg["refine_passes"] = args.refine_passes
-    cfg["limb_candidates"] = args.limb_candidates
     cfg["search_passes"] = args.search_passes
-    cfg["orientation_search"] = args.orientation_search
+    cfg["extrapolate"] = args.extrapolate
+    cfg["refiner"] = {"part_candidates": args.limb_candidates, "search_orientation": args.orientation_search,
+                      "heading_window": args.heading_window}
     if args.test_frames:
         cfg["test_frames"] = args.test_frames
     for item in args.aligned:

@@ -129,13 +129,18 @@ class SilhouetteRefiner:
         takes a turned body often fits the silhouettes of the wrong actor better than the
         right orientation does (first 40 charleston1 frames: 10.0° with the limb search
         alone, 25.9° with both).
+    heading_window, heading_ratio : when tracking in a search pass (:func:`refine_rotations`),
+        a second track follows the body turned 180° about the vertical. When it fits each
+        of ``heading_window`` consecutive frames better, and their summed cost is below
+        ``heading_ratio`` times the first track's, it takes over those frames. 0 turns it
+        off.
     """
 
     def __init__(self, bones=MAJOR_BONES, n_points: int = 1500, n_contour: int = 200,
                  rotation_sigma_deg: float = 30.0, translation_sigma: float = 0.1,
                  coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
                  saturation: float = 10.0, limit_margin_deg: float = 20.0, part_candidates: int = 200,
-                 search_orientation: bool = False):
+                 search_orientation: bool = False, heading_window: int = 5, heading_ratio: float = 0.8):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -148,6 +153,8 @@ class SilhouetteRefiner:
         self.limit_margin_deg = limit_margin_deg
         self.part_candidates = part_candidates
         self.search_orientation = search_orientation
+        self.heading_window = heading_window
+        self.heading_ratio = heading_ratio
 
     # ------------------------------------------------------------------ setup
     def fit(self, actor, poses: Motion | None = None) -> "SilhouetteRefiner":
@@ -469,6 +476,8 @@ def _cube_turns() -> np.ndarray:
 
 
 _TURNS = _cube_turns()
+_EXTRAPOLATE_MIN_DEG = 5.0
+_HALF_TURN = np.array([[[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]])  # 180° about ASF y
 
 
 def _farthest_points(values, k: int) -> np.ndarray:
@@ -576,9 +585,62 @@ def fit_refiner(model, actor, pool=None, search: bool = True, **params) -> Silho
     return SilhouetteRefiner(**params).fit(actor, poses)
 
 
+class _OtherHeading:
+    """The second track of :func:`refine_rotations`: the body facing the other way.
+
+    A body turned 180° about the vertical casts much the same silhouettes, and a wrong
+    heading, once taken, is kept for as long as the poses stay alike (a performer standing
+    still at the start of a take). One frame's costs cannot tell the two apart reliably
+    (a turned body can fit one frame better by bending its limbs); a run of frames that
+    all fit clearly better can.
+    """
+
+    def __init__(self, refiner: SilhouetteRefiner, model):
+        self.refiner, self.model = refiner, model
+        self.other = None  # the other heading's last answer (B, 3, 3)
+        self.run = []  # its consecutive frames that fit better: (frame, rotations, world, info, main info)
+
+    def step(self, f, fresh, answer_rotations, estimate, root, cameras, masks, info, answer):
+        """Track frame ``f`` facing the other way of this frame's answer ``answer_rotations``
+        (cost in ``info``); ``fresh`` when the frame before was not refined. Returns the
+        frames the other heading takes over, [(frame, rotations, world, its info, the info
+        it replaces)], or []."""
+        from .rotations import rotation_angle
+        from .training import rotations_to_motion
+
+        refiner, model = self.refiner, self.model
+        starts = ()
+        if fresh or self.other is None:
+            # this frame's answer and its estimate, both turned round: the answer is nearer
+            # when the estimate was already wrong, but its limbs were bent to fit the wrong
+            # heading (the limb search puts them back)
+            self.other = answer_rotations.copy()
+            self.other[0] = _HALF_TURN[0] @ self.other[0]
+            turned = np.array(estimate, dtype=float)
+            turned[0] = _HALF_TURN[0] @ turned[0]
+            starts = (rotations_to_motion(model, turned[None], root, [0]),)
+            self.run = []
+        alt, alt_info = refiner.refine(rotations_to_motion(model, self.other[None], root, [0]), cameras, masks,
+                                       model.skeleton, starts, search=bool(starts))
+        self.other, world = answer(alt)
+        if np.degrees(rotation_angle(answer_rotations[0].T @ self.other[0])) < 90.0:
+            self.other = None  # it turned back to this heading: start afresh next frame
+            return []
+        if alt_info["cost_after"] >= info["cost_after"]:
+            self.run = []
+            return []
+        self.run.append((f, self.other.copy(), world, alt_info, info))
+        window = self.run[-refiner.heading_window:]
+        if (len(window) < refiner.heading_window or sum(r[3]["cost_after"] for r in window)
+                >= refiner.heading_ratio * sum(r[4]["cost_after"] for r in window)):
+            return []
+        self.other, self.run = None, []
+        return window
+
+
 def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
                      progress=None, start_rotations=None, track: bool = False, previous=None,
-                     search: bool = True):
+                     search: bool = True, extrapolate: bool = False):
     """Refine per-frame local rotations (N, B, 3, 3) in ``model.bone_names`` order and world
     root positions (N, 3) against ``masks_rows[f][c]`` (camera c's mask, or None when the view
     is missing). Frames with no root position or no view are left as they are.
@@ -589,21 +651,37 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     moves little between frames, so the last answer is usually closer than any retrieved
     pose, and the estimate stays a start so a lost track can recover.
     ``search``: limb search of each estimate (see :class:`SilhouetteRefiner`).
+    ``track`` and ``search`` together run the reversed-heading track of the refiner's
+    ``heading_window``; a frame it took over has ``info["reversed"]``.
+    ``extrapolate``: when tracking and the root of the last two frames' answers turned by 5°
+    or more, the last answer with the root turned once more is a start too.
     Returns refined copies of both and the per-frame info dicts."""
     from .camera import asf_to_world
     from .kinematics import local_rotations, root_translation
     from .root_tracking import world_to_asf_root
+    from .rotations import project_to_rotation, rotation_angle
     from .training import rotations_to_motion
 
     rotations = np.array(rotations, dtype=float)
     world = np.array(world, dtype=float)
     infos = []
     last = None if previous is None else np.asarray(previous, dtype=float)
+    ahead, done = None, set()
+    heading = _OtherHeading(refiner, model) if track and search and refiner.heading_window > 0 else None
+    estimates = rotations.copy()
+
+    def answer(refined):
+        names, local = local_rotations(model.skeleton, refined)
+        index = {n: j for j, n in enumerate(names)}
+        return (local[0, [index[n] for n in model.bone_names]],
+                asf_to_world(root_translation(model.skeleton, refined)[0] * model.skeleton.scale))
+
     for f in range(len(rotations)):
         views = [(c, m) for c, m in zip(cameras, masks_rows[f]) if m is not None]
         info = {"cost_before": np.nan, "cost_after": np.nan, "seconds": 0.0, "start": -1, "turned": False,
-                "nfev": 0}
+                "reversed": False, "nfev": 0}
         if views and np.all(np.isfinite(world[f])):
+            cams, masks = [c for c, _ in views], [m for _, m in views]
             root = world_to_asf_root(world[f:f + 1], model.skeleton.scale)
             motion = rotations_to_motion(model, rotations[f:f + 1], root, [0])
             starts = []
@@ -615,13 +693,30 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
             before = None
             if track and last is not None:
                 before = rotations_to_motion(model, last[None], root, [0])
-            refined, info = refiner.refine(motion, [c for c, _ in views], [m for _, m in views],
-                                           model.skeleton, starts, previous=before, search=search)
-            names, local = local_rotations(model.skeleton, refined)
-            index = {n: j for j, n in enumerate(names)}
-            rotations[f] = local[0, [index[n] for n in model.bone_names]]
-            world[f] = asf_to_world(root_translation(model.skeleton, refined)[0] * model.skeleton.scale)
+                if extrapolate and ahead is not None and f - 1 in done:
+                    starts.append(rotations_to_motion(model, ahead[None], root, [0]))
+            refined, info = refiner.refine(motion, cams, masks, model.skeleton, starts, previous=before,
+                                           search=search)
+            info["reversed"] = False
+            rotations[f], world[f] = answer(refined)
+            ahead = None
+            if last is not None and f - 1 in done:
+                # the root turning at constant speed: in a spin or a flip the body turns 20–50°
+                # between frames, too far for the local solve from the last answer alone. The
+                # limbs are left as they are: carried on, a dancer's limbs overshoot
+                step = last[0].T @ rotations[f][0]
+                if np.degrees(rotation_angle(step)) >= _EXTRAPOLATE_MIN_DEG:
+                    ahead = rotations[f].copy()
+                    ahead[0] = project_to_rotation(rotations[f][0] @ step)
             last = rotations[f].copy()
+            if heading is not None:
+                for g, rot, pos, alt_info, main_info in heading.step(f, f - 1 not in done, last, estimates[f],
+                                                                     root, cams, masks, info, answer):
+                    rotations[g], world[g] = rot, pos
+                    main_info.clear()
+                    main_info.update(alt_info, reversed=True)
+                    last, ahead = rotations[f].copy(), None
+            done.add(f)
         infos.append(info)
         if progress is not None:
             progress.update(1)
@@ -630,7 +725,7 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
 
 def refine_sequence(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
                     passes: int = 3, progress=None, start_rotations=None, previous=None,
-                    search_passes: int = 1):
+                    search_passes: int = 1, extrapolate: bool = False):
     """Refine consecutive frames of a take with tracking, ``passes`` times, alternating
     forwards and backwards. A frame that converged hands its pose to its neighbours in both
     directions, so one well-fitted frame repairs the frames before it as well as after it;
@@ -649,7 +744,8 @@ def refine_sequence(refiner: SilhouetteRefiner, model, rotations, world, cameras
         starts = start_rotations if p == 0 else None
         out, out_world, infos = refine_rotations(
             refiner, model, rotations[order], world[order], cameras, [masks_rows[i] for i in order],
-            None, starts, track=True, previous=previous if p == 0 else None, search=p < search_passes)
+            None, starts, track=True, previous=previous if p == 0 else None, search=p < search_passes,
+            extrapolate=extrapolate)
         rotations[order], world[order] = out, out_world
         infos = [infos[i] for i in np.argsort(order)]
         if progress is not None:

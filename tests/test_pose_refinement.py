@@ -291,3 +291,82 @@ def test_a_body_turned_about_its_root_is_turned_back(actor):
         assert before > 40.0
         assert errors[True] < 6.0 and infos[True]["turned"], (before, errors)
         assert errors[False] > 3 * errors[True], (before, errors)
+
+
+def _turning_scene(actor, tmp_path, yaws_deg, estimates):
+    """A standing pose turned about the vertical by ``yaws_deg`` in successive frames and
+    rendered per frame; the estimates are "good" (the truth) or "half" (the truth facing
+    the other way). Returns (refiner, model, rotations, world, cameras, rows, errors)."""
+    from pipeline.kinematics import local_rotations
+    from pipeline.rotations import axis_rotation
+    from pipeline.training import TrainedModel, rotations_to_motion
+
+    cameras, truth, offset, _ = _scene(actor)
+    refiner = SilhouetteRefiner(max_nfev=10).fit(actor)
+    x = refiner._get(truth)
+    frames = [refiner._motion(truth, refiner._turned(x, axis_rotation("y", np.radians(y))[None]))
+              for y in yaws_deg]
+    renderer = RasterRenderer(cameras)
+    rows = []
+    for m in frames:
+        _, rot, org = bone_frames(actor.skeleton, m)
+        rows.append(list(renderer.render(actor.skin.deform(rot, org, transform=ASF_TO_WORLD,
+                                                           offsets=offset[None])[0], actor.faces)))
+    names, _ = local_rotations(actor.skeleton, truth)
+    model = TrainedModel(tmp_path, None, actor.skeleton, {"bones": names})
+    half = axis_rotation("y", np.pi)
+    rotations = []
+    for m, e in zip(frames, estimates):
+        r = local_rotations(actor.skeleton, m)[1][0]
+        if e == "half":
+            r[0] = half @ r[0]
+        rotations.append(r)
+    world = np.repeat(offset[None], len(frames), axis=0)
+
+    def errors(out):
+        motion = rotations_to_motion(model, out, np.zeros((len(out), 3)), np.arange(1, len(out) + 1))
+        return [evaluate_motions(actor.skeleton, frames[f], type(truth)(
+            frames[f].frame_ids.copy(), {k: v[f:f + 1] for k, v in motion.channels.items()}))["bone_axis_deg"]
+            for f in range(len(out))]
+
+    return refiner, model, np.array(rotations), world, cameras, rows, errors
+
+
+def test_a_run_of_frames_facing_the_wrong_way_is_turned_round(actor, tmp_path):
+    """A performer standing still whose estimates all face the other way: each frame's local
+    solve keeps the wrong heading and tracking carries it on. The second, reversed track
+    fits every frame of the run better, so after ``heading_window`` frames it takes over,
+    those frames included."""
+    from pipeline.pose_refinement import refine_rotations
+
+    n = 6
+    refiner, model, rotations, world, cameras, rows, errors = _turning_scene(
+        actor, tmp_path, [0.0] * n, ["half"] * n)
+    results = {}
+    for window in (0, 4):
+        refiner.heading_window = window
+        out, _, infos = refine_rotations(refiner, model, rotations, world, cameras, rows, track=True)
+        results[window] = errors(out)
+    assert [i["reversed"] for i in infos] == [True] * 4 + [False] * 2, infos
+    assert max(results[4]) < 6.0, results
+    assert min(results[0]) > 5 * max(results[4]), results
+
+
+def test_tracking_follows_a_spin_by_carrying_its_velocity_on(actor, tmp_path):
+    """The body spins 45° about the vertical between frames; the first two estimates are right,
+    the later ones face the first frame's way. The last answer alone is 45° behind each
+    frame; carried on at the same speed it lands on the frame."""
+    from pipeline.pose_refinement import refine_rotations
+
+    yaws = [0.0, 45.0, 90.0, 135.0, 180.0]
+    refiner, model, rotations, world, cameras, rows, errors = _turning_scene(
+        actor, tmp_path, yaws, ["good"] * len(yaws))
+    rotations[2:] = rotations[0]
+    refiner.heading_window = 0
+    results = {}
+    for extrapolate in (False, True):
+        out, _, _ = refine_rotations(refiner, model, rotations, world, cameras, rows, track=True,
+                                     extrapolate=extrapolate)
+        results[extrapolate] = errors(out)
+    assert max(results[True]) < 6.0, results
+    assert max(results[False][2:]) > 3 * max(results[True][2:]), results
