@@ -175,9 +175,10 @@ class MOCAP_OT_capture(bpy.types.Operator):
     refine_passes: IntProperty(name="Passes", default=3, min=1, soft_max=6,
                                description="Refinement passes over the take, forwards and backwards")
     refine_search: BoolProperty(name="Search", default=True,
-                                description="Before the first pass's solves, try each limb in the training "
-                                            "poses' configurations (slower; without it a limb on the "
-                                            "wrong side stays so)")
+                                description="In the first pass, try each limb in the training poses' "
+                                            "configurations and track the body facing the other way too "
+                                            "(slower; without it a limb on the wrong side or a body facing "
+                                            "the wrong way stays so)")
 
     _process = None
     _timer = None

@@ -25,7 +25,10 @@ are searched over configurations of the training poses and its body over turns a
 root (:meth:`SilhouetteRefiner._search_limbs`, :meth:`SilhouetteRefiner._search_orientation`):
 the local solve cannot leave a limb on the wrong side or a body facing the wrong way (the
 orientation search is opt-in).
-:func:`refine_sequence` tracks through a take in alternating passes.
+:func:`refine_sequence` tracks through a take in alternating passes. In the first, a second
+track follows the body facing the other way (turned 180° about the vertical, the classic
+silhouette ambiguity) and takes over a run of frames it fits clearly better
+(:class:`_OtherHeading`).
 """
 
 from __future__ import annotations
@@ -558,8 +561,8 @@ def training_pose_pool(estimator):
 def refiner_for_model(model, search: bool = True, **params) -> SilhouetteRefiner:
     """A refiner fitted to the model's own copy of its actor (``model.actor_dir``), its
     limb candidates drawn from the model's training poses when the estimator keeps them;
-    ``search=False`` turns the limb search (and an orientation search asked for in
-    ``params``) off."""
+    ``search=False`` turns the limb search, the reversed-heading track (and an orientation
+    search asked for in ``params``) off."""
     from .actor import load_actor
 
     if model.actor_dir is None:
@@ -581,7 +584,7 @@ def fit_refiner(model, actor, pool=None, search: bool = True, **params) -> Silho
         if model.skeleton is not actor.skeleton:
             poses = retarget(model.skeleton, poses, actor.skeleton)
     if not search:
-        params.update(part_candidates=0, search_orientation=False)
+        params.update(part_candidates=0, search_orientation=False, heading_window=0)
     return SilhouetteRefiner(**params).fit(actor, poses)
 
 

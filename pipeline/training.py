@@ -244,7 +244,7 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
                     refine_passes: int = 3, refine_search: bool = True) -> tuple[Motion, dict]:
     """Poses of every frame of a dataset, with the root placed from the silhouettes;
     ``refine`` then fits each pose to the silhouettes (:mod:`pipeline.pose_refinement`,
-    ``refine_passes`` tracking passes, the limb search unless
+    ``refine_passes`` tracking passes, the limb search and the reversed-heading track unless
     ``refine_search`` is off), also starting from the ``refine_starts`` nearest training
     poses."""
     from .root_tracking import world_to_asf_root

@@ -216,7 +216,7 @@ def test_the_refiner_searches_limbs_over_the_models_training_poses(trained):
         assert 0 < moving.sum() < len(moving)
     assert refiner_for_model(model, part_candidates=0).parts_ == []
     off = refiner_for_model(model, search=False)  # predict/capture --no-refine-search
-    assert off.parts_ == [] and not off.search_orientation
+    assert off.parts_ == [] and not off.search_orientation and off.heading_window == 0
 
 
 def test_predict_with_refinement_improves_a_poor_estimate(trained, tmp_path):

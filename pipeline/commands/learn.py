@@ -56,9 +56,9 @@ def add_refine_arguments(parser) -> None:
                         help="fit each estimated pose to the silhouettes by posing the model's actor "
                         "(analysis by synthesis; 4–7 s per frame for 3 passes on a 2-core machine)")
     parser.add_argument("--no-refine-search", dest="refine_search", action="store_false",
-                        help="with --refine, skip the search before the first pass's solves (each limb "
-                        "tried in the configurations of the training poses): faster, but a limb on the "
-                        "wrong side stays so")
+                        help="with --refine, skip the first pass's searches (each limb tried in the "
+                        "configurations of the training poses; a second track facing the other way): "
+                        "faster, but a limb on the wrong side or a body facing the wrong way stays so")
     parser.add_argument("--refine-starts", type=int, default=0, metavar="K",
                         help="with --refine, also start from the K nearest training poses and keep "
                         "the best fit (K+1 times the cost)")
