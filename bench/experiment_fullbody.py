@@ -200,7 +200,7 @@ def run_fold(cfg, data, test_take, synth, timings):
             "results": results}
 
 
-def refine_estimates(data, test_data, rotations, passes, pool, search_passes, extrapolate=False, **refiner_params):
+def refine_estimates(data, test_data, rotations, passes, pool, search_passes, extrapolate=True, **refiner_params):
     """The product's refinement of a take's estimates, as ``predict --refine`` runs it: roots
     placed from the silhouettes, then each frame fitted to the test masks starting from the
     estimate (its limbs searched over configurations of the fold's training poses ``pool``)
@@ -338,9 +338,8 @@ def main(argv=None) -> int:
                         help="also try the estimate's body turned about its root (off in the product)")
     parser.add_argument("--heading-window", type=int, default=5,
                         help="frames the reversed-heading track must fit better to take over (0: off)")
-    parser.add_argument("--extrapolate", action="store_true",
-                        help="also start each frame from the last two answers' motion carried on "
-                             "(off in the product)")
+    parser.add_argument("--no-extrapolate", dest="extrapolate", action="store_false",
+                        help="no start from the root turned on at the last two answers' rate")
     parser.add_argument("--test-frames", help="test frames of each take, e.g. ::4 (default) or 0:160:4; "
                                               "a slice other than the default renders its own test sets")
     parser.add_argument("--aligned", nargs="+", default=[], metavar="NAME=VALUE",

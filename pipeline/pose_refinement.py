@@ -28,7 +28,7 @@ orientation search is opt-in).
 :func:`refine_sequence` tracks through a take in alternating passes. In the first, a second
 track follows the body facing the other way (turned 180° about the vertical, the classic
 silhouette ambiguity) and takes over a run of frames it fits clearly better
-(:class:`_OtherHeading`).
+(:class:`_OtherHeading`). A spinning root is carried on at its last rate as one more start.
 """
 
 from __future__ import annotations
@@ -643,7 +643,7 @@ class _OtherHeading:
 
 def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
                      progress=None, start_rotations=None, track: bool = False, previous=None,
-                     search: bool = True, extrapolate: bool = False):
+                     search: bool = True, extrapolate: bool = True):
     """Refine per-frame local rotations (N, B, 3, 3) in ``model.bone_names`` order and world
     root positions (N, 3) against ``masks_rows[f][c]`` (camera c's mask, or None when the view
     is missing). Frames with no root position or no view are left as they are.
@@ -728,7 +728,7 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
 
 def refine_sequence(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
                     passes: int = 3, progress=None, start_rotations=None, previous=None,
-                    search_passes: int = 1, extrapolate: bool = False):
+                    search_passes: int = 1, extrapolate: bool = True):
     """Refine consecutive frames of a take with tracking, ``passes`` times, alternating
     forwards and backwards. A frame that converged hands its pose to its neighbours in both
     directions, so one well-fitted frame repairs the frames before it as well as after it;
