@@ -171,7 +171,7 @@ class MOCAP_OT_capture(bpy.types.Operator):
     fps: FloatProperty(name="Frame Rate", default=120.0, min=0.01)
     refine: BoolProperty(name="Refine", default=True,
                          description="Fit every frame to the silhouettes by posing the model's actor "
-                                     "(much more accurate; 4–7 s per frame for 3 passes on a 2-core machine)")
+                                     "(much more accurate; 5–8 s per frame for 3 passes on a 2-core machine)")
     refine_passes: IntProperty(name="Passes", default=3, min=1, soft_max=6,
                                description="Refinement passes over the take, forwards and backwards")
     refine_search: BoolProperty(name="Search", default=True,

@@ -54,7 +54,7 @@ def add_refine_arguments(parser) -> None:
     ``predict`` and ``capture``."""
     parser.add_argument("--refine", action="store_true",
                         help="fit each estimated pose to the silhouettes by posing the model's actor "
-                        "(analysis by synthesis; 4–7 s per frame for 3 passes on a 2-core machine)")
+                        "(analysis by synthesis; 5–8 s per frame for 3 passes on a 2-core machine)")
     parser.add_argument("--no-refine-search", dest="refine_search", action="store_false",
                         help="with --refine, skip the first pass's searches (each limb tried in the "
                         "configurations of the training poses; a second track facing the other way): "
