@@ -480,7 +480,15 @@ def _cube_turns() -> np.ndarray:
 
 _TURNS = _cube_turns()
 _EXTRAPOLATE_MIN_DEG = 5.0
-_HALF_TURN = np.array([[[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]])  # 180° about ASF y
+
+
+def _turned_round(rotations) -> np.ndarray:
+    """Local rotations (B, 3, 3) with the root turned 180° about the ASF vertical (y)."""
+    from .rotations import axis_rotation
+
+    out = np.array(rotations, dtype=float)
+    out[0] = axis_rotation("y", np.pi) @ out[0]
+    return out
 
 
 def _farthest_points(values, k: int) -> np.ndarray:
@@ -617,11 +625,8 @@ class _OtherHeading:
             # this frame's answer and its estimate, both turned round: the answer is nearer
             # when the estimate was already wrong, but its limbs were bent to fit the wrong
             # heading (the limb search puts them back)
-            self.other = answer_rotations.copy()
-            self.other[0] = _HALF_TURN[0] @ self.other[0]
-            turned = np.array(estimate, dtype=float)
-            turned[0] = _HALF_TURN[0] @ turned[0]
-            starts = (rotations_to_motion(model, turned[None], root, [0]),)
+            self.other = _turned_round(answer_rotations)
+            starts = (rotations_to_motion(model, _turned_round(estimate)[None], root, [0]),)
             self.run = []
         alt, alt_info = refiner.refine(rotations_to_motion(model, self.other[None], root, [0]), cameras, masks,
                                        model.skeleton, starts, search=bool(starts))
@@ -713,11 +718,12 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
                     ahead[0] = project_to_rotation(rotations[f][0] @ step)
             last = rotations[f].copy()
             if heading is not None:
-                for g, rot, pos, alt_info, main_info in heading.step(f, f - 1 not in done, last, estimates[f],
-                                                                     root, cams, masks, info, answer):
+                taken = heading.step(f, f - 1 not in done, last, estimates[f], root, cams, masks, info, answer)
+                for g, rot, pos, alt_info, main_info in taken:
                     rotations[g], world[g] = rot, pos
                     main_info.clear()
                     main_info.update(alt_info, reversed=True)
+                if taken:
                     last, ahead = rotations[f].copy(), None
             done.add(f)
         infos.append(info)
