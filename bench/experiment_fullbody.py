@@ -207,15 +207,12 @@ def refine_estimates(data, test_data, rotations, passes, pool, search_passes, ex
     and from its neighbour's answer, ``passes`` times (forwards, backwards, …).
     ``refiner_params``: :class:`SilhouetteRefiner` settings other than the defaults."""
     from pipeline.pose_refinement import fit_refiner, refine_sequence
-    from pipeline.training import locate_roots
+    from pipeline.training import dataset_views, locate_roots
 
     model = stub_model(data)
     refiner = fit_refiner(model, data["actor"], pool, **refiner_params)
-    by_name = {c.name: c for c in test_data.cameras()}
-    cams = [by_name[n] for n in model.camera_names]
-    masks = [test_data.masks(n) for n in model.camera_names]
-    world = locate_roots(model, cams, masks, rotations)
-    rows = [[m[f] for m in masks] for f in range(len(rotations))]
+    cams, rows = dataset_views(model, test_data)
+    world = locate_roots(model, cams, rows, rotations)
     refined, _, _ = refine_sequence(refiner, model, rotations, world, cams, rows, passes,
                                     search_passes=search_passes, extrapolate=extrapolate)
     return refined

@@ -215,12 +215,52 @@ class Dataset:
         """(frames, cameras) bit flags (FLAG_OUT_OF_VIEW, FLAG_TOUCHES_BORDER, FLAG_EMPTY)."""
         return np.concatenate([self._load(i, "flags") for i, _ in self._chunks()], axis=0)
 
+    def mask_rows(self, cameras=None, cached_chunks: int = 2) -> "MaskRows":
+        """Frame f's silhouettes, ``rows[f][c]`` for camera c of ``cameras`` (names or
+        indices; default all), read chunk by chunk as they are asked for, so a long take
+        is never in memory whole."""
+        order = [self._camera_index(c) for c in (cameras if cameras is not None else self.camera_names)]
+        return MaskRows(self, order, cached_chunks)
+
     def iter_chunks(self):
         """(row slice, [masks per camera]) per chunk, for streaming large datasets."""
         size = int(self.manifest["chunk_size"])
         for index, n in self._chunks():
             masks = [self._load(index, f"mask_{c}") for c in range(len(self.camera_names))]
             yield slice(index * size, index * size + n), masks
+
+
+class MaskRows:
+    """A dataset's silhouettes by frame (see :meth:`Dataset.mask_rows`). The last
+    ``cached_chunks`` chunks read stay unpacked: passes over the frames forwards and
+    backwards read each chunk about once per pass."""
+
+    def __init__(self, dataset: Dataset, cameras, cached_chunks: int = 2):
+        self.dataset = dataset
+        self.cameras = list(cameras)
+        self.cached_chunks = max(1, int(cached_chunks))
+        self._size = int(dataset.manifest["chunk_size"])
+        self._cache: dict[int, list[np.ndarray]] = {}
+        self.chunk_reads = 0
+
+    def __len__(self) -> int:
+        return self.dataset.n_frames
+
+    def __getitem__(self, frame: int) -> list[np.ndarray]:
+        frame = int(frame)
+        if not 0 <= frame < len(self):
+            raise IndexError(f"{self.dataset.path}: frame row {frame} out of range (0–{len(self) - 1})")
+        index = frame // self._size
+        if index not in self._cache:
+            if len(self._cache) >= self.cached_chunks:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[index] = [self.dataset._load(index, f"mask_{c}") for c in self.cameras]
+            self.chunk_reads += 1
+        return [m[frame - index * self._size] for m in self._cache[index]]
+
+    @property
+    def resident_chunks(self) -> int:
+        return len(self._cache)
 
 
 def write_manifest(root: Path, manifest: dict) -> None:

@@ -732,6 +732,20 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     return rotations, world, infos
 
 
+class _InOrder:
+    """``rows`` read in ``order``, without reading them all first (a dataset's masks are read
+    chunk by chunk as they are asked for)."""
+
+    def __init__(self, rows, order):
+        self.rows, self.order = rows, order
+
+    def __len__(self):
+        return len(self.order)
+
+    def __getitem__(self, i):
+        return self.rows[self.order[i]]
+
+
 def refine_sequence(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
                     passes: int = 3, progress=None, start_rotations=None, previous=None,
                     search_passes: int = 1, extrapolate: bool = True):
@@ -752,7 +766,7 @@ def refine_sequence(refiner: SilhouetteRefiner, model, rotations, world, cameras
         order = np.arange(n) if p % 2 == 0 else np.arange(n)[::-1]
         starts = start_rotations if p == 0 else None
         out, out_world, infos = refine_rotations(
-            refiner, model, rotations[order], world[order], cameras, [masks_rows[i] for i in order],
+            refiner, model, rotations[order], world[order], cameras, _InOrder(masks_rows, order),
             None, starts, track=True, previous=previous if p == 0 else None, search=p < search_passes,
             extrapolate=extrapolate)
         rotations[order], world[order] = out, out_world

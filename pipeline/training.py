@@ -256,10 +256,8 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
     with Progress(dataset.n_frames, label="features", unit="frames") as progress:
         features, _ = dataset_features(dataset, prep, model.camera_names, progress)
     rotations, quality = model.estimator.predict_with_quality(features, mode=mode)
-    cameras = {c.name: c for c in dataset.cameras()}
-    cams = [cameras[name] for name in model.camera_names]
-    masks = [dataset.masks(name) for name in model.camera_names]
-    world = locate_roots(model, cams, masks, rotations)
+    cams, rows = dataset_views(model, dataset)
+    world = locate_roots(model, cams, rows, rotations)
     if refine:
         from .pose_refinement import refine_sequence, refiner_for_model, training_neighbor_rotations
 
@@ -267,16 +265,24 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
                   if refine_starts > 0 else None)
         with Progress(dataset.n_frames * refine_passes, label="refine", unit="frames") as progress:
             rotations, world, _ = refine_sequence(
-                refiner_for_model(model, search=refine_search), model, rotations, world, cams,
-                [[m[row] for m in masks] for row in range(dataset.n_frames)], refine_passes,
-                progress, starts)
+                refiner_for_model(model, search=refine_search), model, rotations, world, cams, rows,
+                refine_passes, progress, starts)
     root = world_to_asf_root(fill_position_gaps(world), model.skeleton.scale)
     return rotations_to_motion(model, rotations, root, dataset.frame_ids), quality
 
 
-def locate_roots(model: TrainedModel, cameras, masks, rotations, batch: int = 256) -> np.ndarray:
-    """(N, 3) world root positions of posed frames from their silhouettes (``masks[c][f]``
-    for camera c in ``model.camera_names`` order); NaN where a frame cannot be placed."""
+def dataset_views(model: TrainedModel, dataset: Dataset):
+    """The dataset's cameras in the model's order and its silhouettes by frame in that order
+    (``rows[f][c]``, read as they are asked for)."""
+    rows = dataset.mask_rows(model.camera_names)  # names a camera the dataset lacks
+    cameras = {c.name: c for c in dataset.cameras()}
+    return [cameras[n] for n in model.camera_names], rows
+
+
+def locate_roots(model: TrainedModel, cameras, masks_rows, rotations, batch: int = 256) -> np.ndarray:
+    """(N, 3) world root positions of posed frames from their silhouettes (``masks_rows[f][c]``
+    for camera c in ``model.camera_names`` order, None where missing); NaN where a frame
+    cannot be placed."""
     from .root_tracking import RootTracker
 
     tracker = RootTracker()
@@ -287,7 +293,8 @@ def locate_roots(model: TrainedModel, cameras, masks, rotations, batch: int = 25
         rows = np.arange(start, min(start + batch, n))
         points = body(rotations[rows])
         for i, row in enumerate(rows):
-            position = tracker.locate(cameras, {name: masks[c][row] for c, name in enumerate(model.camera_names)},
+            views = masks_rows[row]
+            position = tracker.locate(cameras, {name: views[c] for c, name in enumerate(model.camera_names)},
                                       points[i])[0]
             if position is not None:
                 world[row] = position

@@ -246,6 +246,30 @@ def test_two_workers_give_the_same_dataset(reference, tmp_path):
     assert_same_dataset(ds.open_dataset(tmp_path / "ds"), ref)
 
 
+def test_mask_rows_read_chunks_as_asked_and_keep_few(reference):
+    """Frames read by row, forwards then backwards (as the refinement's passes read them):
+    the same masks as the whole-camera arrays, each chunk read about once per pass, and
+    never more than the cached chunks in memory."""
+    _, ref = reference
+    n, chunks = ref.n_frames, ref.manifest["n_chunks"]
+    assert chunks >= 4
+    order = [ref.camera_names[-1], ref.camera_names[0]]
+    whole = [ref.masks(c) for c in order]
+    rows = ref.mask_rows(order, cached_chunks=2)
+    assert len(rows) == n and rows.chunk_reads == 0
+    resident = []
+    for f in [*range(n), *range(n - 1, -1, -1)]:
+        row = rows[f]
+        assert len(row) == 2 and all(np.array_equal(row[c], whole[c][f]) for c in range(2))
+        resident.append(rows.resident_chunks)
+    assert max(resident) == 2
+    assert rows.chunk_reads == 2 * chunks - 2  # the last two chunks stay cached at the turn
+    with pytest.raises(IndexError):
+        rows[n]
+    with pytest.raises(PipelineError, match="no camera 'nope'"):
+        ref.mask_rows(["nope"])
+
+
 def test_views_without_the_actor_are_flagged_not_fatal(male, tmp_path):
     size, K = (640, 480), [[500, 0, 320], [0, 500, 240], [0, 0, 1]]
     rig = [
