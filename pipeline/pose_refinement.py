@@ -132,6 +132,12 @@ class SilhouetteRefiner:
         takes a turned body often fits the silhouettes of the wrong actor better than the
         right orientation does (first 40 charleston1 frames: 10.0° with the limb search
         alone, 25.9° with both).
+    hold_spread_deg : a rotation channel (other than the root's) that all the ``poses``
+        given to :meth:`fit` hold within this spread is not optimised but set to their value.
+        Mocap solvers fix channels the markers cannot resolve (CMU's clavicles read 0 in every
+        frame); the silhouettes barely see them either, and the solve would bend them to make
+        up for a body-shape mismatch (charleston1's left clavicle ended 33° off, its upper
+        arm 28°). 0 turns it off; so does fitting without poses or with fewer than 10.
     heading_window, heading_ratio : when tracking in a search pass (:func:`refine_rotations`),
         a second track follows the body turned 180° about the vertical. When it fits each
         of ``heading_window`` consecutive frames better, and their summed cost is below
@@ -143,7 +149,8 @@ class SilhouetteRefiner:
                  rotation_sigma_deg: float = 30.0, translation_sigma: float = 0.1,
                  coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
                  saturation: float = 10.0, limit_margin_deg: float = 20.0, part_candidates: int = 200,
-                 search_orientation: bool = False, heading_window: int = 5, heading_ratio: float = 0.8):
+                 search_orientation: bool = False, hold_spread_deg: float = 0.5, heading_window: int = 5,
+                 heading_ratio: float = 0.8):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -156,6 +163,7 @@ class SilhouetteRefiner:
         self.limit_margin_deg = limit_margin_deg
         self.part_candidates = part_candidates
         self.search_orientation = search_orientation
+        self.hold_spread_deg = hold_spread_deg
         self.heading_window = heading_window
         self.heading_ratio = heading_ratio
 
@@ -171,6 +179,14 @@ class SilhouetteRefiner:
         self.skin_ = LinearBlendSkin(skin.rest_vertices[keep], skin.weights[keep], skin.bone_names,
                                      skin.rest_rotations, skin.rest_origins, batch_frames=256)
         self.layout_ = self._layout(actor.skeleton)
+        self.held_ = {}
+        if poses is not None and poses.n_frames >= _HOLD_MIN_POSES and self.hold_spread_deg > 0:
+            values = self._params(poses)
+            spread = np.ptp(_wrap(values - values[:1]), axis=0)
+            held = [s != "root" and kind == "r" and spread[k] <= np.radians(self.hold_spread_deg)
+                    for k, (s, _, kind, _) in enumerate(self.layout_)]
+            self.held_ = {(s, i): float(values[0, k]) for k, (s, i, _, _) in enumerate(self.layout_) if held[k]}
+            self.layout_ = [entry for entry, h in zip(self.layout_, held) if not h]
         self.parts_ = []
         if poses is not None and self.part_candidates > 0 and poses.n_frames:
             self.parts_ = self._limb_candidates(poses)
@@ -230,11 +246,12 @@ class SilhouetteRefiner:
         """``base`` (one frame) repeated for every row of params (n, P)."""
         n = len(params)
         channels = {k: np.repeat(v[:1], n, axis=0) for k, v in base.channels.items()}
-        for k, (s, i, _, _) in enumerate(self.layout_):
+        values = [(s, i, params[:, k]) for k, (s, i, _, _) in enumerate(self.layout_)]
+        for s, i, v in [*values, *((s, i, value) for (s, i), value in self.held_.items())]:
             if s not in channels:
                 dofs = self.skeleton_.root.order if s == "root" else self.skeleton_.bones[s].dofs
                 channels[s] = np.zeros((n, len(dofs)))
-            channels[s][:, i] = params[:, k]
+            channels[s][:, i] = v
         return Motion(np.arange(n), channels)
 
     def _points(self, base, params, offset) -> np.ndarray:
@@ -480,6 +497,7 @@ def _cube_turns() -> np.ndarray:
 
 _TURNS = _cube_turns()
 _EXTRAPOLATE_MIN_DEG = 5.0
+_HOLD_MIN_POSES = 10  # fewer poses say too little of which channels a performer never moves
 
 
 def _turned_round(rotations) -> np.ndarray:

@@ -270,6 +270,32 @@ def test_limb_search_puts_back_a_limb_the_local_solve_cannot_reach(actor):
     assert cost(searched) < 0.5 * cost(x)
 
 
+def test_channels_the_training_poses_never_move_are_held(actor):
+    """CMU's clavicles read 0 in every frame. Fitted with such poses, the refiner leaves those
+    channels out of the solve and sets them to the poses' value, whatever the estimate
+    says; every channel the poses do move stays free. Without poses, or with the hold
+    off, the clavicle is solved like the rest."""
+    cameras, truth, offset, masks = _scene(actor)
+    skel, walk = load_motion(WALK)
+    pool = actor.motion_for(walk.select(list(range(0, walk.n_frames, 5))), skel)
+    assert np.ptp(pool.channels["lclavicle"], axis=0).max() < 1e-6
+    bad = truth.select([0])
+    bad.channels["lclavicle"][0] += np.radians(15.0)
+    bad.channels["lhumerus"][0, 0] -= np.radians(20.0)
+    held = SilhouetteRefiner(max_nfev=10, part_candidates=0).fit(actor, pool)
+    assert {("lclavicle", 0), ("lclavicle", 1), ("rclavicle", 0), ("rclavicle", 1)} <= set(held.held_)
+    assert not {b for b, _ in held.held_} & {"lhumerus", "lradius", "rfemur", "rtibia", "lowerback"}
+    assert all(b not in ("lclavicle", "rclavicle") for b, *_ in held.layout_)
+    refined, _ = held.refine(bad, cameras, masks, offset=offset)
+    assert np.allclose(refined.channels["lclavicle"][0], pool.channels["lclavicle"][0])
+    assert abs(refined.channels["lhumerus"][0, 0] - bad.channels["lhumerus"][0, 0]) > np.radians(5.0)
+    for free in (SilhouetteRefiner(max_nfev=10, part_candidates=0, hold_spread_deg=0.0).fit(actor, pool),
+                 SilhouetteRefiner(max_nfev=10).fit(actor)):
+        assert free.held_ == {} and any(b == "lclavicle" for b, *_ in free.layout_)
+        refined, _ = free.refine(bad, cameras, masks, offset=offset)
+        assert not np.allclose(refined.channels["lclavicle"][0], pool.channels["lclavicle"][0], atol=1e-3)
+
+
 def test_a_body_turned_about_its_root_is_turned_back(actor):
     """The estimate faces the wrong way (turned 180° about the vertical, then 30° more) or
     lies on its side: the silhouettes are much alike and the local solve stays turned;
