@@ -274,7 +274,7 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
 def dataset_views(model: TrainedModel, dataset: Dataset):
     """The dataset's cameras in the model's order and its silhouettes by frame in that order
     (``rows[f][c]``, read as they are asked for)."""
-    rows = dataset.mask_rows(model.camera_names)  # names a camera the dataset lacks
+    rows = dataset.mask_rows(model.camera_names)  # first: its error names a camera the dataset lacks
     cameras = {c.name: c for c in dataset.cameras()}
     return [cameras[n] for n in model.camera_names], rows
 
