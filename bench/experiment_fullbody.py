@@ -337,6 +337,8 @@ def main(argv=None) -> int:
                         help="frames the reversed-heading track must fit better to take over (0: off)")
     parser.add_argument("--hold-spread", type=float, default=0.5, metavar="DEG",
                         help="channels the training poses hold within this spread are not refined (0: off)")
+    parser.add_argument("--no-ball-joints", dest="ball_joints", action="store_false",
+                        help="solve the root, hips and shoulders as bounded Euler channels, as the rest")
     parser.add_argument("--no-extrapolate", dest="extrapolate", action="store_false",
                         help="no start from the root turned on at the last two answers' rate")
     parser.add_argument("--test-frames", help="test frames of each take, e.g. ::4 (default) or 0:160:4; "
@@ -353,7 +355,8 @@ def main(argv=None) -> int:
     cfg["search_passes"] = args.search_passes
     cfg["extrapolate"] = args.extrapolate
     cfg["refiner"] = {"part_candidates": args.limb_candidates, "search_orientation": args.orientation_search,
-                      "heading_window": args.heading_window, "hold_spread_deg": args.hold_spread}
+                      "heading_window": args.heading_window, "hold_spread_deg": args.hold_spread,
+                      "ball_joints": args.ball_joints}
     if args.test_frames:
         cfg["test_frames"] = args.test_frames
     for item in args.aligned:

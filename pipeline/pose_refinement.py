@@ -17,7 +17,10 @@ not depend on the image resolution):
 
 Parameters are the AMC channels of the major bones (the rotation DOFs the ASF gives them,
 bounded by its limits widened by ``limit_margin_deg``, angles wrapped) plus root orientation
-and translation; they are optimised with ``scipy.optimize.least_squares`` and a chain-rule
+and translation. The root and ball joints whose Euler angles can lock (hips, shoulders)
+are instead solved as rotation vectors about their starting rotation, unbounded
+(``ball_joints``).
+They are optimised with ``scipy.optimize.least_squares`` and a chain-rule
 Jacobian (see :meth:`SilhouetteRefiner._data_terms`). Several starting poses (the
 estimator's, the neighbouring frame's answer when tracking, e.g. its nearest training
 poses) may be refined; the lowest-cost result wins. Before solving, the estimate's limbs
@@ -138,6 +141,15 @@ class SilhouetteRefiner:
         frame); the silhouettes barely see them either, and the solve would bend them to make
         up for a body-shape mismatch (charleston1's left clavicle ended 33° off, its upper
         arm 28°). 0 turns it off; so does fitting without poses or with fewer than 10.
+    ball_joints : a segment whose three rotation channels are all solved and whose middle
+        angle may reach within 15° of ±90° (the root; CMU's hips and shoulders, not its
+        spine, whose limits keep the middle angle within ±50°) is solved as a rotation
+        vector about each start's rotation, unbounded, the prior on the angle turned. There
+        its Euler angles lock (a spinning root passes through that twice a turn), and a
+        box of Euler limits cannot describe where the joint goes (pirouette's raised right
+        arm leaves CMU's humerus limits, widened by 20°, by up to 85°). The spine keeps its
+        limits: solved free as well, pirouette came out at 12.7° against 12.1°. False:
+        every joint as bounded channels.
     heading_window, heading_ratio : when tracking in a search pass (:func:`refine_rotations`),
         a second track follows the body turned 180° about the vertical. When it fits each
         of ``heading_window`` consecutive frames better, and their summed cost is below
@@ -149,8 +161,8 @@ class SilhouetteRefiner:
                  rotation_sigma_deg: float = 30.0, translation_sigma: float = 0.1,
                  coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
                  saturation: float = 10.0, limit_margin_deg: float = 20.0, part_candidates: int = 200,
-                 search_orientation: bool = False, hold_spread_deg: float = 0.5, heading_window: int = 5,
-                 heading_ratio: float = 0.8):
+                 search_orientation: bool = False, hold_spread_deg: float = 0.5, ball_joints: bool = True,
+                 heading_window: int = 5, heading_ratio: float = 0.8):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -164,6 +176,7 @@ class SilhouetteRefiner:
         self.part_candidates = part_candidates
         self.search_orientation = search_orientation
         self.hold_spread_deg = hold_spread_deg
+        self.ball_joints = ball_joints
         self.heading_window = heading_window
         self.heading_ratio = heading_ratio
 
@@ -187,6 +200,7 @@ class SilhouetteRefiner:
                     for k, (s, _, kind, _) in enumerate(self.layout_)]
             self.held_ = {(s, i): float(values[0, k]) for k, (s, i, _, _) in enumerate(self.layout_) if held[k]}
             self.layout_ = [entry for entry, h in zip(self.layout_, held) if not h]
+        self.balls_ = self._balls() if self.ball_joints else []
         self.parts_ = []
         if poses is not None and self.part_candidates > 0 and poses.n_frames:
             self.parts_ = self._limb_candidates(poses)
@@ -227,6 +241,48 @@ class SilhouetteRefiner:
                     pad = np.radians(self.limit_margin_deg)
                     layout.append((name, i, "r", (float(lim[0]) - pad, float(lim[1]) + pad)))
         return layout
+
+    def _balls(self):
+        """(layout columns, Euler order) of every ball joint: a segment whose three rotation
+        channels are all solved and whose middle angle may come within
+        ``_BALL_MIDDLE_DEG`` of ±90° (its widened limits allow it, or it has none), where
+        its Euler angles lock. Columns in the order of its DOFs."""
+        out = []
+        for name in ["root", *self.bones]:
+            if name != "root" and name not in self.skeleton_.bones:
+                continue
+            dofs = self.skeleton_.root.order if name == "root" else self.skeleton_.bones[name].dofs
+            rot = [i for i, d in enumerate(dofs) if d in ROTATION_DOFS]
+            cols = {i: k for k, (s, i, kind, _) in enumerate(self.layout_) if s == name and kind == "r"}
+            if len(rot) != 3 or not all(i in cols for i in rot):
+                continue
+            lo, hi = self.layout_[cols[rot[1]]][3]
+            if max(abs(lo), abs(hi)) >= np.radians(90.0 - _BALL_MIDDLE_DEG):
+                out.append((np.array([cols[i] for i in rot]), "".join(dofs[i][1].upper() for i in rot)))
+        return out
+
+    def _solved_space(self, anchor):
+        """The solver's variables about ``anchor`` (a channel vector): ``to_channels``
+        (n, P) → (n, P) and the variables' value at the anchor. A ball joint's three
+        variables are a rotation vector applied after the anchor's rotation (0 at the
+        anchor); every other variable is its channel."""
+        from scipy.spatial.transform import Rotation
+
+        from .rotations import euler_to_matrix, matrix_to_euler
+
+        bases = [euler_to_matrix(anchor[cols], order) for cols, order in self.balls_]
+        z0 = anchor.copy()
+        for cols, _ in self.balls_:
+            z0[cols] = 0.0
+
+        def to_channels(zs):
+            xs = np.array(zs, dtype=float)
+            for (cols, order), base in zip(self.balls_, bases):
+                turned = base @ Rotation.from_rotvec(xs[:, cols]).as_matrix()
+                xs[:, cols] = anchor[cols] + _wrap(matrix_to_euler(turned, order) - anchor[cols])
+            return xs
+
+        return to_channels, z0
 
     def _check_fitted(self):
         if not hasattr(self, "skin_"):
@@ -403,26 +459,45 @@ class SilhouetteRefiner:
         if previous is not None:
             candidates.append(to_actor(previous))
 
-        def fun(x, centre):
-            data = self._data_terms(views, self._points(base, x[None], offset)[0])
-            return np.concatenate([data, (x - centre) / sigma])
-
-        def jac(x, *_):
-            # skinning is linear in the bone transforms, so one batched pass over x and its
-            # n one-step perturbations gives every point's derivative to first order
-            xs = x[None] + np.diag(steps)
-            back = xs.diagonal() > hi  # step backwards where the forward step leaves the bounds
-            xs[back, back] = x[back] - steps[back]
-            h = np.where(back, -steps, steps)
-            pts = self._points(base, np.vstack([x[None], xs]), offset)
-            derivatives = (pts[1:] - pts[0]) / h[:, None, None]
-            _, data_jac = self._data_terms(views, pts[0], derivatives)
-            return np.vstack([data_jac, np.diag(1.0 / sigma)])
-
-        results = []
         span = hi - lo
         margin = np.where(np.isfinite(span), np.minimum(1e-6, span * 1e-3), 0)
-        x_starts = [np.clip(near_prior(start) if s else x_prior, lo + margin, hi - margin)
+        free = np.zeros(len(lo), dtype=bool)
+        for cols, _ in self.balls_:
+            free[cols] = True
+        # a ball joint has no box: neither its start nor its limb candidates are clipped
+        lo_start = np.where(free, -np.inf, lo + margin)
+        hi_start = np.where(free, np.inf, hi - margin)
+        z_lo, z_hi = np.where(free, -np.inf, lo), np.where(free, np.inf, hi)
+
+        def data_cost(x):
+            return 0.5 * float(np.sum(self._data_terms(views, self._points(base, x[None], offset)[0]) ** 2))
+
+        def solve(x0):
+            to_channels, z0 = self._solved_space(x0)
+
+            def fun(z):
+                data = self._data_terms(views, self._points(base, to_channels(z[None]), offset)[0])
+                return np.concatenate([data, (z - z0) / sigma])
+
+            def jac(z):
+                # skinning is linear in the bone transforms, so one batched pass over z and
+                # its n one-step perturbations gives every point's derivative to first order
+                zs = z[None] + np.diag(steps)
+                back = zs.diagonal() > z_hi  # step backwards where the forward step leaves the bounds
+                zs[back, back] = z[back] - steps[back]
+                h = np.where(back, -steps, steps)
+                pts = self._points(base, to_channels(np.vstack([z[None], zs])), offset)
+                derivatives = (pts[1:] - pts[0]) / h[:, None, None]
+                _, data_jac = self._data_terms(views, pts[0], derivatives)
+                return np.vstack([data_jac, np.diag(1.0 / sigma)])
+
+            with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
+                res = least_squares(fun, np.clip(z0, z_lo, z_hi), jac=jac, bounds=(z_lo, z_hi), x_scale=sigma,
+                                    max_nfev=self.max_nfev, method="trf", tr_solver="exact")
+            return float(res.cost), to_channels(res.x[None])[0], int(res.nfev)
+
+        results = []
+        x_starts = [np.clip(near_prior(start) if s else x_prior, lo_start, hi_start)
                     for s, start in enumerate(candidates)]
         turned = None
         if search and self.search_orientation:
@@ -432,21 +507,18 @@ class SilhouetteRefiner:
                 x_starts.append(x_turned)
         for s, x0 in enumerate(x_starts):
             if (s == 0 or s == turned) and search and self.parts_:
-                x0 = self._search_limbs(base, x0, views, offset, lo + margin, hi - margin)
+                x0 = self._search_limbs(base, x0, views, offset, lo_start, hi_start)
             # each start is held near itself: the prior regularises what silhouettes cannot
             # see (spine twist, clavicles), and a far-off estimate must not drag a good
             # start (the neighbour's answer) towards it, nor a bad neighbour a good estimate
-            with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
-                res = least_squares(fun, x0, jac=jac, bounds=(lo, hi), x_scale=sigma, args=(x0,),
-                                    max_nfev=self.max_nfev, method="trf", tr_solver="exact")
-            results.append((float(res.cost), s, res))
-        cost, s, res = min(results, key=lambda r: r[0])
-        refined = self._motion(base, res.x[None])
+            results.append((s, *solve(x0)))
+        s, cost, x, _ = min(results, key=lambda r: r[1])
+        refined = self._motion(base, x[None])
         refined.frame_ids = motion.frame_ids.copy()
         if not own:
             refined = retarget(self.skeleton_, refined, skeleton)
-        info = {"cost_before": 0.5 * float(np.sum(fun(x_prior, x_prior) ** 2)), "cost_after": cost,
-                "start": s, "turned": s == turned, "nfev": int(sum(r[2].nfev for r in results)),
+        info = {"cost_before": data_cost(x_prior), "cost_after": cost,
+                "start": s, "turned": s == turned, "nfev": int(sum(r[3] for r in results)),
                 "seconds": time.perf_counter() - t0}
         return refined, info
 
@@ -497,6 +569,7 @@ def _cube_turns() -> np.ndarray:
 
 _TURNS = _cube_turns()
 _EXTRAPOLATE_MIN_DEG = 5.0
+_BALL_MIDDLE_DEG = 15.0
 _HOLD_MIN_POSES = 10  # fewer poses say too little of which channels a performer never moves
 
 

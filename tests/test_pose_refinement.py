@@ -29,10 +29,14 @@ def actor(tmp_path_factory):
     return load_actor(out)
 
 
-def _scene(actor):
+def _scene(actor, channels_deg=None):
+    """The walk's frame 60 rendered at 1/16 scale; ``channels_deg``: {bone: values} set on
+    it first."""
     cameras = [c.scaled(1 / 16) for c in load_calibration(RIG)]
     skel, walk = load_motion(WALK)
     truth = actor.motion_for(walk.select([60]), skel)
+    for bone, values in (channels_deg or {}).items():
+        truth.channels[bone][0] = np.radians(values)
     root = actor.skeleton.root.order
     for d in ("tx", "ty", "tz"):
         truth.channels["root"][:, root.index(d)] = 0.0
@@ -294,6 +298,34 @@ def test_channels_the_training_poses_never_move_are_held(actor):
         assert free.held_ == {} and any(b == "lclavicle" for b, *_ in free.layout_)
         refined, _ = free.refine(bad, cameras, masks, offset=offset)
         assert not np.allclose(refined.channels["lclavicle"][0], pool.channels["lclavicle"][0], atol=1e-3)
+
+
+def test_a_ball_joint_is_solved_beyond_its_euler_limits(actor):
+    """The left arm raised sideways and up: (165°, 0°, 135°) in lhumerus's rx ry rz, outside
+    CMU's limits box widened by 20° whichever of the two Euler triples names the rotation.
+    Started 20° away, the rotation-vector solve brings the arm back; solved as bounded
+    channels, the arm cannot get there."""
+    from pipeline.rotations import axis_rotation, euler_to_matrix, matrix_to_euler
+
+    cameras, truth, offset, masks = _scene(actor, {"lhumerus": (165.0, 0.0, 135.0)})
+    bad = truth.select([0])
+    m = euler_to_matrix(bad.channels["lhumerus"][0], "XYZ") @ axis_rotation("x", np.radians(20.0))
+    bad.channels["lhumerus"][0] = matrix_to_euler(m, "XYZ")
+    arm = ["lhumerus"]
+    before = evaluate_motions(actor.skeleton, truth, bad, bones=arm)["bone_axis_deg"]
+    errors = {}
+    for ball in (True, False):
+        refiner = SilhouetteRefiner(max_nfev=25, part_candidates=0, ball_joints=ball).fit(actor)
+        segments = {refiner.layout_[cols[0]][0] for cols, _ in refiner.balls_}
+        assert bool(segments) == ball
+        if ball:
+            assert {"root", "lhumerus", "rhumerus", "lfemur", "rfemur"} == segments
+            # the spine's limits keep it far from locking; the rest have fewer than 3 DOFs
+        refined, _ = refiner.refine(bad, cameras, masks, offset=offset)
+        errors[ball] = evaluate_motions(actor.skeleton, truth, refined, bones=arm)["bone_axis_deg"]
+    assert before > 10.0
+    # at 1/16 scale even a start at the truth settles 2–5° away from it
+    assert errors[True] < 6.0 and errors[False] > 20.0, (before, errors)
 
 
 def test_a_body_turned_about_its_root_is_turned_back(actor):
