@@ -13,7 +13,8 @@ not depend on the image resolution):
 * **coverage**: every observed silhouette contour pixel should have a projected model point
   near it (the distance to the nearest one), which pulls limbs out to where the footage
   shows them;
-* **prior**: the channel values stay close to the starting pose's (σ in degrees / metres).
+* **prior**: the channel values stay close to the starting pose's (σ in degrees / metres;
+  for a ball joint, the angle it turned from the start).
 
 Parameters are the AMC channels of the major bones (the rotation DOFs the ASF gives them,
 bounded by its limits widened by ``limit_margin_deg``, angles wrapped) plus root orientation
