@@ -10,21 +10,26 @@ Prints mean bone-axis error / MPJPE before and after, and seconds per frame.
 
 Frames are refined one by one here (no tracking: they are far apart), so this measures the
 single-frame refiner; ``predict/capture --refine`` track through consecutive frames in
-passes (docs/experiments_fullbody.md has those figures). The table below was measured with
-the first session's refiner (finite-difference Jacobian, the ASF limits as hard bounds).
+passes (docs/experiments_fullbody.md has those figures). The refiner is fitted without
+training poses, so there is no limb search and no held channel.
 
-Measured (2026-12-14, 2 shared cores, load ~3-4; demo test take = female mesh, 20 of 172
-frames; refiner defaults: 1,500 surface points, 200 contour pixels/view, σ 30°, saturation 10,
-15 iterations):
+Measured 2026-12-15 (session 6, commit 37e255a; demo made from a fresh clone of b64af5e;
+2 cores, the first row pair with a CI run beside it; demo test take = female mesh, 20 of
+172 frames; refiner defaults: 1,500 surface points, 200 contour pixels/view, σ 30°,
+saturation 10, 15 iterations, root, hips and shoulders as rotation vectors):
 
 | model   | hypotheses | before ° | after ° | MPJPE before → after mm | s/frame |
 |---------|------------|----------|---------|-------------------------|---------|
-| aligned | 0          | 34.5     | 25.1    | 243 → 149               | 2.1–3.8 |
-| pca-knn | 0          | 20.4     | 14.7    | 132 → 94                | 1.4–3.9 |
-| aligned | 3          | 34.5     | 20.9    | 243 → 110               | 5.4     |
-| pca-knn | 3          | 20.4     | 14.4    | 132 → 87                | 5.2     |
+| aligned | 0          | 22.7     | 19.0    | 153 → 80                | 0.54    |
+| pca-knn | 0          | 20.4     | 15.4    | 132 → 90                | 0.60    |
+| aligned | 3          | 22.7     | 16.7    | 153 → 74                | 2.10    |
+| pca-knn | 3          | 20.4     | 15.9    | 132 → 70                | 2.09    |
 
-Whole take through the CLI (`pipeline predict MODEL test_take --out E.amc [--refine]`,
+The first session's refiner (finite-difference Jacobian, the ASF limits as hard bounds,
+the aligned model before its whole-body setting) gave aligned 34.5° → 25.1° and pca-knn
+20.4° → 14.7° with no hypotheses, 2.1–3.8 s per frame.
+
+The rest of this paragraph is the first session's. Whole take through the CLI (`pipeline predict MODEL test_take --out E.amc [--refine]`,
 pca-knn, 172 frames): 22.3° → 17.2°, MPJPE 142 → 99 mm, p90 31.1° → 26.7°; refinement
 217 s (1.3 s/frame). `capture --masks` on 5 segmented frames of the demo's colour footage:
 26.9° → 24.8° (--refine), 23.9° (--refine --refine-starts 3).
