@@ -250,16 +250,16 @@ class SilhouetteRefiner:
         its Euler angles lock. Columns in the order of its DOFs."""
         out = []
         for name in ["root", *self.bones]:
-            if name != "root" and name not in self.skeleton_.bones:
+            segment = self.skeleton_.root if name == "root" else self.skeleton_.bones.get(name)
+            if segment is None:
                 continue
-            dofs = self.skeleton_.root.order if name == "root" else self.skeleton_.bones[name].dofs
-            rot = [i for i, d in enumerate(dofs) if d in ROTATION_DOFS]
+            rot = [i for i, d in enumerate(segment.dofs) if d in ROTATION_DOFS]
             cols = {i: k for k, (s, i, kind, _) in enumerate(self.layout_) if s == name and kind == "r"}
             if len(rot) != 3 or not all(i in cols for i in rot):
                 continue
             lo, hi = self.layout_[cols[rot[1]]][3]
             if max(abs(lo), abs(hi)) >= np.radians(90.0 - _BALL_MIDDLE_DEG):
-                out.append((np.array([cols[i] for i in rot]), "".join(dofs[i][1].upper() for i in rot)))
+                out.append((np.array([cols[i] for i in rot]), segment.rotation_order))
         return out
 
     def _solved_space(self, anchor):
@@ -364,7 +364,7 @@ class SilhouetteRefiner:
         from .rotations import euler_to_matrix, matrix_to_euler
 
         cols = [k for k, (seg, _, kind, _) in enumerate(self.layout_) if seg == "root" and kind == "r"]
-        order = "".join(self.skeleton_.root.order[self.layout_[k][1]][1].upper() for k in cols)
+        order = self.skeleton_.root.rotation_order  # the root's channels are never held
         c = axis_matrix(self.skeleton_, "root")
         local = c @ euler_to_matrix(x[cols], order) @ c.T
         angles = matrix_to_euler(c.T @ (np.asarray(turns) @ local) @ c, order)
@@ -493,7 +493,7 @@ class SilhouetteRefiner:
                 return np.vstack([data_jac, np.diag(1.0 / sigma)])
 
             with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
-                res = least_squares(fun, np.clip(z0, z_lo, z_hi), jac=jac, bounds=(z_lo, z_hi), x_scale=sigma,
+                res = least_squares(fun, z0, jac=jac, bounds=(z_lo, z_hi), x_scale=sigma,
                                     max_nfev=self.max_nfev, method="trf", tr_solver="exact")
             return float(res.cost), to_channels(res.x[None])[0], int(res.nfev)
 
