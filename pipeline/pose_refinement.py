@@ -149,7 +149,8 @@ class SilhouetteRefiner:
         its Euler angles lock (a spinning root passes through that twice a turn), and a
         box of Euler limits cannot describe where the joint goes (pirouette's raised right
         arm leaves CMU's humerus limits, widened by 20°, by up to 85°). The spine keeps its
-        limits: solved free as well, pirouette came out at 12.7° against 12.1°. False:
+        limits: solved free as well, pirouette came out at 12.7° against 12.1° (a diagnostic
+        script, docs/experiments_fullbody.md). False:
         every joint as bounded channels.
     heading_window, heading_ratio : when tracking in a search pass (:func:`refine_rotations`),
         a second track follows the body turned 180° about the vertical. When it fits each
