@@ -157,6 +157,18 @@ class SilhouetteRefiner:
         of ``heading_window`` consecutive frames better, and their summed cost is below
         ``heading_ratio`` times the first track's, it takes over those frames. 0 turns it
         off.
+    tumble_deg, tumble_ratio : when tracking, a frame whose refined cost exceeds
+        ``tumble_ratio`` times the frame before's (or times 1, a good real fit's cost, if
+        that is more) is solved again from that frame's answer
+        with the body turned by ±``tumble_deg`` about each of its own three axes (6 starts),
+        keeping whichever fits better. In a flip or a cartwheel the body turns 30–50°
+        between frames at 30 Hz, about an axis the root's extrapolated turn (which needs two
+        tracked frames already turning) does not know yet. 0 turns it off.
+    place_starts : every start but the estimate is first moved to where the root tracker
+        places its own pose in the frame's silhouettes (:class:`.root_tracking.RootTracker`),
+        as it placed the estimate's: a start posed otherwise (the last answer in a flip, a
+        training neighbour) carries its body elsewhere about the root, upside down 20–40 cm.
+        False: every start at the estimate's root.
     """
 
     def __init__(self, bones=MAJOR_BONES, n_points: int = 1500, n_contour: int = 200,
@@ -164,7 +176,8 @@ class SilhouetteRefiner:
                  coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
                  saturation: float = 10.0, limit_margin_deg: float = 20.0, part_candidates: int = 200,
                  search_orientation: bool = False, hold_spread_deg: float = 0.5, ball_joints: bool = True,
-                 heading_window: int = 5, heading_ratio: float = 0.8):
+                 heading_window: int = 5, heading_ratio: float = 0.8, tumble_deg: float = 45.0,
+                 tumble_ratio: float = 2.0, place_starts: bool = True):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -181,6 +194,9 @@ class SilhouetteRefiner:
         self.ball_joints = ball_joints
         self.heading_window = heading_window
         self.heading_ratio = heading_ratio
+        self.tumble_deg = tumble_deg
+        self.tumble_ratio = tumble_ratio
+        self.place_starts = place_starts
 
     # ------------------------------------------------------------------ setup
     def fit(self, actor, poses: Motion | None = None) -> "SilhouetteRefiner":
@@ -413,6 +429,30 @@ class SilhouetteRefiner:
             x = xs[int(np.argmin(cost))]
         return x
 
+    def _placed(self, base, x_starts, offset, cameras, masks):
+        """The starts after the first moved (root translation) to where the root tracker
+        places their own pose in these silhouettes. The root was placed for the
+        estimate's pose; another pose carries its body elsewhere about the root (upside
+        down, the body hangs on the other side of the pelvis)."""
+        from .root_tracking import RootTracker
+
+        cols = [k for k, (seg, _, kind, _) in enumerate(self.layout_) if seg == "root" and kind == "t"]
+        if len(cols) != 3:
+            return x_starts
+        xs = np.array(x_starts, dtype=float)
+        probe = np.repeat(xs[:1], 3, axis=0)
+        probe[[0, 1, 2], cols] += 1.0
+        pts = self._points(base, np.vstack([xs, probe]), offset)
+        per_unit = (pts[len(xs):].mean(axis=1) - pts[0].mean(axis=0)).T  # world per channel: linear
+        tracker, named = RootTracker(), {c.name: m for c, m in zip(cameras, masks)}
+        for s in range(1, len(xs)):
+            # the body's world points stand in for points about the root: the position
+            # found is then the world shift that puts them over the silhouettes
+            shift = tracker.locate(cameras, named, pts[s])[0]
+            if shift is not None:
+                xs[s, cols] += np.linalg.solve(per_unit, shift)
+        return list(xs)
+
     # ------------------------------------------------------------------ solving
     def refine(self, motion: Motion, cameras, masks, skeleton: Skeleton | None = None,
                starts=(), offset=None, previous: Motion | None = None, search: bool = True):
@@ -507,6 +547,8 @@ class SilhouetteRefiner:
             if cost_turned < cost_own:  # only then is a turned body worth a solve of its own
                 turned = len(x_starts)
                 x_starts.append(x_turned)
+        if self.place_starts and len(x_starts) > 1:
+            x_starts = self._placed(base, x_starts, offset, cameras, masks)
         for s, x0 in enumerate(x_starts):
             if (s == 0 or s == turned) and search and self.parts_:
                 x0 = self._search_limbs(base, x0, views, offset, lo_start, hi_start)
@@ -572,6 +614,7 @@ def _cube_turns() -> np.ndarray:
 _TURNS = _cube_turns()
 _EXTRAPOLATE_MIN_DEG = 5.0
 _BALL_MIDDLE_DEG = 15.0
+_TUMBLE_FLOOR = 1.0  # a well-fitted real frame costs about 1: ratios of costs below that say nothing
 _HOLD_MIN_POSES = 10  # fewer poses say too little of which channels a performer never moves
 
 
@@ -581,6 +624,17 @@ def _turned_round(rotations) -> np.ndarray:
 
     out = np.array(rotations, dtype=float)
     out[0] = axis_rotation("y", np.pi) @ out[0]
+    return out
+
+
+def _tumbled(rotations, angle: float) -> np.ndarray:
+    """(6, B, 3, 3): local rotations (B, 3, 3) with the root turned by ±``angle`` about
+    each of its own axes."""
+    from .rotations import axis_rotation
+
+    out = np.repeat(np.asarray(rotations, dtype=float)[None], 6, axis=0)
+    for k, (axis, sign) in enumerate((a, s) for a in "xyz" for s in (1.0, -1.0)):
+        out[k, 0] = out[k, 0] @ axis_rotation(axis, sign * angle)
     return out
 
 
@@ -767,6 +821,7 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     world = np.array(world, dtype=float)
     infos = []
     last = None if previous is None else np.asarray(previous, dtype=float)
+    last_cost = np.inf
     ahead, done = None, set()
     heading = _OtherHeading(refiner, model) if track and search and refiner.heading_window > 0 else None
     estimates = rotations.copy()
@@ -780,7 +835,7 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     for f in range(len(rotations)):
         views = [(c, m) for c, m in zip(cameras, masks_rows[f]) if m is not None]
         info = {"cost_before": np.nan, "cost_after": np.nan, "seconds": 0.0, "start": -1, "turned": False,
-                "reversed": False, "nfev": 0}
+                "reversed": False, "tumbled": False, "nfev": 0}
         if views and np.all(np.isfinite(world[f])):
             cams, masks = [c for c, _ in views], [m for _, m in views]
             root = world_to_asf_root(world[f:f + 1], model.skeleton.scale)
@@ -798,7 +853,17 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
                     starts.append(rotations_to_motion(model, ahead[None], root, [0]))
             refined, info = refiner.refine(motion, cams, masks, model.skeleton, starts, previous=before,
                                            search=search)
-            info["reversed"] = False
+            info["reversed"] = info["tumbled"] = False
+            if (before is not None and f - 1 in done and refiner.tumble_deg > 0 and refiner.tumble_ratio > 0
+                    and info["cost_after"] > refiner.tumble_ratio * max(last_cost, _TUMBLE_FLOOR)):
+                turned = _tumbled(last, np.radians(refiner.tumble_deg))
+                many = rotations_to_motion(model, turned, np.repeat(root, len(turned), 0), np.arange(len(turned)))
+                alt, alt_info = refiner.refine(many.select([0]), cams, masks, model.skeleton,
+                                               [many.select([j]) for j in range(1, len(turned))], search=False)
+                if alt_info["cost_after"] < info["cost_after"]:
+                    alt_info["nfev"] += info["nfev"]
+                    refined, info = alt, {**alt_info, "reversed": False, "tumbled": True}
+            last_cost = info["cost_after"]
             rotations[f], world[f] = answer(refined)
             ahead = None
             if last is not None and f - 1 in done:

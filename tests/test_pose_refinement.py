@@ -351,10 +351,11 @@ def test_a_body_turned_about_its_root_is_turned_back(actor):
         assert errors[False] > 3 * errors[True], (before, errors)
 
 
-def _turning_scene(actor, tmp_path, yaws_deg, estimates):
+def _turning_scene(actor, tmp_path, yaws_deg, estimates, axis="y"):
     """A standing pose turned about the vertical by ``yaws_deg`` in successive frames and
-    rendered per frame; the estimates are "good" (the truth) or "half" (the truth facing
-    the other way). Returns (refiner, model, rotations, world, cameras, rows, errors)."""
+    rendered per frame (``axis="x"``: about the body's own left-right axis instead, a
+    flip); the estimates are "good" (the truth) or "half" (the truth facing the other
+    way). Returns (refiner, model, rotations, world, cameras, rows, errors)."""
     from pipeline.kinematics import local_rotations
     from pipeline.rotations import axis_rotation
     from pipeline.training import TrainedModel, rotations_to_motion
@@ -362,8 +363,9 @@ def _turning_scene(actor, tmp_path, yaws_deg, estimates):
     cameras, truth, offset, _ = _scene(actor)
     refiner = SilhouetteRefiner(max_nfev=10).fit(actor)
     x = refiner._get(truth)
-    frames = [refiner._motion(truth, refiner._turned(x, axis_rotation("y", np.radians(y))[None]))
-              for y in yaws_deg]
+    own = local_rotations(actor.skeleton, truth)[1][0][0] if axis == "x" else np.eye(3)
+    frames = [refiner._motion(truth, refiner._turned(
+        x, (own @ axis_rotation(axis, np.radians(y)) @ own.T)[None])) for y in yaws_deg]
     renderer = RasterRenderer(cameras)
     rows = []
     for m in frames:
@@ -428,3 +430,66 @@ def test_tracking_follows_a_spin_by_carrying_its_velocity_on(actor, tmp_path):
         results[extrapolate] = errors(out)
     assert max(results[True]) < 6.0, results
     assert max(results[False][2:]) > 3 * max(results[True][2:]), results
+
+
+def test_tracking_follows_a_flip_by_turning_the_last_answer_over(actor, tmp_path):
+    """The body turns 40° a frame about its own left-right axis, as in a flip, and every
+    estimate but the first stands upright. Solved from the last answer, each frame stays
+    further behind and fits worse until the track is lost; turned by ±45° about each of
+    the body's axes, the last answer lands near the frame. Velocity is not carried on here, so only the tumble can follow."""
+    from pipeline.pose_refinement import refine_rotations
+
+    pitches = [0.0, 40.0, 80.0, 120.0]
+    refiner, model, rotations, world, cameras, rows, errors = _turning_scene(
+        actor, tmp_path, pitches, ["good"] * len(pitches), axis="x")
+    rotations[1:] = rotations[0]
+    refiner.heading_window = 0
+    results, flags = {}, {}
+    for ratio in (0.0, 2.0):
+        refiner.tumble_ratio = ratio
+        out, _, infos = refine_rotations(refiner, model, rotations, world, cameras, rows, track=True,
+                                         extrapolate=False)
+        results[ratio], flags[ratio] = errors(out), [i["tumbled"] for i in infos]
+    assert flags[2.0] == [False, True, True, True], (flags, results)
+    assert not any(flags[0.0])
+    assert max(results[2.0]) < 6.0, results
+    assert results[0.0][-1] > 45.0, results  # without it the track falls behind, then is lost
+
+
+def test_a_start_posed_otherwise_is_placed_at_the_silhouettes(actor):
+    """The body is upside down (turned 180° about its own left-right axis, about the
+    pelvis); the estimate stands upright, its root placed so that its body sits where the
+    silhouettes are, as the root tracker places a pose. The right pose is offered as a start
+    at that root: there its body hangs on the wrong side of the pelvis, about 18 cm off, and
+    the solve does not bring it back; placed by the root tracker for its own pose first, it
+    does."""
+    from pipeline.kinematics import local_rotations
+    from pipeline.rotations import axis_rotation
+
+    cameras, truth, offset, _ = _scene(actor)
+    refiner = SilhouetteRefiner(max_nfev=15, part_candidates=0).fit(actor)
+    own = local_rotations(actor.skeleton, truth)[1][0][0]
+    x_up = refiner._get(truth)
+    x_down = refiner._turned(x_up, (own @ axis_rotation("x", np.pi) @ own.T)[None])[0]
+    down = refiner._motion(truth, x_down[None])
+    _, rot, org = bone_frames(actor.skeleton, down)
+    masks = RasterRenderer(cameras).render(
+        actor.skin.deform(rot, org, transform=ASF_TO_WORLD, offsets=offset[None])[0], actor.faces)
+    x_est = refiner._placed(truth, [x_down, x_up], offset, cameras, masks)[1]  # upright, placed by the tracker
+    root = [k for k, (s, _, kind, _) in enumerate(refiner.layout_) if s == "root" and kind == "t"]
+    x_start = x_down.copy()
+    x_start[root] = x_est[root]
+    moved = np.linalg.norm(refiner._points(truth, np.stack([x_down, x_start]), offset).mean(axis=1)[1]
+                           - refiner._points(truth, x_down[None], offset).mean(axis=1)[0])
+    assert moved > 0.12, moved
+    placed = refiner._placed(truth, [x_est, x_start], offset, cameras, masks)[1]
+    off = refiner._points(truth, np.stack([placed, x_down]), offset).mean(axis=1)
+    assert np.linalg.norm(off[0] - off[1]) < 0.05, off  # the tracker puts it back within 5 cm
+    estimate, start = refiner._motion(truth, x_est[None]), refiner._motion(truth, x_start[None])
+    errors = {}
+    for place in (False, True):
+        refiner.place_starts = place
+        refined, info = refiner.refine(estimate, cameras, masks, offset=offset, starts=[start])
+        errors[place] = evaluate_motions(actor.skeleton, down, refined)["bone_axis_deg"]
+    assert errors[True] < 6.0 and info["start"] == 1, errors
+    assert errors[False] > 3 * errors[True], errors
