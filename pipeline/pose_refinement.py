@@ -167,7 +167,8 @@ class SilhouetteRefiner:
     place_starts : every start but the estimate is first moved to where the root tracker
         places its own pose in the frame's silhouettes (:class:`.root_tracking.RootTracker`),
         as it placed the estimate's: a start posed otherwise (the last answer in a flip, a
-        training neighbour) carries its body elsewhere about the root, upside down 20–40 cm.
+        training neighbour) carries its body elsewhere about the root (upside down, about
+        20 cm for the bundled male turned about his pelvis).
         False: every start at the estimate's root.
     """
 
