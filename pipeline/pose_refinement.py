@@ -28,11 +28,15 @@ poses) may be refined; the lowest-cost result wins. Before solving, the estimate
 are searched over configurations of the training poses and its body over turns about the
 root (:meth:`SilhouetteRefiner._search_limbs`, :meth:`SilhouetteRefiner._search_orientation`):
 the local solve cannot leave a limb on the wrong side or a body facing the wrong way (the
-orientation search is opt-in).
+orientation search is opt-in). Every start but the estimate is first placed where the root
+tracker puts its own pose in the silhouettes (``place_starts``): the root was placed for
+the estimate's pose, and a body upside down hangs on the other side of the pelvis.
 :func:`refine_sequence` tracks through a take in alternating passes. In the first, a second
 track follows the body facing the other way (turned 180° about the vertical, the classic
 silhouette ambiguity) and takes over a run of frames it fits clearly better
-(:class:`_OtherHeading`). A spinning root is carried on at its last rate as one more start.
+(:class:`_OtherHeading`). A spinning root is carried on at its last rate as one more start,
+and a frame that fits much worse than the one before is solved again from the last answer
+turned over a little about each of the body's axes (``tumble_deg``, a flip).
 """
 
 from __future__ import annotations
