@@ -439,23 +439,24 @@ class SilhouetteRefiner:
         places their own pose in these silhouettes. The root was placed for the
         estimate's pose; another pose carries its body elsewhere about the root (upside
         down, the body hangs on the other side of the pelvis)."""
-        from .root_tracking import RootTracker
+        from .root_tracking import RootTracker, world_to_asf_root
 
-        cols = [k for k, (seg, _, kind, _) in enumerate(self.layout_) if seg == "root" and kind == "t"]
+        root = self.skeleton_.root.order
+        cols = {k: TRANSLATION_DOFS.index(root[i]) for k, (seg, i, kind, _) in enumerate(self.layout_)
+                if seg == "root" and kind == "t"}
         if len(cols) != 3:
             return x_starts
         xs = np.array(x_starts, dtype=float)
-        probe = np.repeat(xs[:1], 3, axis=0)
-        probe[[0, 1, 2], cols] += 1.0
-        pts = self._points(base, np.vstack([xs, probe]), offset)
-        per_unit = (pts[len(xs):].mean(axis=1) - pts[0].mean(axis=0)).T  # world per channel: linear
+        pts = self._points(base, xs, offset)
         tracker, named = RootTracker(), {c.name: m for c, m in zip(cameras, masks)}
         for s in range(1, len(xs)):
             # the body's world points stand in for points about the root: the position
             # found is then the world shift that puts them over the silhouettes
             shift = tracker.locate(cameras, named, pts[s])[0]
             if shift is not None:
-                xs[s, cols] += np.linalg.solve(per_unit, shift)
+                asf = world_to_asf_root(shift[None], self.skeleton_.scale)[0]
+                for k, axis in cols.items():
+                    xs[s, k] += asf[axis]
         return list(xs)
 
     # ------------------------------------------------------------------ solving
