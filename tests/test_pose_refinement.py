@@ -436,7 +436,8 @@ def test_tracking_follows_a_flip_by_turning_the_last_answer_over(actor, tmp_path
     """The body turns 40° a frame about its own left-right axis, as in a flip, and every
     estimate but the first stands upright. Solved from the last answer, each frame stays
     further behind and fits worse until the track is lost; turned by ±45° about each of
-    the body's axes, the last answer lands near the frame. Velocity is not carried on here, so only the tumble can follow."""
+    the body's axes, the last answer lands near the frame. Velocity is not carried on here,
+    so only the tumble can follow."""
     from pipeline.pose_refinement import refine_rotations
 
     pitches = [0.0, 40.0, 80.0, 120.0]
@@ -479,8 +480,8 @@ def test_a_start_posed_otherwise_is_placed_at_the_silhouettes(actor):
     root = [k for k, (s, _, kind, _) in enumerate(refiner.layout_) if s == "root" and kind == "t"]
     x_start = x_down.copy()
     x_start[root] = x_est[root]
-    moved = np.linalg.norm(refiner._points(truth, np.stack([x_down, x_start]), offset).mean(axis=1)[1]
-                           - refiner._points(truth, x_down[None], offset).mean(axis=1)[0])
+    centres = refiner._points(truth, np.stack([x_down, x_start]), offset).mean(axis=1)
+    moved = np.linalg.norm(centres[1] - centres[0])
     assert moved > 0.12, moved
     placed = refiner._placed(truth, [x_est, x_start], offset, cameras, masks)[1]
     off = refiner._points(truth, np.stack([placed, x_down]), offset).mean(axis=1)
