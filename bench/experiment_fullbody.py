@@ -341,7 +341,11 @@ def main(argv=None) -> int:
                         help="solve the root, hips and shoulders as bounded Euler channels, as the rest")
     parser.add_argument("--tumble-ratio", type=float, default=2.0,
                         help="a tracked frame costing this many times the frame before's is solved again "
-                             "from the last answer turned ±45° about the body's axes (0: off)")
+                             "from the last answer turned about the body's axes (0: off)")
+    parser.add_argument("--tumble-deg", type=float, nargs="+", default=[45.0], metavar="DEG",
+                        help="the tumble's turns: ± each of these angles about each of the body's axes")
+    parser.add_argument("--tumble-cost", type=float, default=None,
+                        help="a tracked frame costing more than this is tumbled too (default: never)")
     parser.add_argument("--no-extrapolate", dest="extrapolate", action="store_false",
                         help="no start from the root turned on at the last two answers' rate")
     parser.add_argument("--test-frames", help="test frames of each take, e.g. ::4 (default) or 0:160:4; "
@@ -359,7 +363,10 @@ def main(argv=None) -> int:
     cfg["extrapolate"] = args.extrapolate
     cfg["refiner"] = {"part_candidates": args.limb_candidates, "search_orientation": args.orientation_search,
                       "heading_window": args.heading_window, "hold_spread_deg": args.hold_spread,
-                      "ball_joints": args.ball_joints, "tumble_ratio": args.tumble_ratio}
+                      "ball_joints": args.ball_joints, "tumble_ratio": args.tumble_ratio,
+                      "tumble_deg": args.tumble_deg}
+    if args.tumble_cost is not None:
+        cfg["refiner"]["tumble_cost"] = args.tumble_cost
     if args.test_frames:
         cfg["test_frames"] = args.test_frames
     for item in args.aligned:

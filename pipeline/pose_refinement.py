@@ -163,11 +163,15 @@ class SilhouetteRefiner:
         off.
     tumble_deg, tumble_ratio : when tracking, a frame whose refined cost exceeds
         ``tumble_ratio`` times the frame before's (or times 1, a good real fit's cost, if
-        that is more) is solved again from that frame's answer
-        with the body turned by ±``tumble_deg`` about each of its own three axes (6 starts),
+        that is more) is solved again from the frame before's answer with the body turned
+        by ± each angle of ``tumble_deg`` (one or several) about each of its own three
+        axes (6 starts per angle),
         keeping whichever fits better. In a flip or a cartwheel the body turns 30–50°
         between frames at 30 Hz, about an axis the root's extrapolated turn (which needs two
         tracked frames already turning) does not know yet. 0 turns it off.
+    tumble_cost : a tracked frame whose refined cost exceeds this is tumbled too, however
+        it compares with the frame before (a track lost over several frames rises
+        slowly).
     place_starts : every start but the estimate is first moved to where the root tracker
         places its own pose in the frame's silhouettes (:class:`.root_tracking.RootTracker`),
         as it placed the estimate's: a start posed otherwise (the last answer in a flip, a
@@ -182,7 +186,7 @@ class SilhouetteRefiner:
                  saturation: float = 10.0, limit_margin_deg: float = 20.0, part_candidates: int = 200,
                  search_orientation: bool = False, hold_spread_deg: float = 0.5, ball_joints: bool = True,
                  heading_window: int = 5, heading_ratio: float = 0.8, tumble_deg: float = 45.0,
-                 tumble_ratio: float = 2.0, place_starts: bool = True):
+                 tumble_ratio: float = 2.0, place_starts: bool = True, tumble_cost: float = np.inf):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -202,6 +206,7 @@ class SilhouetteRefiner:
         self.tumble_deg = tumble_deg
         self.tumble_ratio = tumble_ratio
         self.place_starts = place_starts
+        self.tumble_cost = tumble_cost
 
     # ------------------------------------------------------------------ setup
     def fit(self, actor, poses: Motion | None = None) -> "SilhouetteRefiner":
@@ -633,14 +638,15 @@ def _turned_round(rotations) -> np.ndarray:
     return out
 
 
-def _tumbled(rotations, angle: float) -> np.ndarray:
-    """(6, B, 3, 3): local rotations (B, 3, 3) with the root turned by ±``angle`` about
-    each of its own axes."""
+def _tumbled(rotations, angle) -> np.ndarray:
+    """(6·A, B, 3, 3): local rotations (B, 3, 3) with the root turned by ±each of the A
+    angles in ``angle`` (radians, one or several) about each of its own axes."""
     from .rotations import axis_rotation
 
-    out = np.repeat(np.asarray(rotations, dtype=float)[None], 6, axis=0)
-    for k, (axis, sign) in enumerate((a, s) for a in "xyz" for s in (1.0, -1.0)):
-        out[k, 0] = out[k, 0] @ axis_rotation(axis, sign * angle)
+    turns = [(a, s * t) for t in np.atleast_1d(angle) for a in "xyz" for s in (1.0, -1.0)]
+    out = np.repeat(np.asarray(rotations, dtype=float)[None], len(turns), axis=0)
+    for k, (axis, t) in enumerate(turns):
+        out[k, 0] = out[k, 0] @ axis_rotation(axis, t)
     return out
 
 
@@ -860,8 +866,10 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
             refined, info = refiner.refine(motion, cams, masks, model.skeleton, starts, previous=before,
                                            search=search)
             info["reversed"] = info["tumbled"] = False
-            if (before is not None and f - 1 in done and refiner.tumble_deg > 0 and refiner.tumble_ratio > 0
-                    and info["cost_after"] > refiner.tumble_ratio * max(last_cost, _TUMBLE_FLOOR)):
+            if (before is not None and f - 1 in done and np.all(np.asarray(refiner.tumble_deg) > 0)
+                    and refiner.tumble_ratio > 0
+                    and (info["cost_after"] > refiner.tumble_ratio * max(last_cost, _TUMBLE_FLOOR)
+                         or info["cost_after"] > refiner.tumble_cost)):
                 turned = _tumbled(last, np.radians(refiner.tumble_deg))
                 many = rotations_to_motion(model, turned, np.repeat(root, len(turned), 0), np.arange(len(turned)))
                 alt, alt_info = refiner.refine(many.select([0]), cams, masks, model.skeleton,
