@@ -457,6 +457,31 @@ def test_tracking_follows_a_flip_by_turning_the_last_answer_over(actor, tmp_path
     assert results[0.0][-1] > 45.0, results  # without it the track falls behind, then is lost
 
 
+def test_a_track_that_fits_badly_is_tumbled_however_slowly_it_got_there(actor, tmp_path):
+    """The flip of the test above, with the frame-to-frame gate out of reach (a track lost
+    over several frames, its cost rising less than twice per frame): the absolute gate
+    ``tumble_cost`` still tumbles every badly fitted frame, here with two angles (±20°,
+    ±40°: 12 starts)."""
+    from pipeline.pose_refinement import refine_rotations
+
+    pitches = [0.0, 40.0, 80.0, 120.0]
+    refiner, model, rotations, world, cameras, rows, errors = _turning_scene(
+        actor, tmp_path, pitches, ["good"] * len(pitches), axis="x")
+    rotations[1:] = rotations[0]
+    refiner.heading_window = 0
+    refiner.tumble_ratio, refiner.tumble_deg = 1e9, [20.0, 40.0]
+    results, flags = {}, {}
+    for cost in (np.inf, 0.5):
+        refiner.tumble_cost = cost
+        out, _, infos = refine_rotations(refiner, model, rotations, world, cameras, rows, track=True,
+                                         extrapolate=False)
+        results[cost], flags[cost] = errors(out), [i["tumbled"] for i in infos]
+    assert not any(flags[np.inf])
+    assert flags[0.5][1:] == [True, True, True], (flags, results)
+    assert max(results[0.5]) < 6.0, results
+    assert results[np.inf][-1] > 45.0, results
+
+
 def test_a_start_posed_otherwise_is_placed_at_the_silhouettes(actor):
     """The body is upside down (turned 180° about its own left-right axis, about the
     pelvis); the estimate stands upright, its root placed so that its body sits where the
