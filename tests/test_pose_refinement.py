@@ -432,12 +432,11 @@ def test_tracking_follows_a_spin_by_carrying_its_velocity_on(actor, tmp_path):
     assert max(results[False][2:]) > 3 * max(results[True][2:]), results
 
 
-def test_tracking_follows_a_flip_by_turning_the_last_answer_over(actor, tmp_path):
-    """The body turns 40° a frame about its own left-right axis, as in a flip, and every
-    estimate but the first stands upright. Solved from the last answer, each frame stays
-    further behind and fits worse until the track is lost; turned by ±45° about each of
-    the body's axes, the last answer lands near the frame. Velocity is not carried on here,
-    so only the tumble can follow."""
+def _track_a_flip(actor, tmp_path, variants):
+    """The body pitching 40° a frame about its own left-right axis, every estimate but the
+    first upright, tracked (no second track, no velocity start) once per refiner setting in
+    ``variants`` ({key: {attribute: value}}). Returns per key the per-frame errors and the
+    frames' ``tumbled`` flags."""
     from pipeline.pose_refinement import refine_rotations
 
     pitches = [0.0, 40.0, 80.0, 120.0]
@@ -446,11 +445,22 @@ def test_tracking_follows_a_flip_by_turning_the_last_answer_over(actor, tmp_path
     rotations[1:] = rotations[0]
     refiner.heading_window = 0
     results, flags = {}, {}
-    for ratio in (0.0, 2.0):
-        refiner.tumble_ratio = ratio
+    for key, settings in variants.items():
+        for name, value in settings.items():
+            setattr(refiner, name, value)
         out, _, infos = refine_rotations(refiner, model, rotations, world, cameras, rows, track=True,
                                          extrapolate=False)
-        results[ratio], flags[ratio] = errors(out), [i["tumbled"] for i in infos]
+        results[key], flags[key] = errors(out), [i["tumbled"] for i in infos]
+    return results, flags
+
+
+def test_tracking_follows_a_flip_by_turning_the_last_answer_over(actor, tmp_path):
+    """The body turns 40° a frame about its own left-right axis, as in a flip, and every
+    estimate but the first stands upright. Solved from the last answer, each frame stays
+    further behind and fits worse until the track is lost; turned by ±45° about each of
+    the body's axes, the last answer lands near the frame. Velocity is not carried on here,
+    so only the tumble can follow."""
+    results, flags = _track_a_flip(actor, tmp_path, {0.0: {"tumble_ratio": 0.0}, 2.0: {"tumble_ratio": 2.0}})
     assert flags[2.0] == [False, True, True, True], (flags, results)
     assert not any(flags[0.0])
     assert max(results[2.0]) < 6.0, results
@@ -462,20 +472,9 @@ def test_a_track_that_fits_badly_is_tumbled_however_slowly_it_got_there(actor, t
     over several frames, its cost rising less than twice per frame): the absolute gate
     ``tumble_cost`` still tumbles every badly fitted frame, here with two angles (±20°,
     ±40°: 12 starts)."""
-    from pipeline.pose_refinement import refine_rotations
-
-    pitches = [0.0, 40.0, 80.0, 120.0]
-    refiner, model, rotations, world, cameras, rows, errors = _turning_scene(
-        actor, tmp_path, pitches, ["good"] * len(pitches), axis="x")
-    rotations[1:] = rotations[0]
-    refiner.heading_window = 0
-    refiner.tumble_ratio, refiner.tumble_deg = 1e9, [20.0, 40.0]
-    results, flags = {}, {}
-    for cost in (np.inf, 0.5):
-        refiner.tumble_cost = cost
-        out, _, infos = refine_rotations(refiner, model, rotations, world, cameras, rows, track=True,
-                                         extrapolate=False)
-        results[cost], flags[cost] = errors(out), [i["tumbled"] for i in infos]
+    both = {"tumble_ratio": 1e9, "tumble_deg": [20.0, 40.0]}
+    results, flags = _track_a_flip(actor, tmp_path, {np.inf: {**both, "tumble_cost": np.inf},
+                                                     0.5: {**both, "tumble_cost": 0.5}})
     assert not any(flags[np.inf])
     assert flags[0.5][1:] == [True, True, True], (flags, results)
     assert max(results[0.5]) < 6.0, results
