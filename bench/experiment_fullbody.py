@@ -342,8 +342,11 @@ def main(argv=None) -> int:
     parser.add_argument("--tumble-ratio", type=float, default=2.0,
                         help="a tracked frame costing this many times the frame before's is solved again "
                              "from the last answer turned about the body's axes (0: off)")
-    parser.add_argument("--tumble-deg", type=float, nargs="+", default=[45.0], metavar="DEG",
+    parser.add_argument("--tumble-deg", type=float, nargs="+", default=[20.0, 40.0], metavar="DEG",
                         help="the tumble's turns: ± each of these angles about each of the body's axes")
+    parser.add_argument("--tumble-typical", type=float, default=2.0,
+                        help="a tracked frame costing this many times the median of the pass's frames "
+                             "before it is tumbled too (0: off)")
     parser.add_argument("--tumble-cost", type=float, default=None,
                         help="a tracked frame costing more than this is tumbled too (default: never)")
     parser.add_argument("--no-extrapolate", dest="extrapolate", action="store_false",
@@ -364,7 +367,7 @@ def main(argv=None) -> int:
     cfg["refiner"] = {"part_candidates": args.limb_candidates, "search_orientation": args.orientation_search,
                       "heading_window": args.heading_window, "hold_spread_deg": args.hold_spread,
                       "ball_joints": args.ball_joints, "tumble_ratio": args.tumble_ratio,
-                      "tumble_deg": args.tumble_deg}
+                      "tumble_deg": args.tumble_deg, "tumble_typical": args.tumble_typical}
     if args.tumble_cost is not None:
         cfg["refiner"]["tumble_cost"] = args.tumble_cost
     if args.test_frames:

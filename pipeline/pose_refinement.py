@@ -169,9 +169,14 @@ class SilhouetteRefiner:
         keeping whichever fits better. In a flip or a cartwheel the body turns 30–50°
         between frames at 30 Hz, about an axis the root's extrapolated turn (which needs two
         tracked frames already turning) does not know yet. 0 turns it off.
+    tumble_typical : a tracked frame whose refined cost exceeds this many times the median
+        cost of the frames tracked before it in the pass (floored at 1 as above) is tumbled
+        too. A track lost over several frames rises less than twice a frame (backflip's
+        take-off: 1.3 → 4.1 → 5.6 → 9.0 after frames costing 0.85), and a take whose every
+        frame fits alike, badly or well, is left alone (pirouette costs 3–5 for most of
+        the take, its true poses no less). 0 turns it off.
     tumble_cost : a tracked frame whose refined cost exceeds this is tumbled too, however
-        it compares with the frame before (a track lost over several frames rises
-        slowly).
+        it compares with the frames before.
     place_starts : every start but the estimate is first moved to where the root tracker
         places its own pose in the frame's silhouettes (:class:`.root_tracking.RootTracker`),
         as it placed the estimate's: a start posed otherwise (the last answer in a flip, a
@@ -185,8 +190,9 @@ class SilhouetteRefiner:
                  coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
                  saturation: float = 10.0, limit_margin_deg: float = 20.0, part_candidates: int = 200,
                  search_orientation: bool = False, hold_spread_deg: float = 0.5, ball_joints: bool = True,
-                 heading_window: int = 5, heading_ratio: float = 0.8, tumble_deg: float = 45.0,
-                 tumble_ratio: float = 2.0, place_starts: bool = True, tumble_cost: float = np.inf):
+                 heading_window: int = 5, heading_ratio: float = 0.8, tumble_deg=(20.0, 40.0),
+                 tumble_ratio: float = 2.0, place_starts: bool = True, tumble_cost: float = np.inf,
+                 tumble_typical: float = 2.0):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -207,6 +213,7 @@ class SilhouetteRefiner:
         self.tumble_ratio = tumble_ratio
         self.place_starts = place_starts
         self.tumble_cost = tumble_cost
+        self.tumble_typical = tumble_typical
 
     # ------------------------------------------------------------------ setup
     def fit(self, actor, poses: Motion | None = None) -> "SilhouetteRefiner":
@@ -638,6 +645,18 @@ def _turned_round(rotations) -> np.ndarray:
     return out
 
 
+def _tumble_due(refiner: SilhouetteRefiner, cost: float, costs) -> bool:
+    """Whether a tracked frame refined to ``cost`` is to be tumbled, after the frames of
+    the pass before it cost ``costs`` (the frame before's last): see
+    :class:`SilhouetteRefiner`'s ``tumble_ratio``, ``tumble_typical`` and ``tumble_cost``."""
+    if not costs or not np.all(np.asarray(refiner.tumble_deg) > 0):
+        return False
+    return bool((refiner.tumble_ratio > 0 and cost > refiner.tumble_ratio * max(costs[-1], _TUMBLE_FLOOR))
+                or (refiner.tumble_typical > 0
+                    and cost > refiner.tumble_typical * max(float(np.median(costs)), _TUMBLE_FLOOR))
+                or cost > refiner.tumble_cost)
+
+
 def _tumbled(rotations, angle) -> np.ndarray:
     """(6·A, B, 3, 3): local rotations (B, 3, 3) with the root turned by ±each of the A
     angles in ``angle`` (radians, one or several) about each of its own axes."""
@@ -833,7 +852,7 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     world = np.array(world, dtype=float)
     infos = []
     last = None if previous is None else np.asarray(previous, dtype=float)
-    last_cost = np.inf
+    costs = []  # the refined costs of the frames of this pass so far, in order
     ahead, done = None, set()
     heading = _OtherHeading(refiner, model) if track and search and refiner.heading_window > 0 else None
     estimates = rotations.copy()
@@ -866,10 +885,7 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
             refined, info = refiner.refine(motion, cams, masks, model.skeleton, starts, previous=before,
                                            search=search)
             info["reversed"] = info["tumbled"] = False
-            if (before is not None and f - 1 in done and np.all(np.asarray(refiner.tumble_deg) > 0)
-                    and refiner.tumble_ratio > 0
-                    and (info["cost_after"] > refiner.tumble_ratio * max(last_cost, _TUMBLE_FLOOR)
-                         or info["cost_after"] > refiner.tumble_cost)):
+            if before is not None and f - 1 in done and _tumble_due(refiner, info["cost_after"], costs):
                 turned = _tumbled(last, np.radians(refiner.tumble_deg))
                 many = rotations_to_motion(model, turned, np.repeat(root, len(turned), 0), np.arange(len(turned)))
                 alt, alt_info = refiner.refine(many.select([0]), cams, masks, model.skeleton,
@@ -877,7 +893,7 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
                 if alt_info["cost_after"] < info["cost_after"]:
                     alt_info["nfev"] += info["nfev"]
                     refined, info = alt, {**alt_info, "reversed": False, "tumbled": True}
-            last_cost = info["cost_after"]
+            costs.append(info["cost_after"])
             rotations[f], world[f] = answer(refined)
             ahead = None
             if last is not None and f - 1 in done:

@@ -415,7 +415,8 @@ def test_a_run_of_frames_facing_the_wrong_way_is_turned_round(actor, tmp_path):
 def test_tracking_follows_a_spin_by_carrying_its_velocity_on(actor, tmp_path):
     """The body spins 45° about the vertical between frames; the first two estimates are right,
     the later ones face the first frame's way. The last answer alone is 45° behind each
-    frame; carried on at the same speed it lands on the frame."""
+    frame; carried on at the same speed it lands on the frame. The tumble is off, so only
+    the carried-on start can follow."""
     from pipeline.pose_refinement import refine_rotations
 
     yaws = [0.0, 45.0, 90.0, 135.0, 180.0]
@@ -423,6 +424,7 @@ def test_tracking_follows_a_spin_by_carrying_its_velocity_on(actor, tmp_path):
         actor, tmp_path, yaws, ["good"] * len(yaws))
     rotations[2:] = rotations[0]
     refiner.heading_window = 0
+    refiner.tumble_deg = 0.0
     results = {}
     for extrapolate in (False, True):
         out, _, _ = refine_rotations(refiner, model, rotations, world, cameras, rows, track=True,
@@ -460,7 +462,8 @@ def test_tracking_follows_a_flip_by_turning_the_last_answer_over(actor, tmp_path
     further behind and fits worse until the track is lost; turned by ±45° about each of
     the body's axes, the last answer lands near the frame. Velocity is not carried on here,
     so only the tumble can follow."""
-    results, flags = _track_a_flip(actor, tmp_path, {0.0: {"tumble_ratio": 0.0}, 2.0: {"tumble_ratio": 2.0}})
+    results, flags = _track_a_flip(actor, tmp_path, {0.0: {"tumble_ratio": 0.0, "tumble_typical": 0.0},
+                                                     2.0: {"tumble_ratio": 2.0, "tumble_deg": 45.0}})
     assert flags[2.0] == [False, True, True, True], (flags, results)
     assert not any(flags[0.0])
     assert max(results[2.0]) < 6.0, results
@@ -472,13 +475,34 @@ def test_a_track_that_fits_badly_is_tumbled_however_slowly_it_got_there(actor, t
     over several frames, its cost rising less than twice per frame): the absolute gate
     ``tumble_cost`` still tumbles every badly fitted frame, here with two angles (±20°,
     ±40°: 12 starts)."""
-    both = {"tumble_ratio": 1e9, "tumble_deg": [20.0, 40.0]}
+    both = {"tumble_ratio": 1e9, "tumble_typical": 0.0, "tumble_deg": [20.0, 40.0]}
     results, flags = _track_a_flip(actor, tmp_path, {np.inf: {**both, "tumble_cost": np.inf},
                                                      0.5: {**both, "tumble_cost": 0.5}})
     assert not any(flags[np.inf])
     assert flags[0.5][1:] == [True, True, True], (flags, results)
     assert max(results[0.5]) < 6.0, results
     assert results[np.inf][-1] > 45.0, results
+
+
+def test_the_tumble_gate_follows_a_track_lost_slowly_and_spares_a_take_that_fits_alike():
+    """The gate on the costs alone. Backflip's take-off (costs from the bench's take) rises
+    less than twice a frame after frames costing 0.85: only the first rise passes the
+    frame-to-frame gate, the take's median catches the rest. A take costing 3–4 throughout
+    (pirouette's level, its true poses no lower) is never tumbled."""
+    from pipeline.pose_refinement import SilhouetteRefiner, _tumble_due
+
+    def gated(refiner, costs):
+        return [_tumble_due(refiner, c, costs[:k]) for k, c in enumerate(costs)]
+
+    flip = [0.85] * 10 + [1.3, 4.1, 5.6, 9.0]
+    plateau = [3.4, 3.6, 3.2, 3.8, 4.1, 3.5, 4.3, 3.9]
+    both, frame_only = SilhouetteRefiner(), SilhouetteRefiner(tumble_typical=0.0)
+    assert gated(both, flip) == [False] * 11 + [True] * 3
+    assert gated(frame_only, flip) == [False] * 11 + [True, False, False]
+    assert not any(gated(both, plateau))
+    assert not any(gated(SilhouetteRefiner(tumble_deg=0.0), flip))
+    assert gated(SilhouetteRefiner(tumble_ratio=0.0, tumble_typical=0.0, tumble_cost=3.0), plateau) == \
+        [False] + [True, True, True, True, True, True, True]
 
 
 def test_a_start_posed_otherwise_is_placed_at_the_silhouettes(actor):
