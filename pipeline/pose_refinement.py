@@ -35,8 +35,9 @@ the estimate's pose, and a body upside down hangs on the other side of the pelvi
 track follows the body facing the other way (turned 180° about the vertical, the classic
 silhouette ambiguity) and takes over a run of frames it fits clearly better
 (:class:`_OtherHeading`). A spinning root is carried on at its last rate as one more start,
-and a frame that fits much worse than the one before is solved again from the last answer
-turned over a little about each of the body's axes (``tumble_deg``, a flip).
+and a frame that fits much worse than the one before, or than the pass's frames so far
+typically do, is solved again from the last answer turned over a little about each of the
+body's axes (``tumble_deg``, a flip).
 """
 
 from __future__ import annotations
@@ -165,10 +166,10 @@ class SilhouetteRefiner:
         ``tumble_ratio`` times the frame before's (or times 1, a good real fit's cost, if
         that is more) is solved again from the frame before's answer with the body turned
         by ± each angle of ``tumble_deg`` (one or several) about each of its own three
-        axes (6 starts per angle),
-        keeping whichever fits better. In a flip or a cartwheel the body turns 30–50°
-        between frames at 30 Hz, about an axis the root's extrapolated turn (which needs two
-        tracked frames already turning) does not know yet. 0 turns it off.
+        axes (6 starts per angle; by default ±20° and ±40°), keeping whichever fits
+        better. In a flip or a cartwheel the body turns 30–50° between frames at 30 Hz,
+        about an axis the root's extrapolated turn (which needs two tracked frames already
+        turning) does not know yet. 0 turns it off.
     tumble_typical : a tracked frame whose refined cost exceeds this many times the median
         cost of the frames tracked before it in the pass (floored at 1 as above) is tumbled
         too. A track lost over several frames rises less than twice a frame (backflip's
