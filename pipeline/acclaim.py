@@ -95,12 +95,13 @@ class Skeleton:
             stack.extend(reversed(self.children.get(name, [])))
         return order
 
+    def dofs(self, name: str):
+        """The channel names of segment ``name`` in AMC order ("root" included)."""
+        return self.root.order if name == "root" else self.bones[name].dofs
+
     def channel_layout(self) -> dict[str, list[str]]:
         """Channel names of every segment that an AMC frame may carry, root first."""
-        layout = {"root": list(self.root.order)}
-        for name, bone in self.bones.items():
-            layout[name] = list(bone.dofs)
-        return layout
+        return {name: list(self.dofs(name)) for name in ("root", *self.bones)}
 
 
 @dataclass

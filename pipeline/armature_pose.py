@@ -238,7 +238,7 @@ def limit_rotation_settings(skeleton: Skeleton, name: str, rest_matrix) -> Limit
     without limits are left free.
     """
     bone = skeleton.bones[name] if name != "root" else None
-    dofs = skeleton.root.order if bone is None else bone.dofs
+    dofs = skeleton.dofs(name)
     limits = bone.limits if bone is not None else []
     k = np.asarray(rest_matrix, dtype=float).T @ ASF_TO_BLENDER @ axis_matrix(skeleton, name)
     target = np.argmax(np.abs(k), axis=0)  # bone axis of each ASF joint axis

@@ -73,7 +73,7 @@ def local_rotations(skeleton: Skeleton, motion: Motion) -> tuple[list[str], np.n
     n = motion.n_frames
     out = np.empty((n, len(names), 3, 3))
     for j, name in enumerate(names):
-        dofs = skeleton.root.order if name == "root" else skeleton.bones[name].dofs
+        dofs = skeleton.dofs(name)
         c = axis_matrix(skeleton, name)
         m = _channel_rotation(dofs, _channels(motion, name, dofs, n))
         out[:, j] = c @ m @ c.T
@@ -138,7 +138,7 @@ def motion_from_local_rotations(skeleton: Skeleton, names, local: np.ndarray,
     channels: dict[str, np.ndarray] = {}
     n = local.shape[0]
     for j, name in enumerate(names):
-        dofs = skeleton.root.order if name == "root" else skeleton.bones[name].dofs
+        dofs = skeleton.dofs(name)
         values = np.zeros((n, len(dofs)))
         c = axis_matrix(skeleton, name)
         rot_idx = [i for i, d in enumerate(dofs) if d in ROTATION_DOFS]

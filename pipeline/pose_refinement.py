@@ -341,7 +341,7 @@ class SilhouetteRefiner:
         values = [(s, i, params[:, k]) for k, (s, i, _, _) in enumerate(self.layout_)]
         for s, i, v in [*values, *((s, i, value) for (s, i), value in self.held_.items())]:
             if s not in channels:
-                dofs = self.skeleton_.root.order if s == "root" else self.skeleton_.bones[s].dofs
+                dofs = self.skeleton_.dofs(s)
                 channels[s] = np.zeros((n, len(dofs)))
             channels[s][:, i] = v
         return Motion(np.arange(n), channels)
