@@ -226,8 +226,11 @@ class Dataset:
         """(row slice, [masks per camera]) per chunk, for streaming large datasets."""
         size = int(self.manifest["chunk_size"])
         for index, n in self._chunks():
-            masks = [self._load(index, f"mask_{c}") for c in range(len(self.camera_names))]
-            yield slice(index * size, index * size + n), masks
+            yield slice(index * size, index * size + n), self._chunk_masks(index, range(len(self.camera_names)))
+
+    def _chunk_masks(self, index: int, cameras) -> list[np.ndarray]:
+        """Chunk ``index``'s silhouettes of the cameras (indices) in ``cameras``."""
+        return [self._load(index, f"mask_{c}") for c in cameras]
 
 
 class MaskRows:
@@ -254,7 +257,7 @@ class MaskRows:
         if index not in self._cache:
             if len(self._cache) >= self.cached_chunks:
                 self._cache.pop(next(iter(self._cache)))
-            self._cache[index] = [self.dataset._load(index, f"mask_{c}") for c in self.cameras]
+            self._cache[index] = self.dataset._chunk_masks(index, self.cameras)
             self.chunk_reads += 1
         return [m[frame - index * self._size] for m in self._cache[index]]
 
