@@ -381,15 +381,21 @@ def main(argv=None) -> int:
         # folds run as separate processes (one per core), put together into one report
         import json
 
-        all_results, timings_s = {}, {}
+        all_results, timings_s, refined = {}, {}, []
         for other in args.merge:
             prefix = "experiment_fullbody" + ("_quick" if args.quick else "")
             saved = json.loads((OUT / f"{prefix}_{other}.json").read_text())
             for synth, folds in saved["results"].items():
-                all_results.setdefault(synth, {}).update(folds)
+                for take, fold in folds.items():
+                    # runs of other methods on the same fold add their rows to it
+                    into = all_results.setdefault(synth, {}).setdefault(take, {"results": {}})
+                    into.update({k: v for k, v in fold.items() if k != "results"})
+                    for case, rows in fold["results"].items():
+                        into["results"].setdefault(case, {}).update(rows)
             for k, v in saved["timings"].items():
                 timings_s[k] = timings_s.get(k, 0.0) + v
-        report(all_results, list(all_results), saved["config"]["refine"])
+            refined += [r for r in saved["config"]["refine"] if r not in refined]
+        report(all_results, list(all_results), refined)
         print(markdown_table(["stage", "wall s (summed over the runs)"],
                              [[k, f"{v:.1f}"] for k, v in timings_s.items()]))
         return 0
