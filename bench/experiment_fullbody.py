@@ -149,7 +149,7 @@ def run_fold(cfg, data, test_take, synth, timings):
         results[case]["oracle"] = scorers[case](near)
         pw, _ = partwise_nearest(test_rot[case], pool, names, defaults["parents"], parts, defaults["bone_weights"])
         results[case]["part-wise oracle"] = scorers[case](pw)
-    preds = {}
+    preds, starts = {}, {}
     methods = cfg["methods"] if synth != "mix+pose" else [m for m in cfg["methods"] if m in ("aligned", "parts")]
     for method in methods:
         params = dict(defaults)
@@ -179,6 +179,8 @@ def run_fold(cfg, data, test_take, synth, timings):
                 r.update({"fit_s": fit_s, "predict_ms_per_frame": ms})
                 results[case][label] = r
                 preds[case, label] = pred
+                if cfg.get("refine_starts") and label in cfg["refine"] and case in cfg["refine_cases"]:
+                    starts[case, label] = est.candidates(test_x[case], cfg["refine_starts"])
         log(f"  {take_label(test_take)} / {synth} / {method}: " + ", ".join(
             f"{case} {results[case].get('aligned fast' if method == 'aligned' else method, {}).get('bone_axis_deg', float('nan')):.1f}°"
             for case in CASES))
@@ -189,7 +191,8 @@ def run_fold(cfg, data, test_take, synth, timings):
             with timings(f"refine {label}"):
                 t0 = time.monotonic()
                 refined = refine_estimates(data, tests[case], preds[case, label], cfg["refine_passes"], pool,
-                                           cfg["search_passes"], cfg["extrapolate"], **cfg["refiner"])
+                                           cfg["search_passes"], cfg["extrapolate"], starts.get((case, label)),
+                                           **cfg["refiner"])
                 ms = 1000 * (time.monotonic() - t0) / len(preds[case, label])
             r = scorers[case](refined)
             r["refine_ms_per_frame"] = ms
@@ -200,11 +203,13 @@ def run_fold(cfg, data, test_take, synth, timings):
             "results": results}
 
 
-def refine_estimates(data, test_data, rotations, passes, pool, search_passes, extrapolate=True, **refiner_params):
+def refine_estimates(data, test_data, rotations, passes, pool, search_passes, extrapolate=True,
+                     start_rotations=None, **refiner_params):
     """The product's refinement of a take's estimates, as ``predict --refine`` runs it: roots
     placed from the silhouettes, then each frame fitted to the test masks starting from the
     estimate (its limbs searched over configurations of the fold's training poses ``pool``)
-    and from its neighbour's answer, ``passes`` times (forwards, backwards, …).
+    and from its neighbour's answer, ``passes`` times (forwards, backwards, …), the first
+    pass also from ``start_rotations`` (N, K, B, 3, 3; the method's own candidates).
     ``refiner_params``: :class:`SilhouetteRefiner` settings other than the defaults."""
     from pipeline.pose_refinement import fit_refiner, refine_sequence
     from pipeline.training import dataset_views, locate_roots
@@ -214,7 +219,8 @@ def refine_estimates(data, test_data, rotations, passes, pool, search_passes, ex
     cams, rows = dataset_views(model, test_data)
     world = locate_roots(model, cams, rows, rotations)
     refined, _, _ = refine_sequence(refiner, model, rotations, world, cams, rows, passes,
-                                    search_passes=search_passes, extrapolate=extrapolate)
+                                    start_rotations=start_rotations, search_passes=search_passes,
+                                    extrapolate=extrapolate)
     return refined
 
 
@@ -328,6 +334,9 @@ def main(argv=None) -> int:
                              "with tracking, as predict/capture --refine), e.g. 'aligned fast' ridge")
     parser.add_argument("--refine-cases", nargs="+", default=["product"], choices=list(CASES))
     parser.add_argument("--refine-passes", type=int, default=3)
+    parser.add_argument("--refine-starts", type=int, default=0, metavar="K",
+                        help="the first pass also starts from each method's K own candidate poses "
+                             "(as predict/capture --refine-starts; methods that regress have none)")
     parser.add_argument("--limb-candidates", type=int, default=200,
                         help="limb configurations searched per limb before each local solve (0: none)")
     parser.add_argument("--search-passes", type=int, default=1, help="passes that search the limbs")
@@ -362,6 +371,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     cfg = config(args.quick, args.methods, args.refine, args.refine_cases)
     cfg["refine_passes"] = args.refine_passes
+    cfg["refine_starts"] = args.refine_starts
     cfg["search_passes"] = args.search_passes
     cfg["extrapolate"] = args.extrapolate
     cfg["refiner"] = {"part_candidates": args.limb_candidates, "search_orientation": args.orientation_search,

@@ -112,7 +112,7 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
     body = BodyPoints(model)
     refiner = None
     if refine:
-        from .pose_refinement import refine_sequence, refiner_for_model, training_neighbor_rotations
+        from .pose_refinement import refine_sequence, refiner_for_model
 
         refiner = refiner_for_model(model, search=refine_search)
     total = footage.frame_numbers()
@@ -142,7 +142,7 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
                 by_name = {c.name: c for c in footage.cameras}
                 # the track goes on from the last frame of the batch before
                 previous = results["rotations"][-1][-1] if results["rotations"] else None
-                starts = (training_neighbor_rotations(estimator, views, refine_starts)
+                starts = (estimator.candidates(views, refine_starts)
                           if refine_starts > 0 else None)
                 rotations, world, _ = refine_sequence(refiner, model, rotations, np.array(world),
                                                       [by_name[n] for n in names], masks_work,

@@ -108,6 +108,10 @@ class PartAlignedEstimator(PoseEstimatorBase):
     def _shared_k(self):
         return self.k_lle
 
+    def _candidate_space(self, x):
+        # the parts have no embedding in common: whole-body candidates come from PCA space
+        return self.x_img_, x, self.node_rotations_[:self.x_img_.shape[0]]
+
     def _predict_method(self, x, mode, quality, neighbors):
         if mode not in ("fast", "exact"):
             raise PipelineError(f"mode must be 'fast' or 'exact', got {mode!r}")

@@ -234,6 +234,27 @@ class PoseEstimatorBase(BaseEstimator):
         quality["empty_views"] = empty if empty is not None else np.zeros((x.shape[0], 0), bool)
         return rotations, quality
 
+    def candidates(self, images, k: int) -> np.ndarray:
+        """(N, k, B, 3, 3) local rotations of the k training poses nearest each frame where
+        the method itself looks for them (PCA space, the LLE or KPCA embedding, the common
+        manifold), nearest first: the retrieval's own alternatives to its combined answer,
+        e.g. as extra starting poses for the silhouette refinement."""
+        self._check_fitted()
+        features, _ = self._features(images)
+        if features.shape[1] != self.n_features_in_:
+            raise PipelineError(f"the model was trained on {self.n_features_in_} features per frame, "
+                                f"got {features.shape[1]} (different image size or number of views?)")
+        if int(k) < 1:
+            raise PipelineError(f"the number of candidate poses must be 1 or more, got {k}")
+        space, queries, rotations = self._candidate_space(self.pca_.transform(features))
+        idx, _ = mf.nearest_neighbors(space, queries, min(int(k), len(space)))
+        return np.asarray(rotations)[idx]
+
+    def _candidate_space(self, x):
+        """(points the method searches, the frames placed among them, their poses)."""
+        raise PipelineError(f"the {self.method} estimator keeps no training poses to offer as "
+                            "candidates (it regresses the pose)")
+
     def _check_fitted(self):
         if not hasattr(self, "pca_"):
             raise PipelineError(f"the {self.method} estimator has not been fitted")
@@ -439,6 +460,10 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
         w, _ = mf.reconstruction_weights(y, node_coords, idx, self.reg)
         return combine_poses(self.node_rotations_, idx, w)
 
+    def _candidate_space(self, x):
+        # every node, the pose-only ones too: a pose with no image is reached only here
+        return self.embedding_, self.place_fast(x), self.node_rotations_
+
     def _predict_method(self, x, mode, quality, neighbors):
         if mode not in ("fast", "exact"):
             raise PipelineError(f"mode must be 'fast' or 'exact', got {mode!r}")
@@ -515,6 +540,9 @@ class PcaKnnEstimator(PoseEstimatorBase):
     def _shared_k(self):
         return self.k_gen  # x_train_ is the quality set itself
 
+    def _candidate_space(self, x):
+        return self.x_train_, x, self.rotations_
+
     def _predict_method(self, x, mode, quality, neighbors):
         idx = neighbors[0][:, :self.k_gen]
         w = neighbor_weights(x, self.x_train_, idx, self.weights, self.reg)
@@ -559,6 +587,9 @@ class LleKnnEstimator(PoseEstimatorBase):
         idx, _ = mf.nearest_neighbors(self.x_train_, x, self.k_lle)
         w, _ = mf.reconstruction_weights(x, self.x_train_, idx, self.reg)
         return np.einsum("qk,qkd->qd", w, self.embedding_[idx])
+
+    def _candidate_space(self, x):
+        return self.embedding_, self.transform(x), self.rotations_
 
     def _predict_method(self, x, mode, quality, neighbors):
         y = self.transform(x)
@@ -698,6 +729,9 @@ class KpcaEstimator(PoseEstimatorBase):
         k = _rbf(x, self.x_train_, self.gamma_)
         k = k - self.k_fit_rows_[None, :] - k.mean(axis=1, keepdims=True) + self.k_fit_all_
         return k @ self.alphas_
+
+    def _candidate_space(self, x):
+        return self.features_, self.transform(x), self.rotations_
 
     def _predict_method(self, x, mode, quality, neighbors):
         f = self.transform(x)

@@ -699,24 +699,6 @@ def concatenate_motions(frames, frame_ids) -> Motion:
                   {k: np.concatenate([m.channels[k] for m in frames], axis=0) for k in keys})
 
 
-def training_neighbor_rotations(estimator, features, k: int) -> np.ndarray:
-    """(N, k, B, 3, 3) local rotations of the k training images nearest each feature row in
-    the estimator's PCA space (the retrieval's own candidates, as extra starting poses)."""
-    from . import manifold as mf
-
-    x = estimator.pca_.transform(estimator._features(features)[0])
-    if hasattr(estimator, "x_train_") and hasattr(estimator, "rotations_"):
-        train_x, rotations = estimator.x_train_, estimator.rotations_
-    elif hasattr(estimator, "x_img_") and hasattr(estimator, "node_rotations_"):
-        train_x = estimator.x_img_
-        rotations = estimator.node_rotations_[estimator.image_nodes_[:len(train_x)]]
-    else:
-        raise PipelineError(f"the {getattr(estimator, 'method', '?')} estimator keeps no training "
-                            "poses to start the refinement from")
-    idx, _ = mf.nearest_neighbors(train_x, x, min(int(k), len(train_x)))
-    return np.asarray(rotations)[idx]
-
-
 def training_pose_starts(model, dataset_path, k: int, estimate: Motion, rows) -> list[list[Motion]]:
     """Per row of ``estimate`` (dataset frames ``rows``), k one-frame motions: the nearest
     training poses with the estimate's root translation."""
@@ -726,7 +708,7 @@ def training_pose_starts(model, dataset_path, k: int, estimate: Motion, rows) ->
 
     dataset = open_dataset(dataset_path)
     features, _ = dataset_features(dataset, model.estimator._preprocessor(), model.camera_names)
-    neigh = training_neighbor_rotations(model.estimator, features[np.asarray(rows)], k)
+    neigh = model.estimator.candidates(features[np.asarray(rows)], k)
     root = root_translation(model.skeleton, estimate)
     out = []
     for f in range(len(neigh)):
@@ -831,8 +813,8 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     """Refine per-frame local rotations (N, B, 3, 3) in ``model.bone_names`` order and world
     root positions (N, 3) against ``masks_rows[f][c]`` (camera c's mask, or None when the view
     is missing). Frames with no root position or no view are left as they are.
-    ``start_rotations`` (N, K, B, 3, 3): extra starting poses per frame (e.g.
-    :func:`training_neighbor_rotations`), placed at the frame's root.
+    ``start_rotations`` (N, K, B, 3, 3): extra starting poses per frame (e.g. the
+    estimator's ``candidates``), placed at the frame's root.
     ``track``: the previous frame's refined pose (``previous``, (B, 3, 3), stands in for the
     frame before the first, e.g. the last of an earlier batch) is also a start: footage
     moves little between frames, so the last answer is usually closer than any retrieved

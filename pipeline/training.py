@@ -259,9 +259,9 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
     cams, rows = dataset_views(model, dataset)
     world = locate_roots(model, cams, rows, rotations)
     if refine:
-        from .pose_refinement import refine_sequence, refiner_for_model, training_neighbor_rotations
+        from .pose_refinement import refine_sequence, refiner_for_model
 
-        starts = (training_neighbor_rotations(model.estimator, features, refine_starts)
+        starts = (model.estimator.candidates(features, refine_starts)
                   if refine_starts > 0 else None)
         with Progress(dataset.n_frames * refine_passes, label="refine", unit="frames") as progress:
             rotations, world, _ = refine_sequence(

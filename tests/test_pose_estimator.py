@@ -219,6 +219,40 @@ def test_baselines_beat_chance(arm, method, params):
     assert arm_error_deg(poses, p_test).mean() < 35.0  # chance is ~75°
 
 
+@pytest.mark.parametrize("method,params", [
+    ("pca-knn", {"k_gen": 3}),
+    ("lle-knn", {"k_lle": 12, "n_components": 6}),
+    ("kpca", {"n_components": 8}),
+    ("aligned", {"k_lle": 15}),
+])
+def test_candidates_are_the_methods_own_nearest_training_poses(arm, method, params):
+    x, p, x_test, p_test = arm
+    est = pe.make_estimator(method, parents=ARM_PARENTS, pca_components=100, **params).fit(x[:600], p[:600])
+    own = est.candidates(x[:100], 4)
+    assert own.shape == (100, 4, *p.shape[1:])
+    # a training image's nearest candidate is its own pose
+    assert np.mean(np.all(np.isclose(own[:, 0], p[:100]), axis=(1, 2, 3))) > 0.9
+    near = est.candidates(x_test, 4)
+    errors = np.stack([arm_error_deg(near[:, j], p_test) for j in range(4)], axis=1)
+    assert errors[:, 0].mean() < 35.0  # chance is ~75°
+    assert errors.min(axis=1).mean() < errors[:, 0].mean()  # the others are alternatives, not copies
+    with pytest.raises(PipelineError, match="1 or more"):
+        est.candidates(x_test, 0)
+
+
+def test_aligned_candidates_reach_poses_that_have_no_image(arm):
+    x, p, x_test, _ = arm
+    extra = random_arm_poses(600, np.random.default_rng(9))
+    est = pe.AlignedManifoldEstimator(k_lle=15, parents=ARM_PARENTS, pca_components=100)
+    est.fit(x[:600], p[:600], extra_poses=extra)
+    near = est.candidates(x_test, 5).reshape(-1, *p.shape[1:])
+    from_extra = np.any(np.all(np.isclose(near[:, None], extra[None]), axis=(2, 3, 4)), axis=1)
+    assert 0.05 < from_extra.mean() < 0.95
+    ridge = pe.make_estimator("ridge", parents=ARM_PARENTS, pca_components=100).fit(x[:600], p[:600])
+    with pytest.raises(PipelineError, match="no training poses"):
+        ridge.candidates(x_test, 3)
+
+
 def test_own_transforms_match_scikit_learn(arm):
     from sklearn.decomposition import KernelPCA
     from sklearn.manifold import LocallyLinearEmbedding
