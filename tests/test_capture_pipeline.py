@@ -234,7 +234,7 @@ def test_predict_with_refinement_improves_a_poor_estimate(trained, tmp_path):
         return json.loads(proc.stdout)
 
     _ok(run_cli("predict", trained / "model", tmp_path / "few", "--out", tmp_path / "quick.amc",
-                "--refine", "--refine-passes", "1", "--no-refine-search"))
+                "--refine", "--refine-passes", "1", "--no-refine-search", "--refine-starts", "2"))
     plain, refined = score(tmp_path / "plain.amc"), score(tmp_path / "refined.amc")
     assert refined["frames"] == plain["frames"] == score(tmp_path / "quick.amc")["frames"] == 4
     assert plain["bone_axis_deg"] > 10.0
