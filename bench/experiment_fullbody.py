@@ -309,6 +309,15 @@ def per_bone_figure(all_results, synth, labels):
 
 # --------------------------------------------------------------------------- main
 
+def _number_or_word(value: str):
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except ValueError:
+            pass
+    return value
+
+
 def config(quick: bool, methods, refine=(), refine_cases=("product",)):
     cfg = {"scale": 0.125, "train_frames": "::2", "exact": True,
            "methods": list(methods), "refine": list(refine), "refine_cases": list(refine_cases),
@@ -363,7 +372,7 @@ def main(argv=None) -> int:
     parser.add_argument("--test-frames", help="test frames of each take, e.g. ::4 (default) or 0:160:4; "
                                               "a slice other than the default renders its own test sets")
     parser.add_argument("--aligned", nargs="+", default=[], metavar="NAME=VALUE",
-                        help="aligned estimator parameters, e.g. n_components=96 mu=10000 k_lle=40 "
+                        help="aligned estimator parameters, e.g. n_components=96 mu=10000 k_lle=40 k_gen=40 weights=uniform "
                              "(bench/experiment_aligned_params.py's whole-body choice)")
     parser.add_argument("--tag", default="", help="suffix of the results JSON (a part of the folds)")
     parser.add_argument("--merge", nargs="+", metavar="TAG",
@@ -384,7 +393,7 @@ def main(argv=None) -> int:
         cfg["test_frames"] = args.test_frames
     for item in args.aligned:
         key, _, value = item.partition("=")
-        cfg["params"]["aligned"][key] = float(value) if "." in value or "e" in value else int(value)
+        cfg["params"]["aligned"][key] = _number_or_word(value)
     cfg["exact"] = not args.no_exact
     name = "experiment_fullbody" + ("_quick" if args.quick else "") + (f"_{args.tag}" if args.tag else "")
     if args.merge:

@@ -341,6 +341,12 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
     s = n(1−R)/R, and without extra poses a (1−R) share of the training frames lose
     their image and become pose-only points (the report's Fig. 17 experiment).
 
+    ``weights``: how the poses of the k_gen nearest nodes make the estimate: "lle" (the
+    report's: the weights that rebuild the frame's coordinate from theirs) or "uniform"
+    (their plain rotation mean). In a high-dimensional embedding (the whole body's d = 96)
+    the reconstruction weights fit the coordinate almost exactly, with large weights of
+    both signs, and a wider uniform mean is the steadier estimate.
+
     ``mode``: "fast" places a new frame out of sample — its k_lle training images in
     PCA space rebuild it, and the same weights rebuild its common-manifold coordinate
     (Bengio et al. 2004); "exact" appends the frames to the image graph and re-solves
@@ -363,10 +369,12 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
 
     def __init__(self, k_lle=20, k_gen=5, ratio=None, n_components=12, mu=100.0, mode="fast",
                  scaling="kpca", k_lle_pose=None, exact_batch_size=50, exact_max_new_neighbors=0.5,
-                 exact_max_median_ratio=1.1, size=60, margin=0.05, aspect="pad", pca_components=200,
-                 pca_tol=1e-6, pose_feature="auto", parents=None, bone_weights=None, reg=1e-3, k_quality=10, off_manifold_threshold=2.0, random_state=0):
+                 exact_max_median_ratio=1.1, weights="lle", size=60, margin=0.05, aspect="pad",
+                 pca_components=200, pca_tol=1e-6, pose_feature="auto", parents=None, bone_weights=None,
+                 reg=1e-3, k_quality=10, off_manifold_threshold=2.0, random_state=0):
         self.k_lle = k_lle
         self.k_gen = k_gen
+        self.weights = weights
         self.ratio = ratio
         self.n_components = n_components
         self.mu = mu
@@ -409,6 +417,8 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
                 raise PipelineError(f"k_lle = {k} needs more than {count} {what} points")
         if self.mu <= 0:
             raise PipelineError(f"mu (pose graph weight) must be > 0, got {self.mu}")
+        if self.weights not in ("lle", "uniform"):
+            raise PipelineError(f"unknown neighbour weighting {self.weights!r}; use 'lle' or 'uniform'")
         self.x_img_ = x[with_image]
         m_x, _, _ = mf.lle_matrix(self.x_img_, self.k_lle, self.reg)
         m_e, _, _ = mf.lle_matrix(self._pose_feature(node_rot), k_pose, self.reg)
@@ -457,7 +467,7 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
 
     def _poses_at(self, y, node_coords):
         idx, _ = mf.nearest_neighbors(node_coords, y, self.k_gen)
-        w, _ = mf.reconstruction_weights(y, node_coords, idx, self.reg)
+        w = neighbor_weights(y, node_coords, idx, self.weights, self.reg)
         return combine_poses(self.node_rotations_, idx, w)
 
     def _candidate_space(self, x):

@@ -114,7 +114,7 @@ def dataset_rotations(dataset: Dataset, skeleton: Skeleton | None = None) -> tup
 # the aligned method's whole-body setting (bench/experiment_aligned_params.py, scored on one
 # left-out take and checked on three others); the estimator's own defaults are the
 # single-joint setting of the report's shoulder experiment
-WHOLE_BODY_PARAMS = {"n_components": 96, "mu": 1e4, "k_lle": 40}
+WHOLE_BODY_PARAMS = {"n_components": 96, "mu": 1e4, "k_lle": 40, "k_gen": 40, "weights": "uniform"}
 
 
 def moving_bones(rotations, names, degrees: float = 15.0) -> list[str]:
@@ -136,8 +136,9 @@ def method_defaults(method: str, rotations, names) -> tuple[dict, str]:
         return {}, ""
     moving = moving_bones(rotations, names)
     if len(moving) >= 4 and len(rotations) >= 1000:
-        return dict(WHOLE_BODY_PARAMS), (f"{len(moving)} bones move: whole-body setting d 96, "
-                                         "mu 1e4, k_lle 40 (any of them given on the command line wins)")
+        return dict(WHOLE_BODY_PARAMS), (f"{len(moving)} bones move: whole-body setting d 96, mu 1e4, "
+                                         "k_lle 40, the mean of k_gen 40 poses (any of them given on the "
+                                         "command line wins)")
     return {}, ""
 
 

@@ -240,6 +240,19 @@ def test_candidates_are_the_methods_own_nearest_training_poses(arm, method, para
         est.candidates(x_test, 0)
 
 
+def test_aligned_uniform_weights_give_the_mean_of_its_candidates(arm, aligned):
+    x, p, x_test, p_test = arm
+    est = pe.AlignedManifoldEstimator(k_lle=15, k_gen=8, weights="uniform", parents=ARM_PARENTS,
+                                      pca_components=100).fit(x, p)
+    near = est.candidates(x_test, 8)
+    mean = pe.combine_poses(near.reshape(-1, *p.shape[1:]), np.arange(len(near) * 8).reshape(-1, 8),
+                            np.full((len(near), 8), 1 / 8))
+    np.testing.assert_allclose(est.predict(x_test), mean, atol=1e-9)
+    assert arm_error_deg(est.predict(x_test), p_test).mean() < 35.0
+    with pytest.raises(PipelineError, match="weighting"):
+        est.set_params(weights="median").fit(x[:200], p[:200])
+
+
 def test_aligned_candidates_reach_poses_that_have_no_image(arm):
     x, p, x_test, _ = arm
     extra = random_arm_poses(600, np.random.default_rng(9))

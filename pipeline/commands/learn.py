@@ -25,6 +25,8 @@ def register(subparsers):
                        help="N poses sampled within the ASF limits as extra pose points")
     p.add_argument("--k-lle", type=int, help="neighbours of the LLE graphs")
     p.add_argument("--k-gen", type=int, help="neighbours whose poses make an estimate")
+    p.add_argument("--weights", choices=("lle", "uniform"),
+                   help="how the neighbours' poses are combined: LLE reconstruction weights or a plain mean")
     p.add_argument("--ratio", type=float, help="R: fraction of the pose points that have images")
     p.add_argument("--size", type=int, help="side of the square crop each view is resized to (default 60)")
     p.add_argument("--n-components", type=int, help="dimension d of the embedding")
@@ -60,14 +62,15 @@ def add_refine_arguments(parser) -> None:
                         "configurations of the training poses; a second track facing the other way): "
                         "faster, but a limb on the wrong side or a body facing the wrong way stays so")
     parser.add_argument("--refine-starts", type=int, default=0, metavar="K",
-                        help="with --refine, also start from the K nearest training poses and keep "
-                        "the best fit (K+1 times the cost)")
+                        help="with --refine, the first pass also starts from the method's K candidate "
+                        "poses (the training poses nearest where it searches: the common manifold "
+                        "for 'aligned'; not for 'ridge') and keeps the best fit (costs more)")
     parser.add_argument("--refine-passes", type=int, default=3, metavar="N",
                         help="with --refine, passes over the take, alternately forwards and backwards, "
                         "each frame also starting from its neighbour's answer (default 3; N times the cost)")
 
 
-_PARAMS = {"k_lle": "k_lle", "k_gen": "k_gen", "ratio": "ratio", "size": "size",
+_PARAMS = {"k_lle": "k_lle", "k_gen": "k_gen", "weights": "weights", "ratio": "ratio", "size": "size",
            "n_components": "n_components", "mu": "mu", "mode": "mode"}
 
 
