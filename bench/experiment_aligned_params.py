@@ -1,4 +1,4 @@
-"""Issue 5: the aligned method's parameters on the whole body (d, μ, k_gen, k_lle).
+"""Issue 5: the aligned method's parameters on the whole body (d, μ, k_gen, k_lle, weights).
 
 The shoulder experiment chose d = 12, μ = 100; the whole body has ~60 rotation DOFs, so
 its pose manifold may need more dimensions. The grid is scored on ONE leave-one-take-out
@@ -8,6 +8,11 @@ other folds, which the choice never saw. Uses the datasets and features that
 ``bench/experiment_fullbody.py`` caches (run it first, or this script renders them).
 
     .venv/bin/python bench/experiment_aligned_params.py
+    .venv/bin/python bench/experiment_aligned_params.py --d 96 --mu 10000 --k-lle 40 \
+        --k-gen 5 10 20 40 80 --weights lle uniform --against n_components=96 mu=10000 k_lle=40
+
+``--against`` names the setting the chosen one is compared with on the other folds
+(default: the estimator's single-joint defaults).
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from experiment_common import (CMU_TAKES, Timings, estimator_defaults, features_cached, log,  # noqa: E402
-                               machine_line, markdown_table, rotations_of, write_results)
+                               machine_line, markdown_table, parse_setting, rotations_of, write_results)
 from experiment_fullbody import FullBodyScorer, build_data, config, take_label  # noqa: E402
 
 from pipeline.pose_estimator import make_estimator  # noqa: E402
@@ -54,6 +59,10 @@ def main(argv=None) -> int:
     parser.add_argument("--mu", nargs="+", type=float, default=[10.0, 100.0, 1000.0])
     parser.add_argument("--k-gen", nargs="+", type=int, default=[5, 10])
     parser.add_argument("--k-lle", nargs="+", type=int, default=[20])
+    parser.add_argument("--weights", nargs="+", choices=("lle", "uniform"), default=["lle"])
+    parser.add_argument("--against", nargs="+", metavar="NAME=VALUE",
+                        default=["n_components=12", "mu=100", "k_gen=5", "k_lle=20", "weights=lle"],
+                        help="the setting the chosen one is compared with on the other folds")
     args = parser.parse_args(argv)
     log(machine_line())
     timings = Timings()
@@ -62,17 +71,17 @@ def main(argv=None) -> int:
     defaults = estimator_defaults(data["actor"].skeleton)
     tune = fold_arrays(data, args.tune_fold)
     rows, results = [], []
-    for d, mu, k_gen, k_lle in itertools.product(args.d, args.mu, args.k_gen, args.k_lle):
-        params = {"n_components": d, "mu": mu, "k_gen": k_gen, "k_lle": k_lle}
+    for d, mu, k_gen, k_lle, weights in itertools.product(args.d, args.mu, args.k_gen, args.k_lle, args.weights):
+        params = {"n_components": d, "mu": mu, "k_gen": k_gen, "k_lle": k_lle, "weights": weights}
         err, fit_s = score(params, tune, defaults)
         results.append({**params, "bone_axis_deg": err, "fit_s": fit_s})
-        rows.append([d, f"{mu:g}", k_gen, k_lle, f"{err:.1f}", f"{fit_s:.0f}"])
+        rows.append([d, f"{mu:g}", k_gen, k_lle, weights, f"{err:.1f}", f"{fit_s:.0f}"])
         log(f"  {params}: {err:.1f}° (fit {fit_s:.0f} s)")
     print(f"\n### grid on fold {take_label(args.tune_fold)} (product's case, aligned fast)\n")
-    print(markdown_table(["d", "μ", "k_gen", "k_lle", "bone-axis °", "fit s"], rows))
+    print(markdown_table(["d", "μ", "k_gen", "k_lle", "weights", "bone-axis °", "fit s"], rows))
     best = min(results, key=lambda r: r["bone_axis_deg"])
-    chosen = {k: best[k] for k in ("n_components", "mu", "k_gen", "k_lle")}
-    default = {"n_components": 12, "mu": 100.0, "k_gen": 5, "k_lle": 20}
+    chosen = {k: best[k] for k in ("n_components", "mu", "k_gen", "k_lle", "weights")}
+    default = dict(parse_setting(item) for item in args.against)
     rows = []
     held = {}
     for take in CMU_TAKES:
@@ -87,7 +96,7 @@ def main(argv=None) -> int:
     rows.append(["mean", f"{np.mean([v['default'] for v in held.values()]):.1f}",
                  f"{np.mean([v['chosen'] for v in held.values()]):.1f}"])
     print(f"\n### chosen {chosen} vs the default {default} on the other folds\n")
-    print(markdown_table(["fold", "default °", "chosen °"], rows))
+    print(markdown_table(["fold", "compared with °", "chosen °"], rows))
     write_results("experiment_aligned_params", {"machine": machine_line(), "grid": results,
                                                 "chosen": chosen, "held_out": held})
     return 0

@@ -95,6 +95,17 @@ def markdown_table(headers, rows) -> str:
     return "\n".join(lines)
 
 
+def parse_setting(item: str):
+    """NAME=VALUE from a command line as (name, int, float or the word itself)."""
+    key, _, value = item.partition("=")
+    for kind in (int, float):
+        try:
+            return key, kind(value)
+        except ValueError:
+            pass
+    return key, value
+
+
 def write_results(name: str, payload: dict) -> Path:
     path = OUT / f"{name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from experiment_common import (CMU_TAKES, ASSETS, OUT, REPO, Timings, estimator_defaults, features_cached,  # noqa: E402
                                log, machine_line, markdown_table, mesh_actor, pyplot, render_cached,
-                               rotations_of, save_figure, scanned_actor, write_results)
+                               parse_setting, rotations_of, save_figure, scanned_actor, write_results)
 
 from pipeline.actor import load_actor  # noqa: E402
 from pipeline.kinematics import local_rotations  # noqa: E402
@@ -309,15 +309,6 @@ def per_bone_figure(all_results, synth, labels):
 
 # --------------------------------------------------------------------------- main
 
-def _number_or_word(value: str):
-    for kind in (int, float):
-        try:
-            return kind(value)
-        except ValueError:
-            pass
-    return value
-
-
 def config(quick: bool, methods, refine=(), refine_cases=("product",)):
     cfg = {"scale": 0.125, "train_frames": "::2", "exact": True,
            "methods": list(methods), "refine": list(refine), "refine_cases": list(refine_cases),
@@ -391,9 +382,7 @@ def main(argv=None) -> int:
         cfg["refiner"]["tumble_cost"] = args.tumble_cost
     if args.test_frames:
         cfg["test_frames"] = args.test_frames
-    for item in args.aligned:
-        key, _, value = item.partition("=")
-        cfg["params"]["aligned"][key] = _number_or_word(value)
+    cfg["params"]["aligned"].update(parse_setting(item) for item in args.aligned)
     cfg["exact"] = not args.no_exact
     name = "experiment_fullbody" + ("_quick" if args.quick else "") + (f"_{args.tag}" if args.tag else "")
     if args.merge:
