@@ -8,6 +8,7 @@ nothing is asserted.
 
     .venv/bin/python bench/bench_estimator.py            # full size
     .venv/bin/python bench/bench_estimator.py --n 1500   # quicker
+    .venv/bin/python bench/bench_estimator.py --whole-body --skip-baselines
 """
 
 from __future__ import annotations
@@ -86,6 +87,9 @@ def main():
     ap.add_argument("--n", type=int, default=5000, help="training frames")
     ap.add_argument("--test", type=int, default=2000, help="test frames for predict throughput")
     ap.add_argument("--skip-baselines", action="store_true")
+    ap.add_argument("--whole-body", action="store_true",
+                    help="the aligned method in the whole-body setting train picks for a moving body "
+                         "(d 96, mu 1e4, k_lle 40, the mean of k_gen 40) instead of the single-joint one")
     args = ap.parse_args()
     # The machine is shared: a load above the 2 cores stretches every figure below.
     print("load average at start: %.1f %.1f %.1f" % os.getloadavg())
@@ -106,8 +110,12 @@ def main():
         err_o = arm_error_deg(est.predict(x_other[:n_pred])[:, :2], arm_test[:n_pred]).mean()
         return f"arm error {err:5.2f} deg same body, {err_o:5.2f} deg thicker body ({label})"
 
-    print("== aligned (k_lle 20, k_gen 5, d 12, mu 100, PCA <= 200)")
-    est = pe.AlignedManifoldEstimator(k_lle=20, k_gen=5, n_components=12, mu=100, parents=parents())
+    setting = dict(k_lle=20, k_gen=5, n_components=12, mu=100)
+    if args.whole_body:
+        from pipeline.training import WHOLE_BODY_PARAMS
+        setting = dict(WHOLE_BODY_PARAMS)
+    print(f"== aligned ({', '.join(f'{k} {v}' for k, v in setting.items())}, PCA <= 200)")
+    est = pe.AlignedManifoldEstimator(**setting, parents=parents())
     _, dt = timed(est.fit, x, poses)
     print(f"   fit N={args.n}: {dt:.1f}s (PCA D = {est.pca_.n_components_}, "
           f"variance kept {est.summary()['pca_variance_kept']:.3f})")

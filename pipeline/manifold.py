@@ -26,6 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, eigsh, splu
 from sklearn.neighbors import NearestNeighbors
+from threadpoolctl import threadpool_limits
 
 from .errors import PipelineError
 
@@ -178,7 +179,10 @@ def reconstruction_weights(points, reference, neighbors, reg: float = 1e-3):
         trace = np.trace(gram, axis1=1, axis2=2)
         scale = np.where(trace > 0, reg * trace, reg)
         gram[:, np.arange(k), np.arange(k)] += scale[:, None]
-        w = np.linalg.solve(gram, np.broadcast_to(ones, (gram.shape[0], k))[..., None])[..., 0]
+        # thousands of k × k systems, each far too small to share: with BLAS threads on a
+        # loaded machine this one call took 11 s instead of 0.01 s (k 40, 1,000 frames)
+        with threadpool_limits(1, user_api="blas"):
+            w = np.linalg.solve(gram, np.broadcast_to(ones, (gram.shape[0], k))[..., None])[..., 0]
         w /= w.sum(axis=1, keepdims=True)
         weights[sl] = w
         recon = np.einsum("ck,ckd->cd", w, diff)  # Σ w x_j − x
