@@ -31,3 +31,19 @@ emit({{"modules": modules, "armature": bpy.context.active_object.type,
 """, env={"BLENDER_USER_RESOURCES": str(tmp_path / "user")})
     assert result["modules"] == ["bl_ext.user_default.silhouette_mocap.blender_addon"]
     assert result["armature"] == "ARMATURE" and result["panel"]
+
+
+def test_a_checkout_whose_folder_is_not_an_identifier_still_runs_its_tests(tmp_path):
+    # pytest imports the checkout's own __init__.py (the extension's entry point) as a
+    # plain module when the folder's name cannot be a package name, e.g. a clone named
+    # after the project: it must not fail on its relative import
+    checkout = tmp_path / "silhouette-mocap.v1"
+    (checkout / "tests").mkdir(parents=True)
+    for name in ("__init__.py", "pyproject.toml"):
+        (checkout / name).write_bytes((REPO / name).read_bytes())
+    (checkout / "blender_addon").symlink_to(REPO / "blender_addon", target_is_directory=True)
+    (checkout / "tests" / "test_one.py").write_text("def test_one():\n    assert True\n")
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests"],
+                          cwd=checkout, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "1 passed" in proc.stdout
