@@ -221,12 +221,7 @@ class PoseEstimatorBase(BaseEstimator):
         """Poses (N, B, 3, 3) and a dict of per-frame arrays: distance_ratio,
         residual_ratio, off_manifold, empty_views (N, V) and, for the aligned method,
         placed_exact, new_neighbor_fraction and take_distance_ratio."""
-        self._check_fitted()
-        features, empty = self._features(images)
-        if features.shape[1] != self.n_features_in_:
-            raise PipelineError(f"the model was trained on {self.n_features_in_} features per frame, "
-                                f"got {features.shape[1]} (different image size or number of views?)")
-        x = self.pca_.transform(features)
+        x, empty = self._pca_points(images)
         neighbors = self.training_neighbors(x)
         quality = self.quality(x, neighbors)
         rotations, extra = self._predict_method(x, mode or getattr(self, "mode", "fast"), quality, neighbors)
@@ -239,16 +234,21 @@ class PoseEstimatorBase(BaseEstimator):
         the method itself looks for them (PCA space, the LLE or KPCA embedding, the common
         manifold), nearest first: the retrieval's own alternatives to its combined answer,
         e.g. as extra starting poses for the silhouette refinement."""
+        if int(k) < 1:
+            raise PipelineError(f"the number of candidate poses must be 1 or more, got {k}")
+        x, _ = self._pca_points(images)
+        space, queries, rotations = self._candidate_space(x)
+        idx, _ = mf.nearest_neighbors(space, queries, min(int(k), len(space)))
+        return np.asarray(rotations)[idx]
+
+    def _pca_points(self, images):
+        """PCA coordinates (N, D) of images or features, and their empty-view flags."""
         self._check_fitted()
-        features, _ = self._features(images)
+        features, empty = self._features(images)
         if features.shape[1] != self.n_features_in_:
             raise PipelineError(f"the model was trained on {self.n_features_in_} features per frame, "
                                 f"got {features.shape[1]} (different image size or number of views?)")
-        if int(k) < 1:
-            raise PipelineError(f"the number of candidate poses must be 1 or more, got {k}")
-        space, queries, rotations = self._candidate_space(self.pca_.transform(features))
-        idx, _ = mf.nearest_neighbors(space, queries, min(int(k), len(space)))
-        return np.asarray(rotations)[idx]
+        return self.pca_.transform(features), empty
 
     def _candidate_space(self, x):
         """(points the method searches, the frames placed among them, their poses)."""
