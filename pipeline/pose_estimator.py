@@ -45,7 +45,7 @@ from sklearn.base import BaseEstimator
 
 from . import manifold as mf
 from .errors import PipelineError
-from .rotations import project_to_rotation
+from .rotations import project_to_rotation, weighted_rotation_mean
 from .silhouette_features import SilhouettePreprocessor
 
 POSE_FEATURES = ("auto", "world", "local")
@@ -110,10 +110,7 @@ def _check_poses(poses, name="poses"):
 
 def combine_poses(rotations, neighbors, weights) -> np.ndarray:
     """Per-bone weighted rotation mean of the neighbours' poses: (Q, B, 3, 3)."""
-    # one contraction over the gathered neighbours: broadcasting the weights over the
-    # (Q, k, B, 3, 3) stack made two more copies of it, most of the fast mode's time at k 40
-    summed = np.einsum("qk,qkbij->qbij", np.asarray(weights, dtype=float), rotations[neighbors])
-    return project_to_rotation(summed)
+    return weighted_rotation_mean(rotations[neighbors], np.asarray(weights).T, axis=1)
 
 
 def neighbor_weights(points, reference, neighbors, kind: str, reg: float):

@@ -183,7 +183,9 @@ def weighted_rotation_mean(rotations, weights, axis: int = 0) -> np.ndarray:
     rotations = np.moveaxis(np.asarray(rotations, dtype=float), axis, 0)
     weights = np.asarray(weights, dtype=float)
     weights = weights.reshape(weights.shape + (1,) * (rotations.ndim - weights.ndim))
-    return project_to_rotation(np.sum(weights * rotations, axis=0))
+    # a contraction: a product the size of the stack, then its sum, was slower (pose
+    # combination gathers 40 neighbours × 31 bones per frame)
+    return project_to_rotation(np.einsum("k...,k...->...", weights, rotations))
 
 
 def rotation_angle(matrix) -> np.ndarray:
