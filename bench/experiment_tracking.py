@@ -23,7 +23,7 @@ Same folds, features and scoring as ``experiment_fullbody.py`` (product's case, 
 tests ``::4``, no refinement). The choice of (row, lam) is made on one fold
 (``--choose-on``) and read on the others.
 
-    .venv/bin/python bench/experiment_tracking.py                 # ~5 min cached, idle machine
+    .venv/bin/python bench/experiment_tracking.py --methods aligned pca-knn lle-knn kpca  # 464 s, renders cached, 3 other jobs
     .venv/bin/python bench/experiment_tracking.py --lambdas 3 30 --k 20
 """
 
