@@ -3,19 +3,17 @@
     .venv/bin/python bench/bench_acclaim.py
 """
 
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from pipeline.motion.acclaim import read_amc, read_asf, write_amc
+from pipeline.motion.bvh import write_bvh
+from pipeline.motion.kinematics import forward_kinematics
 
-from pipeline.acclaim import read_amc, read_asf, write_amc  # noqa: E402
-from pipeline.bvh import write_bvh  # noqa: E402
-from pipeline.kinematics import forward_kinematics  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 
 def best_of(fn, repeat=3):

@@ -8,20 +8,20 @@ Blender ones on a fresh scene each time).
 """
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
+import bpy
 import numpy as np
 
+from blender_addon import acclaim_blender as ab
+from pipeline.motion import (
+    acclaim,
+    kinematics,
+)
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-import bpy  # noqa: E402
-
-from blender_addon import acclaim_blender as ab  # noqa: E402
-from pipeline import acclaim, kinematics  # noqa: E402
 
 
 def best_of(fn, repeat=3, setup=None):

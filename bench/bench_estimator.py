@@ -15,23 +15,18 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
+from test_pose_estimator import ARM_PARENTS, arm_error_deg, random_arm_poses, render_arm
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tests"))
-
-from pipeline import pose_estimator as pe  # noqa: E402
-from pipeline.model_io import load_model, save_model  # noqa: E402
-from pipeline.rotations import euler_to_matrix, matrix_to_euler  # noqa: E402
-from pipeline.silhouette_features import extract_features  # noqa: E402
-from test_pose_estimator import ARM_PARENTS, arm_error_deg, random_arm_poses, render_arm  # noqa: E402
+from pipeline.core.rotations import euler_to_matrix, matrix_to_euler
+from pipeline.learn import pose_estimator as pe
+from pipeline.learn.model_io import load_model, save_model
+from pipeline.learn.silhouette_features import extract_features
 
 N_BONES = 31
 
@@ -112,7 +107,7 @@ def main():
 
     setting = dict(k_lle=20, k_gen=5, n_components=12, mu=100)
     if args.whole_body:
-        from pipeline.training import WHOLE_BODY_PARAMS
+        from pipeline.learn.training import WHOLE_BODY_PARAMS
         setting = dict(WHOLE_BODY_PARAMS)
     print(f"== aligned ({', '.join(f'{k} {v}' for k, v in setting.items())}, PCA <= 200)")
     est = pe.AlignedManifoldEstimator(**setting, parents=parents())

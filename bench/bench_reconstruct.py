@@ -12,19 +12,17 @@ test. Targets: ≤ 90 s, both distances ≤ 5 mm, watertight.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from pipeline.scan.pointcloud import read_mesh
+from pipeline.scan.rbf_surface import is_watertight, reconstruct_mesh
+from pipeline.scan.scan_simulator import simulate_scan
 
-from pipeline.pointcloud import read_mesh  # noqa: E402
-from pipeline.rbf_surface import is_watertight, reconstruct_mesh  # noqa: E402
-from pipeline.scan_simulator import simulate_scan  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 
 def sample_surface(vertices, faces, n, rng):

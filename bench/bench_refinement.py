@@ -1,4 +1,4 @@
-"""Silhouette refinement (pipeline/pose_refinement.py) on the demo's test take.
+"""Silhouette refinement (pipeline/capture/refine_frame.py) on the demo's test take.
 
     .venv/bin/python -m pipeline demo --out /tmp/demo          # once, ~3 min
     .venv/bin/python bench/bench_refinement.py --demo /tmp/demo --frames 20
@@ -10,10 +10,10 @@ Prints mean bone-axis error / MPJPE before and after, and seconds per frame.
 
 Frames are refined one by one here (no tracking: they are far apart), so this measures the
 single-frame refiner; ``predict/capture --refine`` track through consecutive frames in
-passes (docs/experiments_fullbody.md has those figures). The refiner is fitted without
+passes (docs/experiments/refinement.md has those figures). The refiner is fitted without
 training poses, so there is no limb search and no held channel.
 
-Measured 2026-12-15 (session 6, commit 37e255a; demo made from a fresh clone of b64af5e;
+Measured 2026-12-15 (version 0.1.0; demo made from a fresh clone the same day;
 2 cores, the first row pair with a CI run beside it; demo test take = female mesh, 20 of
 172 frames; refiner defaults: 1,500 surface points, 200 contour pixels/view, σ 30°,
 saturation 10, 15 iterations, root, hips and shoulders as rotation vectors):
@@ -25,32 +25,27 @@ saturation 10, 15 iterations, root, hips and shoulders as rotation vectors):
 | aligned | 3          | 22.7     | 16.7    | 153 → 74                | 2.10    |
 | pca-knn | 3          | 20.4     | 15.9    | 132 → 70                | 2.09    |
 
-The first session's refiner (finite-difference Jacobian, the ASF limits as hard bounds,
-the aligned model before its whole-body setting) gave aligned 34.5° → 25.1° and pca-knn
-20.4° → 14.7° with no hypotheses, 2.1–3.8 s per frame.
-
-The rest of this paragraph is the first session's. Whole take through the CLI (`pipeline predict MODEL test_take --out E.amc [--refine]`,
-pca-knn, 172 frames): 22.3° → 17.2°, MPJPE 142 → 99 mm, p90 31.1° → 26.7°; refinement
-217 s (1.3 s/frame). `capture --masks` on 5 segmented frames of the demo's colour footage:
-26.9° → 24.8° (--refine), 23.9° (--refine --refine-starts 3).
+Earlier figures for the 0.1.0 development refiner (finite-difference Jacobian, hard ASF
+limits) are in CHANGELOG.md and docs/experiments/refinement.md.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pipeline.actor import load_actor  # noqa: E402
-from pipeline.dataset import open_dataset  # noqa: E402
-from pipeline.metrics import evaluate_motions  # noqa: E402
-from pipeline.pose_refinement import SilhouetteRefiner, training_pose_starts  # noqa: E402
-from pipeline.training import open_model, predict_dataset  # noqa: E402
+from pipeline.actor.build import load_actor
+from pipeline.capture.apply_model import (
+    predict_dataset,
+    training_pose_starts,
+)
+from pipeline.capture.refine_frame import SilhouetteRefiner
+from pipeline.learn.training import open_model
+from pipeline.motion.metrics import evaluate_motions
+from pipeline.render.dataset import open_dataset
 
 
 def main(argv=None):
@@ -71,7 +66,7 @@ def main(argv=None):
     print(f"test take: {dataset.n_frames} frames, refining {len(rows)}; "
           f"hypotheses={args.hypotheses} max_nfev={args.max_nfev} "
           f"saturation={args.saturation}")
-    print(f"| model | before ° | after ° | before MPJPE mm | after MPJPE mm | s/frame | cost drop |")
+    print("| model | before ° | after ° | before MPJPE mm | after MPJPE mm | s/frame | cost drop |")
     print("|---|---|---|---|---|---|---|")
     for name in args.models.split(","):
         model = open_model(demo / name)

@@ -9,19 +9,17 @@ cached between renders.
 
 import argparse
 import multiprocessing
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from pipeline.cameras.calibration import load_calibration
+from pipeline.core.axes import asf_to_world
+from pipeline.render.raster import RasterRenderer, _fill, check_mesh
+from pipeline.scan.pointcloud import read_obj
 
-from pipeline.calibration import load_calibration  # noqa: E402
-from pipeline.camera import asf_to_world  # noqa: E402
-from pipeline.pointcloud import read_obj  # noqa: E402
-from pipeline.raster import RasterRenderer, _fill, check_mesh  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 RIG = REPO / "assets" / "calib" / "pose2sim_Calib_scene.toml"
 ACTOR = REPO / "assets" / "actors" / "male.obj"
@@ -99,7 +97,7 @@ def bench_raster(cams, frames, faces, scale, seconds):
 def bench_bpy(cams, frames, faces, scale, seconds):
     import bpy
 
-    from pipeline.render_bpy import BpyRenderer, _quiet_stdout
+    from pipeline.render.render_bpy import BpyRenderer, _quiet_stdout
 
     with BpyRenderer(cams, scale) as renderer:
         cpu = []

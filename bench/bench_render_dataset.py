@@ -28,16 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from pipeline.actor.build import load_actor
+from pipeline.cameras.calibration import load_calibration
+from pipeline.motion.training_poses import concatenate, poses_from_motions, sample_synthetic_poses
+from pipeline.render import dataset as ds
+from pipeline.render import raster
+from pipeline.render.render_dataset import STAGES, render_dataset, view_flags, world_joints, world_vertices
 
-from pipeline import dataset as ds  # noqa: E402
-from pipeline import raster  # noqa: E402
-from pipeline.actor import load_actor  # noqa: E402
-from pipeline.calibration import load_calibration  # noqa: E402
-from pipeline.render_dataset import (STAGES, render_dataset, view_flags, world_vertices,  # noqa: E402
-                                     world_joints)
-from pipeline.training_poses import concatenate, poses_from_motions, sample_synthetic_poses  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 RIG = REPO / "assets" / "calib" / "pose2sim_Calib_scene.toml"
 WALK = REPO / "assets" / "cmu" / "02_01.amc"

@@ -16,14 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tests"))
+from pipeline.actor.build import build_actor, load_actor
+from pipeline.actor.skeleton_fit import SkeletonFitter
+from pipeline.motion.acclaim import load_motion
+from pipeline.scan.body_variants import joint_errors, load_actor_mesh, unseen_actor
 
-from actor_fixtures import joint_errors, load_actor_mesh, unseen_actor  # noqa: E402
-from pipeline.acclaim import load_motion  # noqa: E402
-from pipeline.actor import build_actor, load_actor  # noqa: E402
-from pipeline.skeleton_fit import SkeletonFitter  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
+
 
 def cases():
     for name in ("male", "female"):
@@ -51,8 +50,8 @@ def print_errors(label, errors, seconds):
 
 
 def scan_case(name, tmp):
-    from pipeline import pointcloud, scan_simulator
-    from pipeline.rbf_surface import RBFSurface
+    from pipeline.scan import scan_simulator
+    from pipeline.scan.rbf_surface import RBFSurface
 
     v, f, truth = load_actor_mesh(name)
     scan = scan_simulator.simulate_scan(v, f, n_points=60000, noise_mm=2.0, seed=1)

@@ -11,21 +11,18 @@ the clean take by the project's own metrics.
 """
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from pipeline.capture.temporal_smoothing import MODELS, jitter, smooth_motion
+from pipeline.motion.acclaim import load_motion
+from pipeline.motion.kinematics import local_rotations, motion_from_local_rotations, root_translation
+from pipeline.motion.metrics import evaluate_motions
 
-from pipeline.acclaim import load_motion  # noqa: E402
-from pipeline.kinematics import (local_rotations, motion_from_local_rotations,  # noqa: E402
-                                 root_translation)
-from pipeline.metrics import evaluate_motions  # noqa: E402
-from pipeline.temporal_smoothing import MODELS, jitter, smooth_motion  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 
 def noisy_copy(skel, motion, noise_deg, outlier_fraction, seed=0):

@@ -17,4 +17,4 @@ def pipeline_module(name: str):
 def expected_errors() -> tuple:
     """What an operator reports to the user instead of raising: bad files and impossible
     requests. Anything else is a bug and keeps its traceback."""
-    return (pipeline_module("errors").PipelineError, OSError, UnicodeError)
+    return (pipeline_module("core.errors").PipelineError, OSError, UnicodeError)

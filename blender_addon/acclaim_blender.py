@@ -1,6 +1,6 @@
 """Acclaim skeletons and motions as Blender armatures and actions (the bpy side).
 
-The maths lives in ``pipeline.armature_pose``; these functions only create bones, read
+The maths lives in ``pipeline.motion.armature_pose``; these functions only create bones, read
 their rest matrices back, and move arrays in and out of fcurves. They are the building
 blocks for anything that puts an Acclaim skeleton into Blender (the importer, actor
 building, applying captured takes) and for reading a keyed armature back as AMC.
@@ -27,11 +27,11 @@ from bpy_extras import anim_utils
 
 from ._core import pipeline_module
 
-acclaim = pipeline_module("acclaim")
-ap = pipeline_module("armature_pose")
-errors = pipeline_module("errors")
-kinematics = pipeline_module("kinematics")
-rotations = pipeline_module("rotations")
+acclaim = pipeline_module("motion.acclaim")
+ap = pipeline_module("motion.armature_pose")
+errors = pipeline_module("core.errors")
+kinematics = pipeline_module("motion.kinematics")
+rotations = pipeline_module("core.rotations")
 
 ASF_TEXT_PROP = "acclaim_asf"
 ASF_NAME_PROP = "acclaim_asf_name"

@@ -1,4 +1,4 @@
-"""Actors in Blender (the bpy side of ``pipeline.actor``): bone-heat weights and the rigged,
+"""Actors in Blender (the bpy side of ``pipeline.actor.build``): bone-heat weights and the rigged,
 skinned actor (armature + mesh with an Armature modifier), as plain functions.
 
 The CLI runs them in a child process (``python -m blender_addon.batch
@@ -22,8 +22,8 @@ import numpy as np
 
 from ._core import pipeline_module
 
-ap = pipeline_module("armature_pose")
-errors = pipeline_module("errors")
+ap = pipeline_module("motion.armature_pose")
+errors = pipeline_module("core.errors")
 A = ap.ASF_TO_BLENDER
 BIND_ACTION = "actor_bind"
 
@@ -140,8 +140,8 @@ def heat_weights_for(vertices, faces, starts, ends, names, deforming):
 
 
 def heat_weights_in_session(vertices, faces, skeleton, bind, names):
-    """``pipeline.actor.build_actor``'s ``heat_function`` for use inside Blender."""
-    kinematics = pipeline_module("kinematics")
+    """``pipeline.actor.build.build_actor``'s ``heat_function`` for use inside Blender."""
+    kinematics = pipeline_module("motion.kinematics")
     pose = kinematics.forward_kinematics(skeleton, bind)
     deforming = [n != "root" and skeleton.bones[n].length > 0 for n in names]
     weights = heat_weights_for(vertices, faces, pose.starts[0], pose.ends[0], names, deforming)
@@ -151,8 +151,8 @@ def heat_weights_in_session(vertices, faces, skeleton, bind, names):
 def heat_weights(mesh_path, asf_path, amc_path, out_path):
     """Child-process job: bone-heat weights of the mesh file for the skeleton in its bind
     pose, written to ``out_path`` (npz: weights, bone_names)."""
-    acclaim = pipeline_module("acclaim")
-    pointcloud = pipeline_module("pointcloud")
+    acclaim = pipeline_module("motion.acclaim")
+    pointcloud = pipeline_module("scan.pointcloud")
     _reset_scene()
     skeleton = acclaim.read_asf(asf_path)
     bind = acclaim.read_amc(amc_path, skeleton)
@@ -200,7 +200,7 @@ def _acclaim_blender():
 
 def build_actor_blend(actor_dir, out_path):
     """Child-process job: actor.blend for an actor directory (a fresh scene with the rig)."""
-    actor_module = pipeline_module("actor")
+    actor_module = pipeline_module("actor.build")
     _reset_scene()
     actor = actor_module.load_actor(actor_dir)
     actor.path = None  # the directory is still a temporary one while building

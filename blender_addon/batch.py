@@ -3,7 +3,7 @@
 ``python -m blender_addon.batch MODULE:FUNCTION JSON_KWARGS`` imports
 ``blender_addon.MODULE`` (with the real bpy module), calls FUNCTION(**kwargs) and prints
 its JSON-serialisable result on a line starting with ``RESULT_MARK``. The pipeline starts
-it as a child process (``pipeline.blender_jobs``) so that a crash inside Blender ends the
+it as a child process (``pipeline.core.blender_jobs``) so that a crash inside Blender ends the
 child, not the command the user ran. Errors the worker raises on purpose
 (``PipelineError``) are printed as one ``error:`` line and exit code 2.
 """

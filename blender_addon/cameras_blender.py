@@ -22,11 +22,11 @@ _MOVED_TOL = 1e-5
 
 
 def _camera_module():
-    return pipeline_module("camera")
+    return pipeline_module("cameras.camera")
 
 
 def _render_module():
-    return pipeline_module("render_bpy")
+    return pipeline_module("render.render_bpy")
 
 
 def store_calibration(obj, camera, order: int) -> None:
@@ -119,7 +119,7 @@ def scene_cameras(scene):
 
 
 def load_into_scene(scene, filepath):
-    calibration = pipeline_module("calibration")
+    calibration = pipeline_module("cameras.calibration")
     cameras = calibration.load_calibration(filepath)
     name = f"{COLLECTION} ({bpy.path.basename(str(filepath))})"
     return add_calibrated_cameras(scene, cameras, collection_name=name)
@@ -127,8 +127,8 @@ def load_into_scene(scene, filepath):
 
 def export_scene_cameras(scene, filepath, kind=None):
     """Write the scene's cameras to a calibration file; returns how many were written."""
-    calibration = pipeline_module("calibration")
-    errors = pipeline_module("errors")
+    calibration = pipeline_module("cameras.calibration")
+    errors = pipeline_module("core.errors")
     objs = scene_cameras(scene)
     if not objs:
         raise errors.PipelineError("the scene has no cameras to export")

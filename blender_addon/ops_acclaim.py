@@ -4,7 +4,7 @@ import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from ._core import expected_errors, pipeline_module
+from ._core import expected_errors
 
 
 class IMPORT_ANIM_OT_acclaim(bpy.types.Operator, ImportHelper):

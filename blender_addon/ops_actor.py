@@ -4,7 +4,7 @@
 the object is written to a temporary file (world coordinates) and
 ``python -m pipeline actor build`` runs with the pipeline's interpreter (the fitter needs
 SciPy, which Blender's Python lacks; bone heat and actor.blend run in further Blender
-children there, so a crash cannot take this session down). The new armature, its skinned
+children there, so a crash cannot take the user's Blender down). The new armature, its skinned
 mesh and the bind action are then appended from ACTOR_DIR/actor.blend into the scene.
 """
 
@@ -90,8 +90,8 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
         return context.window_manager.invoke_props_dialog(self)
 
     def execute(self, context):
-        errors = pipeline_module("errors")
-        pointcloud = pipeline_module("pointcloud")
+        errors = pipeline_module("core.errors")
+        pointcloud = pipeline_module("scan.pointcloud")
         from .ops_capture import _package_root, pipeline_python
 
         obj = context.active_object
@@ -166,7 +166,7 @@ class IMPORT_MESH_OT_point_cloud(bpy.types.Operator, ImportHelper):
                ("+Y", "+Y", "The file is Y-up (like OBJ and ASF): (x, y, z) → (x, −z, y)")])
 
     def execute(self, context):
-        pointcloud = pipeline_module("pointcloud")
+        pointcloud = pipeline_module("scan.pointcloud")
         try:
             cloud = pointcloud.read_point_cloud(self.filepath)
         except expected_errors() as exc:
@@ -174,7 +174,7 @@ class IMPORT_MESH_OT_point_cloud(bpy.types.Operator, ImportHelper):
             return {"CANCELLED"}
         points = cloud.points
         if self.up_axis == "+Y":
-            points = points @ pipeline_module("armature_pose").ASF_TO_BLENDER.T
+            points = points @ pipeline_module("motion.armature_pose").ASF_TO_BLENDER.T
         from .actor_blender import mesh_object
 
         obj = mesh_object(Path(self.filepath).stem, points, np.zeros((0, 3), int),

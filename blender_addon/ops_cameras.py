@@ -4,7 +4,7 @@ import bpy
 from bpy.props import StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from ._core import expected_errors, pipeline_module
+from ._core import expected_errors
 
 _CALIBRATION_GLOB = "*.toml;*.json;*.yml;*.yaml"
 

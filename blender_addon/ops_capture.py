@@ -69,7 +69,7 @@ def capture_command(python, model, cameras, input_kind, input_path, out, backgro
     if input_kind == "VIDEOS":
         videos = sorted(p for p in source.iterdir() if p.is_file()) if source.is_dir() else []
         if not videos:
-            raise pipeline_module("errors").PipelineError(
+            raise pipeline_module("core.errors").PipelineError(
                 f"{source}: expected a folder with one video per camera, named <camera>.<ext>")
         cmd.append("--videos")
         cmd += [f"{p.stem}={p}" for p in videos]
@@ -90,9 +90,9 @@ def capture_command(python, model, cameras, input_kind, input_path, out, backgro
 def apply_take(context, filepath, fps=None):
     """Key a captured take (``capture.amc`` with ``actor.asf`` beside it) on the active
     armature when it carries the same skeleton, else on a new armature."""
-    acclaim = pipeline_module("acclaim")
-    kinematics = pipeline_module("kinematics")
-    errors = pipeline_module("errors")
+    acclaim = pipeline_module("motion.acclaim")
+    kinematics = pipeline_module("motion.kinematics")
+    errors = pipeline_module("core.errors")
     from . import acclaim_blender
 
     amc = Path(filepath)
@@ -140,7 +140,7 @@ class MOCAP_OT_apply_take(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def execute(self, context):
-        errors = pipeline_module("errors")
+        errors = pipeline_module("core.errors")
         try:
             obj, action = apply_take(context, self.filepath)
         except (errors.PipelineError, OSError) as exc:

@@ -52,11 +52,11 @@ def apply_take_to_blend(blend: str, take: str, cameras: str | None = None, actor
     """Put a captured take into ``blend`` (created if missing, updated otherwise): the actor
     rig (from ``actor`` or built from the take's skeleton) and the calibrated cameras are
     added if the scene lacks them, and the take becomes a new Action on the rig."""
-    from ._core import pipeline_module
     from . import actor_blender, cameras_blender
+    from ._core import pipeline_module
     from .ops_capture import apply_take
 
-    acclaim = pipeline_module("acclaim")
+    acclaim = pipeline_module("motion.acclaim")
     blend_path = Path(blend)
     if blend_path.exists():
         bpy.ops.wm.open_mainfile(filepath=str(blend_path))
@@ -67,7 +67,7 @@ def apply_take_to_blend(blend: str, take: str, cameras: str | None = None, actor
     rig = _find_actor_rig(skeleton.bones)
     added = []
     if rig is None and actor:
-        loaded = pipeline_module("actor").load_actor(actor)
+        loaded = pipeline_module("actor.build").load_actor(actor)
         rig, _ = actor_blender.build_actor_objects(loaded)
         added.append("actor")
     scene = bpy.context.scene

@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from .errors import PipelineError
+from .core import PipelineError
 
 COMMAND_GROUPS = (
     "motion",

@@ -9,12 +9,42 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
-from .fileio import write_text_atomic
+import cv2
+import numpy as np
+
+from .cameras import load_calibration
+from .capture import predict_dataset
+from .cli import main
+from .core import run_blender_job, write_text_atomic
+from .learn import open_model, oracle_poses, partwise_nearest
+from .motion import (
+    body_parts,
+    evaluate_motions,
+    local_rotations,
+    motion_from_local_rotations,
+    read_amc,
+    read_asf,
+    retarget,
+    write_amc,
+    write_asf,
+    write_bvh,
+)
+from .render import open_dataset
+from .report import (
+    dump_json,
+    error_table,
+    manifold_figure,
+    overlay_frames,
+    per_bone_figure,
+    trajectory_figure,
+    write_html,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 ASSETS = REPO / "assets"
@@ -73,10 +103,6 @@ class StepRunner:
 
 def motion_steps(out: Path) -> list[Step]:
     """A bundled CMU take as a Blender scene, a BVH file and a round-tripped AMC."""
-    from .acclaim import read_amc, read_asf, write_amc, write_asf
-    from .blender_jobs import run_blender_job
-    from .bvh import write_bvh
-
     asf, amc = ASSETS / "cmu" / "02.asf", ASSETS / "cmu" / "02_01.amc"
     motion_dir = out / "motion"
 
@@ -102,8 +128,6 @@ def motion_steps(out: Path) -> list[Step]:
 
 def background_plates(cameras, folder: Path, seed: int = 0) -> Path:
     """A textured studio background per camera (the clean plates of the demo's footage)."""
-    import cv2
-    import numpy as np
 
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -124,10 +148,6 @@ def background_plates(cameras, folder: Path, seed: int = 0) -> Path:
 
 def export_frames(dataset_path: Path, folder: Path) -> Path:
     """The colour frames of a dataset as footage folders ``folder/<camera>/<frame>.png``."""
-    import cv2
-
-    from .dataset import open_dataset
-
     data = open_dataset(dataset_path)
     for cam in data.camera_names:
         (folder / cam).mkdir(parents=True, exist_ok=True)
@@ -145,9 +165,9 @@ DEMO = {
     "synthetic": 0,  # poses sampled uniformly within the ASF limits (unnatural: they dilute)
     "mix": 1500,  # mix-and-match poses: body parts of different training frames, random yaw
     "method": "aligned",
-    # whole-body setting of bench/experiment_aligned_params.py (chosen on the charleston1
+    # whole-body setting of experiments/experiment_aligned_params.py (chosen on the charleston1
     # fold, never on the walk): 47.0° → 36.4° on the held-out folds against d 12, μ 100, k_lle 20;
-    # the mean of 40 poses instead of 5 LLE-weighted ones: 36.4° → 34.9° (session 10)
+    # the mean of 40 poses instead of 5 LLE-weighted ones: 36.4° → 34.9° (docs/experiments/whole-body.md)
     "method_params": {"n-components": 96, "mu": 10000, "k-lle": 40, "k-gen": 40, "weights": "uniform"},
     "baselines": ["pca-knn", "ridge"],  # also trained, scored on the clean test silhouettes
     "test_take": "02_01.amc",
@@ -161,9 +181,6 @@ DEMO = {
 
 
 def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
-    from .actor import build_actor
-    from .calibration import load_calibration
-
     calib = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
     template = ASSETS / "cmu" / cfg["template"]
     scan = out / "actor" / "scan.ply"
@@ -178,8 +195,6 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
     take = out / "take"
 
     def cli(*args):
-        from .cli import main
-
         code = main([str(a) for a in args])
         if code:
             raise RuntimeError(f"step failed: python -m pipeline {' '.join(map(str, args))}")
@@ -251,17 +266,6 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
 
 
 def write_report(out: Path, cfg: dict = DEMO) -> None:
-    import shutil
-
-    import numpy as np
-
-    from .acclaim import read_amc, read_asf
-    from .dataset import open_dataset
-    from .metrics import evaluate_motions
-    from .pose_estimator import oracle_poses
-    from .report import (dump_json, error_table, manifold_figure, overlay_frames, per_bone_figure,
-                         trajectory_figure, write_html)
-    from .training import open_model
 
     test = open_dataset(out / "datasets" / "test_take")
     truth_skel, truth = test.skeleton, test.poses
@@ -275,8 +279,6 @@ def write_report(out: Path, cfg: dict = DEMO) -> None:
         evaluations[label] = ev
         rows.append({"estimate": label, "bone_axis_deg": ev["bone_axis_deg"], "mpjpe_mm": ev["mpjpe_mm"],
                      "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
-    from .training import predict_dataset
-
     for label, model_dir in [(f"{cfg.get('method', 'aligned')} on the rendered silhouettes", out / "model")] + [
             (f"{m} on the rendered silhouettes", out / f"model_{m}") for m in cfg.get("baselines", ())]:
         motion, _ = predict_dataset(open_model(model_dir), out / "datasets" / "test_take")
@@ -285,8 +287,6 @@ def write_report(out: Path, cfg: dict = DEMO) -> None:
                      "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
     model = open_model(out / "model")
     train = open_dataset(out / "datasets" / "train")
-    from .kinematics import local_rotations, motion_from_local_rotations, retarget
-
     names, test_rot = local_rotations(est_skel, retarget(truth_skel, truth, est_skel))
     _, train_rot = local_rotations(train.skeleton, train.poses)
     nearest, _ = oracle_poses(test_rot, train_rot, parents=model.estimator.parents,
@@ -295,8 +295,6 @@ def write_report(out: Path, cfg: dict = DEMO) -> None:
     ev = evaluate_motions(truth_skel, truth, oracle, estimate_skeleton=est_skel)
     rows.append({"estimate": "oracle: nearest training pose", "bone_axis_deg": ev["bone_axis_deg"],
                  "mpjpe_mm": ev["mpjpe_mm"], "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
-    from .pose_mixing import body_parts, partwise_nearest
-
     parents = np.asarray(model.estimator.parents)
     assembled, _ = partwise_nearest(test_rot, train_rot, names, parents, body_parts(est_skel),
                                     model.estimator.bone_weights)
@@ -327,7 +325,7 @@ def write_report(out: Path, cfg: dict = DEMO) -> None:
          f"rendered in the 4 calibrated cameras at {cfg['train_scale']} of their resolution. Test: "
          f"{cfg['test_take']} (left out of training) performed by the {cfg['other_body']} body, rendered as colour "
          "footage over a background and captured from it with background subtraction.", []),
-        ("Errors", "Bone-axis error is the report's eq. 33 over the major bones of METHOD.md; MPJPE is root-relative.",
+        ("Errors", "Bone-axis error is the report's eq. 33 over the major bones of docs/conventions.md; MPJPE is root-relative.",
          images[:2]),
         ("Manifold", "The common embedding of training silhouettes and poses (first coordinates).", images[2:]),
         ("Frames", "Footage with the estimated skeleton (red) and the truth (green) drawn over it.", ["figures/overlay.png"]),

@@ -9,16 +9,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .camera import asf_to_world
-from .fileio import write_text_atomic
-from .kinematics import forward_kinematics
-from .metrics import MAJOR_BONES
+from .core import asf_to_world, write_text_atomic
+from .motion import MAJOR_BONES, forward_kinematics
 
 
 def _pyplot():
+    # deferred: matplotlib loads slowly and only the report's figures need it
     import matplotlib
 
     matplotlib.use("Agg")
+    # deferred: matplotlib loads slowly and only the report's figures need it
     import matplotlib.pyplot as plt
 
     return plt
@@ -167,3 +167,12 @@ def dump_json(path, value) -> None:
 
 __all__ = ["per_bone_figure", "trajectory_figure", "manifold_figure", "overlay_frames", "write_html",
            "error_table", "dump_json", "MAJOR_BONES"]
+
+
+def markdown_error_table(rows: list[dict]) -> str:
+    """The demo's ``errors.json`` rows as a Markdown table (the README shows it)."""
+    lines = ["| estimate | frames | bone-axis error | p90 | MPJPE |", "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['estimate']} | {r['frames']} | {r['bone_axis_deg']:.2f}° | {r['p90_deg']:.1f}° "
+                     f"| {r['mpjpe_mm']:.1f} mm |")
+    return "\n".join(lines)

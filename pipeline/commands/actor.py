@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..errors import PipelineError
+from ..core import PipelineError
 
 
 def _positive_float(text):
@@ -67,7 +67,9 @@ def _register_simulate_scan(actions):
 
 
 def _simulate_scan(args):
-    from .. import pointcloud, scan_simulator as sim
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
+    from ..scan import pointcloud
+    from ..scan import scan_simulator as sim
 
     if args.points < 10:
         raise PipelineError(f"--points must be at least 10, got {args.points}")
@@ -109,8 +111,8 @@ def _register_reconstruct(actions):
 
 
 def _reconstruct(args):
-    from .. import pointcloud
-    from ..rbf_surface import RBFSurface
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
+    from ..scan import RBFSurface, pointcloud
 
     suffix = args.out.suffix.lower()
     if suffix not in pointcloud.MESH_SUFFIXES:
@@ -164,6 +166,7 @@ def _register_build(actions):
 
 
 def _build(args):
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
     from ..actor import build_actor, summary_lines
 
     report = build_actor(args.out, args.asf, mesh=args.mesh, points=args.points, up=args.up,

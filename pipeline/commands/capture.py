@@ -38,6 +38,7 @@ def register(subparsers):
 
 
 def _capture(args) -> int:
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
     from ..capture import capture
 
     summary = capture(args.model, args.cameras, args.out, videos=args.videos, frames_dir=args.frames,

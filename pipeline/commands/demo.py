@@ -13,6 +13,7 @@ def register(subparsers):
 
 
 def _demo(args) -> int:
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
     from ..demo import run_demo
 
     return run_demo(args.out)

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import sys
+
+import numpy as np
 
 METHOD_NAMES = ("aligned", "pca-knn", "lle-knn", "ridge", "kpca")
 
@@ -75,12 +78,12 @@ _PARAMS = {"k_lle": "k_lle", "k_gen": "k_gen", "weights": "weights", "ratio": "r
 
 
 def _train(args) -> int:
-    from ..errors import PipelineError
-    from ..pose_estimator import METHODS
-    from ..training import train_model
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
+    from ..core import PipelineError
+    from ..learn import METHODS, train_model
 
     params = {}
-    valid = METHODS[args.method]._get_param_names()
+    valid = METHODS[args.method].parameter_names()
     for attr, name in _PARAMS.items():
         value = getattr(args, attr)
         if value is None:
@@ -96,13 +99,11 @@ def _train(args) -> int:
 
 
 def _predict(args) -> int:
-    import json
-
-    import numpy as np
-
-    from ..acclaim import write_amc
-    from ..fileio import write_text_atomic
-    from ..training import open_model, predict_dataset
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
+    from ..capture import predict_dataset
+    from ..core import write_text_atomic
+    from ..learn import open_model
+    from ..motion import write_amc
 
     model = open_model(args.model)
     motion, quality = predict_dataset(model, args.dataset, mode=args.mode, refine=args.refine,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 
@@ -34,7 +33,7 @@ def register(subparsers):
     evaluate.add_argument("estimate", help="estimated motion (AMC)")
     evaluate.add_argument("--estimate-asf", help="skeleton of the estimate, if not --asf")
     evaluate.add_argument("--bones", nargs="+", metavar="BONE",
-                          help="bones to score (default: the major bones of METHOD.md)")
+                          help="bones to score (default: the major bones of docs/conventions.md)")
     evaluate.add_argument("--align", choices=("none", "intersect", "index"), default="none",
                           help="how to pair frames when the two files' frame numbers differ: "
                           "'intersect' scores the shared frame numbers, 'index' pairs by "
@@ -43,9 +42,9 @@ def register(subparsers):
 
 
 def _convert(args) -> int:
-    from ..acclaim import read_amc, read_asf
-    from ..bvh import write_bvh
-    from ..errors import PipelineError
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
+    from ..core import PipelineError
+    from ..motion import read_amc, read_asf, write_bvh
 
     if args.fps <= 0:
         raise PipelineError(f"--fps must be positive, got {args.fps}")
@@ -58,8 +57,8 @@ def _convert(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from ..acclaim import read_amc, read_asf
-    from ..metrics import evaluate_motions
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
+    from ..motion import evaluate_motions, read_amc, read_asf
 
     skeleton = read_asf(args.asf)
     est_skeleton = read_asf(args.estimate_asf) if args.estimate_asf else skeleton

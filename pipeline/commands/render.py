@@ -49,11 +49,12 @@ def register(subparsers):
 
 
 def _render(args) -> int:
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
     from ..actor import load_actor
-    from ..calibration import load_calibration
-    from ..errors import PipelineError
-    from ..render_dataset import render_dataset
-    from ..training_poses import concatenate, poses_from_motions, sample_synthetic_poses
+    from ..cameras import load_calibration
+    from ..core import PipelineError
+    from ..motion import concatenate, poses_from_motions, sample_synthetic_poses
+    from ..render import render_dataset
 
     if not args.motion and args.synthetic <= 0:
         raise PipelineError("no poses: give --motion AMC files and/or --synthetic N")
@@ -73,7 +74,8 @@ def _render(args) -> int:
                                            joints=args.joints, yaw=not args.no_yaw,
                                            seed=args.seed, first_id=first))
     if args.mix > 0:
-        from ..pose_mixing import mix_pose_set
+        # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
+        from ..motion import mix_pose_set
 
         first = 1 + sum(s.n_frames for s in sets)
         sets.append(mix_pose_set(sets[0], args.mix, seed=args.seed, yaw=not args.no_yaw, first_id=first))
@@ -89,7 +91,8 @@ def _render(args) -> int:
 
 def _report_flags(out) -> None:
     """One line per kind of flagged view, so that a badly placed rig is noticed."""
-    from .. import dataset as ds
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
+    from ..render import dataset as ds
 
     flags = ds.open_dataset(out).flags()
     for bit, text in ((ds.FLAG_OUT_OF_VIEW, "a joint outside the image"),

@@ -1,0 +1,11 @@
+"""Capturing a take: footage and clean plates read, silhouettes segmented, the root
+located, the pose refined against the silhouettes frame by frame and through the take,
+smoothed, and written as AMC, BVH and a Blender file.
+
+Takes a MODEL, a calibration and footage (or masks); gives the captured motion.
+"""
+
+from .apply_model import predict_dataset
+from .take import capture
+
+__all__ = ["capture", "predict_dataset"]

@@ -1,0 +1,662 @@
+"""Analysis-by-synthesis refinement of an estimated pose against the observed silhouettes.
+
+Neighbour retrieval can only return (combinations of) training poses; this module moves a
+pose off that set: the actor is posed, its surface points are projected into every
+calibrated camera and the pose is changed until the model fits the silhouettes.
+
+The objective of one frame, in units of 1 % of each view's silhouette height (so it does
+not depend on the image resolution):
+
+* **inside**: every surface point of the body projects inside every silhouette (true of
+  all points, visible or occluded), so each projected point costs the observed mask's
+  outside distance transform there (bilinear, 0 inside the silhouette);
+* **coverage**: every observed silhouette contour pixel should have a projected model point
+  near it (the distance to the nearest one), which pulls limbs out to where the footage
+  shows them;
+* **prior**: the channel values stay close to the starting pose's (σ in degrees / metres;
+  for a ball joint, the angle it turned from the start).
+
+Parameters are the AMC channels of the major bones (the rotation DOFs the ASF gives them,
+bounded by its limits widened by ``limit_margin_deg``, angles wrapped) plus root orientation
+and translation. The root and ball joints whose Euler angles can lock (hips, shoulders)
+are instead solved as rotation vectors about their starting rotation, unbounded
+(``ball_joints``).
+They are optimised with ``scipy.optimize.least_squares`` and a chain-rule
+Jacobian (see :meth:`SilhouetteRefiner._data_terms`). Several starting poses (the
+estimator's, the neighbouring frame's answer when tracking, e.g. its nearest training
+poses) may be refined; the lowest-cost result wins. Before solving, the estimate's limbs
+are searched over configurations of the training poses and its body over turns about the
+root (:meth:`SilhouetteRefiner._search_limbs`, :meth:`SilhouetteRefiner._search_orientation`):
+the local solve cannot leave a limb on the wrong side or a body facing the wrong way (the
+orientation search is opt-in). Every start but the estimate is first placed where the root
+tracker puts its own pose in the silhouettes (``place_starts``): the root was placed for
+the estimate's pose, and a body upside down hangs on the other side of the pelvis.
+:func:`refine_sequence` tracks through a take in alternating passes. In the first, a second
+track follows the body facing the other way (turned 180° about the vertical, the classic
+silhouette ambiguity) and takes over a run of frames it fits clearly better
+(:class:`_OtherHeading`). A spinning root is carried on at its last rate as one more start,
+and a frame that fits much worse than the one before, or than the pass's frames so far
+typically do, is solved again from the last answer turned over a little about each of the
+body's axes (``tumble_deg``, a flip).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import cv2
+import numpy as np
+from scipy.ndimage import map_coordinates
+from scipy.optimize import least_squares
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+from threadpoolctl import threadpool_limits
+
+from ..actor import LinearBlendSkin
+from ..core import ASF_TO_WORLD, PipelineError, euler_to_matrix, matrix_to_euler
+from ..motion import (
+    MAJOR_BONES,
+    ROTATION_DOFS,
+    TRANSLATION_DOFS,
+    TRUNK,
+    Motion,
+    Skeleton,
+    axis_matrix,
+    body_parts,
+    forward_kinematics,
+    retarget,
+)
+from .root_tracking import RootTracker, world_to_asf_root
+
+
+class _View:
+    """One camera's observed silhouette prepared for the objective."""
+
+    def __init__(self, camera, mask, n_contour: int):
+        mask = np.asarray(mask) > 0
+        if mask.shape != (camera.height, camera.width):
+            raise PipelineError(f"camera {camera.name}: mask {mask.shape[::-1]} does not match "
+                                f"the camera's image size {camera.width}x{camera.height}")
+        self.camera = camera
+        self.empty = not mask.any()
+        if self.empty:
+            return
+        rows = np.nonzero(mask.any(axis=1))[0]
+        self.unit = max((rows[-1] - rows[0] + 1) / 100.0, 1e-6)
+        outside = (~mask).astype(np.uint8)
+        self.dt = cv2.distanceTransform(outside, cv2.DIST_L2, 5).astype(float) / self.unit
+        eroded = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=0)
+        ys, xs = np.nonzero(mask & ~eroded.astype(bool))
+        step = max(1, len(xs) // max(n_contour, 1))
+        self.contour = np.stack([xs[::step], ys[::step]], axis=1).astype(float)
+
+        gy, gx = np.gradient(self.dt)
+        self.grad = (gx, gy)
+
+    def inside(self, pixels, gradient: bool = True):
+        """Outside distance (units) at each pixel (P, 2) and its gradient (P, 2): bilinear in
+        the image, plus the straight-line distance beyond its border. ``gradient=False``:
+        the distance alone."""
+        x, y = pixels[:, 0], pixels[:, 1]
+        h, w = self.dt.shape
+        cx, cy = np.clip(x, 0, w - 1), np.clip(y, 0, h - 1)
+        coords = [cy, cx]
+        value = map_coordinates(self.dt, coords, order=1, mode="nearest")
+        ex, ey = x - cx, y - cy
+        if not gradient:
+            return value + np.hypot(ex, ey) / self.unit
+        grad = np.stack([map_coordinates(g, coords, order=1, mode="nearest") for g in self.grad], axis=1)
+        beyond = np.hypot(ex, ey)
+        out = beyond > 0
+        # along a clipped axis the image value is constant; the border distance takes over
+        grad[ex != 0, 0] = 0.0
+        grad[ey != 0, 1] = 0.0
+        grad[out] += np.stack([ex[out], ey[out]], axis=1) / beyond[out, None] / self.unit
+        return value + beyond / self.unit, grad
+
+    def coverage(self, pixels):
+        """Distance (units) from each contour pixel to the nearest projected point, the
+        index of that point and the unit direction from the contour pixel to it."""
+        dist, idx = cKDTree(pixels).query(self.contour, k=1)
+        diff = pixels[idx] - self.contour
+        norm = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
+        return dist / self.unit, idx, diff / norm[:, None]
+
+
+class SilhouetteRefiner:
+    """Refine single-frame poses of ``actor`` so its silhouettes match observed masks.
+
+    Measured effects of these settings are in docs/experiments/refinement.md.
+
+    Parameters
+    ----------
+    bones : bones whose rotation DOFs are optimised; root orientation and translation are
+        always optimised too. Default: the 18 major bones (``MAJOR_BONES``).
+    n_points : surface points of the actor used (evenly subsampled vertices). Default 1500.
+    n_contour : observed contour pixels per view for the coverage term. Default 200.
+    rotation_sigma_deg, translation_sigma : the prior's width per channel, in degrees and
+        metres. Defaults 30° and 0.1 m.
+    coverage_weight : weight of the coverage term relative to the inside term. Default 1.
+    max_nfev : iterations of ``least_squares`` per starting pose. Default 15.
+    step_deg : the step, in degrees, of the one-sided differences that give the Jacobian
+        of the surface points with respect to each angle (translations step 5 mm).
+        Default 0.5°.
+    saturation : if > 0, each distance d (in units of 1 % of the silhouette height)
+        counts as saturation·tanh(d / saturation), so far-off pixels (segmentation errors)
+        stop pulling. Default 10.
+    limit_margin_deg : the ASF limits are widened by this much on both sides, because
+        performers leave the template's limits; much wider margins let poorly seen bones
+        (clavicles, feet, a hinge bending backwards) run off. Default 20°.
+    part_candidates : limb configurations (farthest-point samples of the ``poses`` given to
+        :meth:`fit`, e.g. the training poses) tried for each limb of the estimate before the
+        local solve, keeping whichever lowers the data cost: a limb that retrieval put on
+        the wrong side is a local minimum the solver cannot climb out of. 0 turns it off.
+        Default 200.
+    search_orientation : also try the estimate's body turned about its root by 47
+        rotations and solve the best as another start. It turns back a body that faces the
+        wrong way, but on real takes a turned body often fits a wrong actor's silhouettes
+        better than the right orientation does. Default False.
+    hold_spread_deg : a rotation channel (other than the root's) that all the ``poses``
+        given to :meth:`fit` hold within this spread is not optimised but set to their
+        value: the silhouettes barely see such channels (CMU's clavicles read 0 in every
+        frame), and the solve would bend them to make up for a body-shape mismatch. 0 turns
+        it off; so does fitting without poses or with fewer than 10. Default 0.5°.
+    ball_joints : a segment whose three rotation channels are all solved and whose middle
+        angle may reach within 15° of ±90° (the root; CMU's hips and shoulders, not its
+        spine) is solved as a rotation vector about each start's rotation, unbounded, with
+        the prior on the angle turned: there its Euler angles lock, and a box of Euler
+        limits cannot describe where the joint goes. False: every joint as bounded
+        channels. Default True.
+    heading_window, heading_ratio : when tracking in a search pass
+        (:func:`pipeline.capture.refine_take.refine_rotations`), a second track follows the
+        body turned 180° about the vertical; when it fits each of ``heading_window``
+        consecutive frames better and their summed cost is below ``heading_ratio`` times
+        the first track's, it takes over those frames. A window of 0 turns it off.
+        Defaults 5 and 0.8.
+    tumble_deg, tumble_ratio : when tracking, a frame whose refined cost exceeds
+        ``tumble_ratio`` times the frame before's (or times 1, a good real fit's cost, if
+        that is more) is solved again from the frame before's answer with the body turned
+        by ± each angle of ``tumble_deg`` about each of its own three axes (6 starts per
+        angle), keeping whichever fits better: in a flip the body turns 30–50° between
+        frames at 30 Hz, about an axis the root's extrapolated turn does not know yet.
+        0 turns it off. Defaults (20°, 40°) and 2.
+    tumble_typical : a tracked frame whose refined cost exceeds this many times the median
+        cost of the frames tracked before it in the pass (floored at 1 as above) is tumbled
+        too: a track lost over several frames rises less than twice a frame, while a take
+        whose every frame fits alike, badly or well, is left alone. 0 turns it off.
+        Default 2.
+    tumble_cost : a tracked frame whose refined cost exceeds this is tumbled too, however
+        it compares with the frames before. Default infinity (off).
+    place_starts : every start but the estimate is first moved to where the root tracker
+        places its own pose in the frame's silhouettes
+        (:class:`pipeline.capture.root_tracking.RootTracker`), as it placed the estimate's:
+        a start posed otherwise (the last answer in a flip, a training neighbour) carries
+        its body elsewhere about the root. False: every start at the estimate's root.
+        Default True.
+    """
+
+    def __init__(self, bones=MAJOR_BONES, n_points: int = 1500, n_contour: int = 200,
+                 rotation_sigma_deg: float = 30.0, translation_sigma: float = 0.1,
+                 coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
+                 saturation: float = 10.0, limit_margin_deg: float = 20.0, part_candidates: int = 200,
+                 search_orientation: bool = False, hold_spread_deg: float = 0.5, ball_joints: bool = True,
+                 heading_window: int = 5, heading_ratio: float = 0.8, tumble_deg=(20.0, 40.0),
+                 tumble_ratio: float = 2.0, place_starts: bool = True, tumble_cost: float = np.inf,
+                 tumble_typical: float = 2.0):
+        self.bones = tuple(bones)
+        self.n_points = n_points
+        self.n_contour = n_contour
+        self.rotation_sigma_deg = rotation_sigma_deg
+        self.translation_sigma = translation_sigma
+        self.coverage_weight = coverage_weight
+        self.max_nfev = max_nfev
+        self.step_deg = step_deg
+        self.saturation = saturation
+        self.limit_margin_deg = limit_margin_deg
+        self.part_candidates = part_candidates
+        self.search_orientation = search_orientation
+        self.hold_spread_deg = hold_spread_deg
+        self.ball_joints = ball_joints
+        self.heading_window = heading_window
+        self.heading_ratio = heading_ratio
+        self.tumble_deg = tumble_deg
+        self.tumble_ratio = tumble_ratio
+        self.place_starts = place_starts
+        self.tumble_cost = tumble_cost
+        self.tumble_typical = tumble_typical
+
+    # ------------------------------------------------------------------ setup
+    def fit(self, actor, poses: Motion | None = None) -> SilhouetteRefiner:
+        """Prepare the actor's subsampled skin and, given ``poses`` (a motion on the actor's
+        skeleton, e.g. the training poses), each limb's candidate configurations."""
+        skin = actor.skin
+        step = max(1, len(skin.rest_vertices) // max(int(self.n_points), 1))
+        keep = np.arange(0, len(skin.rest_vertices), step)
+        self.actor_ = actor
+        self.skeleton_ = actor.skeleton
+        self.skin_ = LinearBlendSkin(skin.rest_vertices[keep], skin.weights[keep], skin.bone_names,
+                                     skin.rest_rotations, skin.rest_origins, batch_frames=256)
+        self.layout_ = self._layout(actor.skeleton)
+        self.held_ = {}
+        if poses is not None and poses.n_frames >= _HOLD_MIN_POSES and self.hold_spread_deg > 0:
+            values = self._params(poses)
+            spread = np.ptp(_wrap(values - values[:1]), axis=0)
+            held = [s != "root" and kind == "r" and spread[k] <= np.radians(self.hold_spread_deg)
+                    for k, (s, _, kind, _) in enumerate(self.layout_)]
+            self.held_ = {(s, i): float(values[0, k]) for k, (s, i, _, _) in enumerate(self.layout_) if held[k]}
+            self.layout_ = [entry for entry, h in zip(self.layout_, held) if not h]
+        self.balls_ = self._balls() if self.ball_joints else []
+        self.parts_ = []
+        if poses is not None and self.part_candidates > 0 and poses.n_frames:
+            self.parts_ = self._limb_candidates(poses)
+        return self
+
+    def _limb_candidates(self, poses: Motion):
+        """(columns, candidate values (K, c), moving-point mask, skin of the moving points)
+        per limb: farthest-point samples of the limb's channels in ``poses``."""
+        values = self._params(poses)
+        bone_index = {n: i for i, n in enumerate(self.skin_.bone_names)}
+        out = []
+        for part, bones in body_parts(self.skeleton_).items():
+            cols = np.array([k for k, (s, *_) in enumerate(self.layout_) if s in bones], dtype=int)
+            if part == TRUNK or not len(cols):
+                continue
+            chosen = _farthest_points(values[:, cols], int(self.part_candidates))
+            moving = self.skin_.weights[:, [bone_index[b] for b in bones if b in bone_index]].sum(axis=1) > 0
+            skin = self.skin_
+            sub = LinearBlendSkin(skin.rest_vertices[moving], skin.weights[moving], skin.bone_names,
+                                  skin.rest_rotations, skin.rest_origins, batch_frames=256)
+            out.append((cols, values[chosen][:, cols], moving, sub))
+        return out
+
+    def _layout(self, skeleton: Skeleton):
+        """(segment, channel index, kind) of every optimised parameter; kind r/t."""
+        layout = []
+        for i, d in enumerate(skeleton.root.order):
+            layout.append(("root", i, "t" if d in TRANSLATION_DOFS else "r", (-np.inf, np.inf)))
+        for name in self.bones:
+            if name not in skeleton.bones:
+                continue
+            bone = skeleton.bones[name]
+            for i, d in enumerate(bone.dofs):
+                if d in ROTATION_DOFS:
+                    lim = bone.limits[i] if i < len(bone.limits) else (-np.inf, np.inf)
+                    pad = np.radians(self.limit_margin_deg)
+                    layout.append((name, i, "r", (float(lim[0]) - pad, float(lim[1]) + pad)))
+        return layout
+
+    def _balls(self):
+        """(layout columns, Euler order) of every ball joint: a segment whose three rotation
+        channels are all solved and whose middle angle may come within
+        ``_BALL_MIDDLE_DEG`` of ±90° (its widened limits allow it, or it has none), where
+        its Euler angles lock. Columns in the order of its DOFs."""
+        out = []
+        for name in ["root", *self.bones]:
+            segment = self.skeleton_.root if name == "root" else self.skeleton_.bones.get(name)
+            if segment is None:
+                continue
+            rot = [i for i, d in enumerate(segment.dofs) if d in ROTATION_DOFS]
+            cols = {i: k for k, (s, i, kind, _) in enumerate(self.layout_) if s == name and kind == "r"}
+            if len(rot) != 3 or not all(i in cols for i in rot):
+                continue
+            lo, hi = self.layout_[cols[rot[1]]][3]
+            if max(abs(lo), abs(hi)) >= np.radians(90.0 - _BALL_MIDDLE_DEG):
+                out.append((np.array([cols[i] for i in rot]), segment.rotation_order))
+        return out
+
+    def _solved_space(self, anchor):
+        """The solver's variables about ``anchor`` (a channel vector): ``to_channels``
+        (n, P) → (n, P) and the variables' value at the anchor. A ball joint's three
+        variables are a rotation vector applied after the anchor's rotation (0 at the
+        anchor); every other variable is its channel."""
+        bases = [euler_to_matrix(anchor[cols], order) for cols, order in self.balls_]
+        z0 = anchor.copy()
+        for cols, _ in self.balls_:
+            z0[cols] = 0.0
+
+        def to_channels(zs):
+            xs = np.array(zs, dtype=float)
+            for (cols, order), base in zip(self.balls_, bases):
+                turned = base @ Rotation.from_rotvec(xs[:, cols]).as_matrix()
+                xs[:, cols] = anchor[cols] + _wrap(matrix_to_euler(turned, order) - anchor[cols])
+            return xs
+
+        return to_channels, z0
+
+    def _check_fitted(self):
+        if not hasattr(self, "skin_"):
+            raise PipelineError("SilhouetteRefiner has not been fitted to an actor")
+
+    # ------------------------------------------------------------------ objective
+    def _get(self, motion: Motion) -> np.ndarray:
+        return self._params(motion.select([0]))[0]
+
+    def _params(self, motion: Motion) -> np.ndarray:
+        """(F, n) optimised parameters of every frame."""
+        zero = np.zeros(motion.n_frames)
+        return np.stack([motion.channels[s][:, i] if s in motion.channels else zero
+                         for s, i, _, _ in self.layout_], axis=1)
+
+    def _motion(self, base: Motion, params: np.ndarray) -> Motion:
+        """``base`` (one frame) repeated for every row of params (n, P)."""
+        n = len(params)
+        channels = {k: np.repeat(v[:1], n, axis=0) for k, v in base.channels.items()}
+        values = [(s, i, params[:, k]) for k, (s, i, _, _) in enumerate(self.layout_)]
+        for s, i, v in [*values, *((s, i, value) for (s, i), value in self.held_.items())]:
+            if s not in channels:
+                dofs = self.skeleton_.dofs(s)
+                channels[s] = np.zeros((n, len(dofs)))
+            channels[s][:, i] = v
+        return Motion(np.arange(n), channels)
+
+    def _points(self, base, params, offset) -> np.ndarray:
+        pose = forward_kinematics(self.skeleton_, self._motion(base, params))
+        offsets = np.broadcast_to(offset, (len(params), 3))
+        return self.skin_.deform(pose.rotations, pose.starts, transform=ASF_TO_WORLD,
+                                 offsets=offsets)
+
+    def _data_terms(self, views, points, derivatives=None):
+        """Data residuals (R,) of world points (P, 3) and, given the points' derivatives
+        (n, P, 3) with respect to the n parameters, their Jacobian (R, n) by the chain rule:
+        residual ← pixel (distance-transform gradient / contour direction) ← point (the
+        camera's projection, differentiated numerically per point) ← parameter."""
+        p = len(points)
+        s = self.saturation
+        res, jac = [], []
+        for view in views:
+            pix = view.camera.project(points)
+            if derivatives is not None:
+                eps = 1e-5
+                dproj = np.stack([(view.camera.project(points + eps * np.eye(3)[k]) - pix) / eps
+                                  for k in range(3)], axis=2)  # (P, 2, 3)
+            value, grad = view.inside(pix)
+            value, slope = _saturate(value, s)
+            res.append(value / np.sqrt(p))
+            if derivatives is not None:
+                row = np.sum((grad * (slope / np.sqrt(p))[:, None])[:, :, None] * dproj, axis=1)
+                jac.append(np.sum(derivatives * row[None], axis=2).T)
+            dist, idx, direction = view.coverage(pix)
+            c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
+            dist, slope = _saturate(dist, s)
+            res.append(c * dist)
+            if derivatives is not None:
+                row = np.sum((direction * (c * slope / view.unit)[:, None])[:, :, None] * dproj[idx], axis=1)
+                jac.append(np.sum(derivatives[:, idx] * row[None], axis=2).T)
+        residuals = np.concatenate(res)
+        return residuals if derivatives is None else (residuals, np.concatenate(jac, axis=0))
+
+    def _sigmas(self):
+        scale = self.skeleton_.scale
+        return np.array([self.translation_sigma / scale if k == "t" else
+                         np.radians(self.rotation_sigma_deg) for _, _, k, _ in self.layout_])
+
+    def _steps(self):
+        scale = self.skeleton_.scale
+        return np.array([0.005 / scale if k == "t" else np.radians(self.step_deg)
+                         for _, _, k, _ in self.layout_])
+
+    def _turned(self, x, turns):
+        """``x`` with the root orientation pre-multiplied by each rotation in ``turns``
+        (K, 3, 3, ASF axes): the whole body turned about its root."""
+        cols = [k for k, (seg, _, kind, _) in enumerate(self.layout_) if seg == "root" and kind == "r"]
+        order = self.skeleton_.root.rotation_order  # the root's channels are never held
+        c = axis_matrix(self.skeleton_, "root")
+        local = c @ euler_to_matrix(x[cols], order) @ c.T
+        angles = matrix_to_euler(c.T @ (np.asarray(turns) @ local) @ c, order)
+        xs = np.repeat(x[None], len(turns), axis=0)
+        xs[:, cols] = x[cols] + _wrap(angles - x[cols])
+        return xs
+
+    def _search_orientation(self, base, x, views, offset):
+        """The whole body turned by each of 47 rotations (the cube's 24 and those turned 45°
+        about the vertical, identity left out), scored by the data cost: the orientation
+        of lowest cost and its cost, and the cost of ``x`` itself. A body turned 180°
+        about the vertical (or upside down in a flip) casts much the same silhouettes,
+        and the local solve cannot turn it back."""
+        xs = self._turned(x, _TURNS)
+        pts = self._points(base, np.vstack([x[None], xs]), offset)
+        cost = np.array([float(np.sum(self._data_terms(views, p) ** 2)) for p in pts])
+        best = int(np.argmin(cost[1:]))
+        return xs[best], float(cost[1 + best]), float(cost[0])
+
+    def _search_limbs(self, base, x, views, offset, lo, hi):
+        """``x`` with each limb in turn replaced by the candidate configuration of lowest
+        data cost (the current one included, so the cost never rises). Only the limb's own
+        points move, so only they are skinned and scored; the coverage distances of the
+        rest of the body are computed once per limb."""
+        p = len(self.skin_.rest_vertices)
+        s = self.saturation
+        for cols, values, moving, skin in self.parts_:
+            xs = np.repeat(x[None], len(values) + 1, axis=0)
+            xs[1:, cols] = np.clip(x[cols] + _wrap(values - x[cols]), lo[cols], hi[cols])
+            pose = forward_kinematics(self.skeleton_, self._motion(base, xs))
+            pts = skin.deform(pose.rotations, pose.starts, transform=ASF_TO_WORLD,
+                              offsets=np.broadcast_to(offset, (len(xs), 3)))  # (K, m, 3)
+            fixed = self._points(base, x[None], offset)[0][~moving]
+            cost = np.zeros(len(xs))
+            for view in views:
+                pix = view.camera.project(pts.reshape(-1, 3))
+                inside = _saturate(view.inside(pix, gradient=False), s)[0].reshape(len(xs), -1)
+                cost += np.sum(inside ** 2, axis=1) / p
+                rest = (cKDTree(view.camera.project(fixed)).query(view.contour, k=1)[0] if len(fixed)
+                        else np.full(len(view.contour), np.inf))
+                c = self.coverage_weight / max(len(view.contour), 1)
+                for k, limb in enumerate(pix.reshape(len(xs), -1, 2)):
+                    d = np.minimum(rest, cKDTree(limb).query(view.contour, k=1)[0]) / view.unit
+                    cost[k] += c * np.sum(_saturate(d, s)[0] ** 2)
+            x = xs[int(np.argmin(cost))]
+        return x
+
+    def _placed(self, base, x_starts, offset, cameras, masks):
+        """The starts after the first moved (root translation) to where the root tracker
+        places their own pose in these silhouettes. The root was placed for the
+        estimate's pose; another pose carries its body elsewhere about the root (upside
+        down, the body hangs on the other side of the pelvis)."""
+        root = self.skeleton_.root.order
+        cols = {k: TRANSLATION_DOFS.index(root[i]) for k, (seg, i, kind, _) in enumerate(self.layout_)
+                if seg == "root" and kind == "t"}
+        if len(cols) != 3:
+            return x_starts
+        xs = np.array(x_starts, dtype=float)
+        pts = self._points(base, xs, offset)
+        tracker, named = RootTracker(), {c.name: m for c, m in zip(cameras, masks)}
+        for s in range(1, len(xs)):
+            # the body's world points stand in for points about the root: the position
+            # found is then the world shift that puts them over the silhouettes
+            shift = tracker.locate(cameras, named, pts[s])[0]
+            if shift is not None:
+                asf = world_to_asf_root(shift[None], self.skeleton_.scale)[0]
+                for k, axis in cols.items():
+                    xs[s, k] += asf[axis]
+        return list(xs)
+
+    # ------------------------------------------------------------------ solving
+    def refine(self, motion: Motion, cameras, masks, skeleton: Skeleton | None = None,
+               starts=(), offset=None, previous: Motion | None = None, search: bool = True):
+        """Refined one-frame motion (on ``skeleton``) and an info dict.
+
+        ``motion``: the estimate (one frame; its root placed); ``masks``: one per camera;
+        ``starts``: extra one-frame motions (same skeleton) tried as starting points;
+        ``offset``: world offset added after ASF → world; ``previous``: the neighbouring
+        frame's answer (tracking), tried as a start too. Each start is held near itself by
+        the prior; the lowest cost wins. ``search``: the estimate's limbs are first searched
+        over the candidates of :meth:`fit` (if it was given poses).
+        """
+        self._check_fitted()
+        t0 = time.perf_counter()
+        if motion.n_frames != 1:
+            raise PipelineError(f"refine takes one frame, got {motion.n_frames}")
+        if len(masks) != len(cameras):
+            raise PipelineError(f"{len(cameras)} cameras but {len(masks)} masks")
+        own = skeleton is None or skeleton is self.skeleton_
+
+        def to_actor(m):
+            return m if own else retarget(skeleton, m, self.skeleton_)
+
+        base = to_actor(motion)
+        views = [v for v in (_View(c, m, self.n_contour) for c, m in zip(cameras, masks)) if not v.empty]
+        offset = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
+        if not views:
+            return motion, {"cost_before": np.nan, "cost_after": np.nan, "seconds": 0.0,
+                            "start": -1, "turned": False, "nfev": 0}
+        lo = np.array([b[0] for *_, b in self.layout_])
+        hi = np.array([b[1] for *_, b in self.layout_])
+        rotation = np.array([k == "r" for _, _, k, _ in self.layout_])
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        centre = np.where(finite, 0.5 * (np.where(finite, lo, 0) + np.where(finite, hi, 0)), 0.0)
+        # angles are periodic and motions are unwrapped over frames (a channel may read
+        # 480°): compare and bound every angle as its equivalent nearest the limits' centre
+        x_prior = np.where(rotation, centre + _wrap(self._get(base) - centre), self._get(base))
+
+        def near_prior(m):
+            x = self._get(to_actor(m))
+            return np.where(rotation, x_prior + _wrap(x - x_prior), x)
+
+        sigma = self._sigmas()
+        steps = self._steps()
+        candidates = [base, *[to_actor(m) for m in starts]]
+        if previous is not None:
+            candidates.append(to_actor(previous))
+
+        span = hi - lo
+        margin = np.where(np.isfinite(span), np.minimum(1e-6, span * 1e-3), 0)
+        free = np.zeros(len(lo), dtype=bool)
+        for cols, _ in self.balls_:
+            free[cols] = True
+        # a ball joint has no box: neither its start nor its limb candidates are clipped
+        lo_start = np.where(free, -np.inf, lo + margin)
+        hi_start = np.where(free, np.inf, hi - margin)
+        z_lo, z_hi = np.where(free, -np.inf, lo), np.where(free, np.inf, hi)
+
+        def data_cost(x):
+            return 0.5 * float(np.sum(self._data_terms(views, self._points(base, x[None], offset)[0]) ** 2))
+
+        def solve(x0):
+            to_channels, z0 = self._solved_space(x0)
+
+            def fun(z):
+                data = self._data_terms(views, self._points(base, to_channels(z[None]), offset)[0])
+                return np.concatenate([data, (z - z0) / sigma])
+
+            def jac(z):
+                # skinning is linear in the bone transforms, so one batched pass over z and
+                # its n one-step perturbations gives every point's derivative to first order
+                zs = z[None] + np.diag(steps)
+                back = zs.diagonal() > z_hi  # step backwards where the forward step leaves the bounds
+                zs[back, back] = z[back] - steps[back]
+                h = np.where(back, -steps, steps)
+                pts = self._points(base, to_channels(np.vstack([z[None], zs])), offset)
+                derivatives = (pts[1:] - pts[0]) / h[:, None, None]
+                _, data_jac = self._data_terms(views, pts[0], derivatives)
+                return np.vstack([data_jac, np.diag(1.0 / sigma)])
+
+            with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
+                res = least_squares(fun, z0, jac=jac, bounds=(z_lo, z_hi), x_scale=sigma,
+                                    max_nfev=self.max_nfev, method="trf", tr_solver="exact")
+            return float(res.cost), to_channels(res.x[None])[0], int(res.nfev)
+
+        results = []
+        x_starts = [np.clip(near_prior(start) if s else x_prior, lo_start, hi_start)
+                    for s, start in enumerate(candidates)]
+        turned = None
+        if search and self.search_orientation:
+            x_turned, cost_turned, cost_own = self._search_orientation(base, x_starts[0], views, offset)
+            if cost_turned < cost_own:  # only then is a turned body worth a solve of its own
+                turned = len(x_starts)
+                x_starts.append(x_turned)
+        if self.place_starts and len(x_starts) > 1:
+            x_starts = self._placed(base, x_starts, offset, cameras, masks)
+        for s, x0 in enumerate(x_starts):
+            if (s == 0 or s == turned) and search and self.parts_:
+                x0 = self._search_limbs(base, x0, views, offset, lo_start, hi_start)
+            # each start is held near itself: the prior regularises what silhouettes cannot
+            # see (spine twist, clavicles), and a far-off estimate must not drag a good
+            # start (the neighbour's answer) towards it, nor a bad neighbour a good estimate
+            results.append((s, *solve(x0)))
+        s, cost, x, _ = min(results, key=lambda r: r[1])
+        refined = self._motion(base, x[None])
+        refined.frame_ids = motion.frame_ids.copy()
+        if not own:
+            refined = retarget(self.skeleton_, refined, skeleton)
+        info = {"cost_before": data_cost(x_prior), "cost_after": cost,
+                "start": s, "turned": s == turned, "nfev": int(sum(r[3] for r in results)),
+                "seconds": time.perf_counter() - t0}
+        return refined, info
+
+    def refine_motion(self, motion: Motion, cameras, masks_per_camera, skeleton=None,
+                      starts_per_frame=None, offsets=None, progress=None):
+        """Refine every frame of ``motion``; ``masks_per_camera[c][f]`` is frame f's mask in
+        camera c. Returns the refined motion and per-frame info lists."""
+        frames, infos = [], []
+        for f in range(motion.n_frames):
+            starts = starts_per_frame[f] if starts_per_frame is not None else ()
+            off = None if offsets is None else offsets[f]
+            m, info = self.refine(motion.select([f]), cameras,
+                                  [masks[f] for masks in masks_per_camera], skeleton, starts, off)
+            frames.append(m)
+            infos.append(info)
+            if progress is not None:
+                progress.update(1)
+        return concatenate_motions(frames, motion.frame_ids), infos
+
+
+def _saturate(distances, s):
+    """s·tanh(d / s) and its slope: distances beyond ~s (segmentation blobs, shadows, holes)
+    stop pulling; s = 0 leaves them as they are."""
+    if not s:
+        return distances, np.ones_like(distances)
+    t = np.tanh(distances / s)
+    return s * t, 1.0 - t * t
+
+
+def _cube_turns() -> np.ndarray:
+    """The 24 rotations of the cube and the same turned 45° about the ASF vertical (y),
+    identity excluded: (47, 3, 3)."""
+    cube = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            m = np.zeros((3, 3))
+            m[range(3), perm] = signs
+            if np.linalg.det(m) > 0:
+                cube.append(m)
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    yaw = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    turns = np.concatenate([np.array(cube), yaw @ np.array(cube)])
+    keep = ~np.all(np.isclose(turns, np.eye(3)), axis=(1, 2))
+    return turns[keep]
+
+
+_TURNS = _cube_turns()
+_BALL_MIDDLE_DEG = 15.0
+_HOLD_MIN_POSES = 10  # fewer poses say too little of which channels a performer never moves
+
+
+def _farthest_points(values, k: int) -> np.ndarray:
+    """Indices of k rows of ``values`` (angles) chosen by farthest-point sampling (wrapped
+    distances), starting from the row nearest the mean: a spread of configurations that
+    keeps the rare ones, which uniform subsampling of a take would drop."""
+    values = np.asarray(values, dtype=float)
+    k = min(k, len(values))
+    first = int(np.argmin(np.linalg.norm(_wrap(values - values.mean(axis=0)), axis=1)))
+    chosen = [first]
+    dist = np.linalg.norm(_wrap(values - values[first]), axis=1)
+    for _ in range(k - 1):
+        j = int(np.argmax(dist))
+        if dist[j] <= 0:
+            break
+        chosen.append(j)
+        dist = np.minimum(dist, np.linalg.norm(_wrap(values - values[j]), axis=1))
+    return np.array(chosen, dtype=int)
+
+
+def _wrap(angles):
+    """Angles brought into [-π, π)."""
+    return (np.asarray(angles) + np.pi) % (2 * np.pi) - np.pi
+
+
+def concatenate_motions(frames, frame_ids) -> Motion:
+    keys = frames[0].channels.keys()
+    return Motion(np.asarray(frame_ids).copy(),
+                  {k: np.concatenate([m.channels[k] for m in frames], axis=0) for k in keys})
+

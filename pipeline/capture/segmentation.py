@@ -1,0 +1,363 @@
+"""Silhouettes from colour footage: background subtraction and mask cleanup.
+
+The background of each camera comes from a clean plate (an image of the empty scene) or
+is learned from the first frames of the take: a per-pixel median (with a per-pixel noise
+level from the median absolute deviation; the person must move or be absent while it
+learns), or OpenCV's MOG2 mixture warmed up on the same frames.
+
+A pixel is foreground when it differs from the background by more than ``threshold``
+times the noise level. Before comparing, a global gain per colour channel (the median
+ratio image/background, dominated by background pixels) is divided out, so a change of
+exposure or lighting of the whole scene does not turn everything into foreground.
+
+Shadow suppression follows Horprasert et al. (1999): with the brightness distortion
+α = (I·B)/(B·B) and the chromaticity distortion |I − αB|, a pixel that is darker than the
+background (``shadow_darkest`` ≤ α < 1) but of the same chroma is a shadow, i.e.
+background. The cost: clothes of the background's own hue, only darker, are taken for
+shadow; the cleanup's hole filling recovers small such patches.
+
+Cleanup: morphological opening (speckle) then closing (cracks), with sizes given as
+fractions of the image height so the behaviour does not depend on the resolution; keep
+the largest connected component plus any other at least ``keep_fraction`` of its size
+(an arm separated by a thin gap); fill holes smaller than ``hole_fraction`` of the
+silhouette. Real gaps (an arm on the hip shows the background through it) are larger and
+stay open, as they are in the training renders.
+
+Flags per mask: ``empty`` (no person), ``too_large`` (implausibly many foreground pixels:
+the camera moved or the light changed locally) and ``touches_border`` (the person is
+partly out of view, so the crop lacks part of the body).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from ..core import PipelineError
+
+METHODS = ("median", "mog2")
+
+# MOG2's labels in its output mask.
+_MOG2_SHADOW = 127
+
+
+def _as_float(image) -> np.ndarray:
+    image = np.asarray(image)
+    if image.ndim == 2:
+        image = np.repeat(image[..., None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise PipelineError(f"expected a colour image (H, W, 3), got shape {image.shape}")
+    return image[..., :3].astype(np.float32)
+
+
+def _odd_kernel(fraction: float, height: int) -> np.ndarray | None:
+    size = int(round(fraction * height))
+    if size < 2:
+        return None
+    size += 1 - size % 2
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+
+
+def illumination_gain(image, background, min_level: float = 10.0, stride: int = 3) -> np.ndarray:
+    """Per-channel global gain image/background, robust to the person (median ratio).
+
+    A sparse grid of pixels (every ``stride``-th row and column) is plenty for a median.
+    """
+    image = _as_float(np.asarray(image)[::stride, ::stride])
+    background = _as_float(np.asarray(background)[::stride, ::stride])
+    gains = np.ones(3, np.float32)
+    for c in range(3):
+        b = background[..., c]
+        sel = b > min_level
+        if sel.sum() > 100:
+            gains[c] = float(np.median(image[..., c][sel] / b[sel]))
+    return np.clip(gains, 0.05, 20.0)
+
+
+def image_noise(image) -> float:
+    """Sensor noise σ (grey levels) of one image, after Immerkær (1996).
+
+    The 3×3 kernel cancels locally planar image content; the median of its absolute
+    response (instead of Immerkær's mean) keeps texture edges from inflating the
+    estimate.
+    """
+    grey = _as_float(image).mean(axis=2)
+    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+    response = cv2.filter2D(grey, -1, kernel)[1:-1, 1:-1]
+    # For white noise of σ on each channel, the channel mean has σ/√3 and the kernel
+    # multiplies it by √36 = 6.
+    return float(1.4826 * np.median(np.abs(response)) / 6.0 * math.sqrt(3.0))
+
+
+class _CameraBackground:
+    """Background image, noise level and (for MOG2) the mixture model of one camera."""
+
+    def __init__(self, image, noise, mog2=None):
+        self.image = _as_float(image)
+        # σ of a difference image−background: per pixel when learned from frames, else
+        # from the plate's own high-frequency content (two noisy images: × √2).
+        self.noise = noise if noise is not None else math.sqrt(2.0) * image_noise(self.image)
+        self.mog2 = mog2
+        self.norm2 = np.einsum("hwc,hwc->hw", self.image, self.image) + 1e-6
+        gy, gx = np.gradient(cv2.cvtColor(self.image, cv2.COLOR_BGR2GRAY))
+        # Edges of a textured background flicker with sub-pixel shake and compression:
+        # their difference is larger than the sensor noise, by about |∇B| × the shake.
+        self.gradient = np.hypot(gx, gy).astype(np.float32)
+
+    def sigma(self, noise_floor: float, edge_shake: float) -> np.ndarray:
+        """Per-pixel σ of the difference image (cached: it is fixed once fitted)."""
+        key = (noise_floor, edge_shake)
+        if getattr(self, "_sigma_key", None) != key:
+            noise = np.maximum(self.noise, noise_floor)
+            self._sigma = np.sqrt(np.square(noise) + np.square(edge_shake * self.gradient))
+            self._sigma_key = key
+        return self._sigma
+
+    @property
+    def shape(self):
+        return self.image.shape[:2]
+
+
+class BackgroundSegmenter:
+    """Per-camera background subtraction + cleanup.
+
+    Fit with :meth:`fit_plates` (clean plates) or :meth:`fit_frames` (learn from the
+    first frames), then call :meth:`segment` per camera image or :meth:`segment_frame`
+    for a whole synchronised frame.
+    """
+
+    def __init__(self, method: str = "median", threshold: float = 5.0,
+                 shadow_suppression: bool = True, shadow_darkest: float = 0.35,
+                 shadow_chroma: float = 0.06, compensate_illumination: bool = True,
+                 noise_floor: float = 2.0, edge_shake: float = 0.3,
+                 open_size: float = 0.004, close_size: float = 0.006,
+                 keep_fraction: float = 0.1, hole_fraction: float | None = 0.02,
+                 min_area_fraction: float = 0.0005, max_area_fraction: float = 0.6,
+                 max_samples: int = 30):
+        self.method = method
+        self.threshold = threshold
+        self.shadow_suppression = shadow_suppression
+        self.shadow_darkest = shadow_darkest
+        self.shadow_chroma = shadow_chroma
+        self.compensate_illumination = compensate_illumination
+        self.noise_floor = noise_floor
+        self.edge_shake = edge_shake
+        self.open_size = open_size
+        self.close_size = close_size
+        self.keep_fraction = keep_fraction
+        self.hole_fraction = hole_fraction
+        self.min_area_fraction = min_area_fraction
+        self.max_area_fraction = max_area_fraction
+        self.max_samples = max_samples
+
+    # --- fitting ------------------------------------------------------------------------
+
+    def fit_plates(self, plates: dict) -> BackgroundSegmenter:
+        """Clean plates {camera: BGR image}; the noise level is estimated from each plate."""
+        if not plates:
+            raise PipelineError("no background plates given")
+        self.backgrounds_ = {cam: _CameraBackground(img, None) for cam, img in plates.items()}
+        return self
+
+    def fit_frames(self, frames, n_frames: int) -> BackgroundSegmenter:
+        """Learn each camera's background from the first ``n_frames`` of ``frames``, an
+        iterable of ``(frame_number, {camera: image or None})`` such as a Footage."""
+        if self.method not in METHODS:
+            raise PipelineError(f"unknown background method {self.method!r}; "
+                                f"choose one of {', '.join(METHODS)}")
+        if n_frames < 1:
+            raise PipelineError(f"need at least one frame to learn the background, got {n_frames}")
+        step = max(1, math.ceil(n_frames / self.max_samples))
+        samples: dict = {}
+        mog2: dict = {}
+        for count, (_, images) in enumerate(frames):
+            if count >= n_frames:
+                break
+            for cam, image in images.items():
+                if image is None:
+                    continue
+                if self.method == "mog2":
+                    model = mog2.get(cam)
+                    if model is None:
+                        model = mog2[cam] = cv2.createBackgroundSubtractorMOG2(
+                            history=max(2, n_frames), varThreshold=self.threshold ** 2,
+                            detectShadows=self.shadow_suppression)
+                        model.setShadowThreshold(self.shadow_darkest)
+                    model.apply(np.ascontiguousarray(image[..., :3]), learningRate=-1)
+                elif count % step == 0:
+                    samples.setdefault(cam, []).append(np.ascontiguousarray(image[..., :3]))
+        if self.method == "mog2":
+            if not mog2:
+                raise PipelineError("no readable frame to learn the background from")
+            self.backgrounds_ = {cam: _CameraBackground(m.getBackgroundImage(), None, m)
+                                 for cam, m in mog2.items()}
+            return self
+        if not samples:
+            raise PipelineError("no readable frame to learn the background from")
+        self.backgrounds_ = {}
+        for cam, images in samples.items():
+            stack = np.stack(images)
+            median = np.median(stack, axis=0).astype(np.float32)
+            if len(images) >= 3:
+                mad = np.median(np.abs(stack.astype(np.float32) - median), axis=0)
+                noise = np.maximum(1.4826 * mad.mean(axis=2), self.noise_floor)
+            else:
+                noise = None
+            self.backgrounds_[cam] = _CameraBackground(median, noise)
+        return self
+
+    # --- segmentation -------------------------------------------------------------------
+
+    def _background(self, camera: str) -> _CameraBackground:
+        if not hasattr(self, "backgrounds_"):
+            raise PipelineError("the segmenter has no background yet: fit it first")
+        bg = self.backgrounds_.get(camera)
+        if bg is None:
+            raise PipelineError(f"camera {camera!r}: no background (no plate, or no readable "
+                                "frame while learning)")
+        return bg
+
+    def foreground(self, camera: str, image) -> np.ndarray:
+        """Raw foreground (bool, H×W) before cleanup."""
+        bg = self._background(camera)
+        img = _as_float(image)
+        if img.shape[:2] != bg.shape:
+            raise PipelineError(f"camera {camera!r}: image is {img.shape[1]}x{img.shape[0]}, "
+                                f"its background {bg.shape[1]}x{bg.shape[0]}")
+        if self.compensate_illumination:
+            img = img / illumination_gain(img, bg.image)
+        if bg.mog2 is not None:
+            frame = np.clip(img, 0, 255).astype(np.uint8)
+            labels = bg.mog2.apply(frame, learningRate=0)
+            return labels == 255 if self.shadow_suppression else labels > 0
+        diff = img - bg.image
+        limit2 = np.square(self.threshold * bg.sigma(self.noise_floor, self.edge_shake))
+        fg = np.einsum("hwc,hwc->hw", diff, diff) > limit2
+        if self.shadow_suppression:
+            alpha = np.einsum("hwc,hwc->hw", img, bg.image) / bg.norm2
+            # |I − αB|² = |I|² − α²|B|² for the projection αB of I onto B.
+            chroma2 = np.einsum("hwc,hwc->hw", img, img) - np.square(alpha) * bg.norm2
+            same_chroma = ((chroma2 < limit2)
+                           | (chroma2 < np.square(self.shadow_chroma * alpha) * bg.norm2))
+            shadow = same_chroma & (alpha >= self.shadow_darkest) & (alpha < 1.0)
+            fg &= ~shadow
+        return fg
+
+    def clean(self, foreground) -> np.ndarray:
+        """Morphology, connected components and hole filling; uint8 mask 0/255."""
+        mask = np.asarray(foreground).astype(np.uint8)
+        height = mask.shape[0]
+        kernel = _odd_kernel(self.open_size, height)
+        if kernel is not None:
+            mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
+        kernel = _odd_kernel(self.close_size, height)
+        if kernel is not None:
+            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        if count <= 1:
+            return np.zeros_like(mask)
+        areas = stats[1:, cv2.CC_STAT_AREA]
+        keep = np.nonzero(areas >= self.keep_fraction * areas.max())[0] + 1
+        mask = np.isin(labels, keep).astype(np.uint8)
+        if self.hole_fraction is None or self.hole_fraction > 0:
+            mask = self._fill_holes(mask)
+        return mask * 255
+
+    def _fill_holes(self, mask):
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(1 - mask, connectivity=4)
+        border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+        limit = np.inf if self.hole_fraction is None else self.hole_fraction * mask.sum()
+        holes = [k for k in range(1, count)
+                 if k not in border and stats[k, cv2.CC_STAT_AREA] <= limit]
+        if holes:
+            mask = mask | np.isin(labels, holes).astype(np.uint8)
+        return mask
+
+    def flags(self, mask) -> list[tuple[str, str]]:
+        """Problems of a cleaned mask as ``(flag, detail)`` pairs."""
+        mask = np.asarray(mask)
+        total = mask.size
+        area = int(np.count_nonzero(mask))
+        out = []
+        if area < max(1, self.min_area_fraction * total):
+            out.append(("empty", f"{area} foreground pixels"))
+            return out
+        if area > self.max_area_fraction * total:
+            out.append(("too_large", f"{100.0 * area / total:.0f}% of the image is foreground"))
+        edges = (mask[0].any(), mask[-1].any(), mask[:, 0].any(), mask[:, -1].any())
+        if any(edges):
+            sides = [s for s, e in zip(("top", "bottom", "left", "right"), edges) if e]
+            out.append(("touches_border", "silhouette touches the " + ", ".join(sides) + " edge"))
+        return out
+
+    def segment(self, camera: str, image) -> tuple[np.ndarray, list[tuple[str, str]]]:
+        """Cleaned mask (uint8 0/255) of one camera image and its flags."""
+        mask = self.clean(self.foreground(camera, image))
+        return mask, self.flags(mask)
+
+    def segment_frame(self, frame: int, images: dict, quality=None) -> dict:
+        """Masks {camera: mask or None} for one synchronised frame; flags go to ``quality``
+        (a :class:`pipeline.capture.footage.QualityRecord`) when given."""
+        out = {}
+        for cam, image in images.items():
+            if image is None:
+                out[cam] = None
+                continue
+            mask, flags = self.segment(cam, image)
+            if quality is not None:
+                for flag, detail in flags:
+                    quality.add(frame, cam, flag, detail)
+            out[cam] = mask
+        return out
+
+
+def mask_flags(mask, min_area_fraction: float = 0.0005, max_area_fraction: float = 0.6):
+    """The flags of :meth:`BackgroundSegmenter.flags` for ready-made masks."""
+    checker = BackgroundSegmenter(min_area_fraction=min_area_fraction,
+                                  max_area_fraction=max_area_fraction)
+    return checker.flags(mask)
+
+
+def iou(a, b) -> float:
+    """Intersection over union of two masks (nonzero = foreground); 1.0 when both are empty."""
+    a = np.asarray(a) != 0
+    b = np.asarray(b) != 0
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else np.count_nonzero(a & b) / union
+
+
+def silhouette_stream(footage, plates: dict | None = None, background_frames: int | None = None,
+                      segmenter: BackgroundSegmenter | None = None):
+    """(frame_number, {camera: mask or None}) for a whole take, whatever the input kind.
+
+    ``footage`` is a :class:`pipeline.capture.footage.Footage`. Ready-made masks pass through
+    and are only checked; colour footage is segmented against ``plates`` ({camera:
+    image}, see :func:`pipeline.capture.footage.read_background_plates`) or against a background
+    learned from the first ``background_frames`` frames (after which the take is read
+    again from its start). Flags go into ``footage.quality``.
+    """
+    if footage.is_mask:
+        checker = segmenter or BackgroundSegmenter()
+        for frame, masks in footage:
+            for cam, mask in masks.items():
+                if mask is not None:
+                    for flag, detail in checker.flags(mask):
+                        footage.quality.add(frame, cam, flag, detail)
+            yield frame, masks
+        return
+    segmenter = segmenter or BackgroundSegmenter()
+    if plates is not None:
+        segmenter.fit_plates(plates)
+    elif background_frames:
+        segmenter.fit_frames(footage.frames(limit=background_frames), background_frames)
+    else:
+        raise PipelineError("colour footage needs a background: clean plates (--background "
+                            "DIR) or a number of frames to learn it from (--background-frames N)")
+    missing = [n for n in footage.names if n not in segmenter.backgrounds_]
+    if missing:
+        raise PipelineError(f"camera {missing[0]!r}: no background (no readable frame among "
+                            "the frames it was to be learned from)")
+    for frame, images in footage:
+        yield frame, segmenter.segment_frame(frame, images, footage.quality)

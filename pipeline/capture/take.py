@@ -1,0 +1,233 @@
+"""Capture end to end: footage → silhouettes → poses → root → smoothing → AMC, BVH, .blend.
+
+The take is streamed in batches (bounded memory); masks are written for inspection as
+they are made; everything else is written into a temporary folder that becomes TAKE_DIR
+only when the take is complete, so an interrupted capture never leaves half a result.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..cameras import load_calibration
+from ..core import PipelineError, Progress, atomic_directory, run_blender_job
+from ..learn import TrainedModel, open_model, rotations_to_motion
+from ..motion import write_amc, write_asf, write_bvh
+from .apply_model import BodyPoints, fill_position_gaps, refiner_for_model
+from .footage import open_image_folders, open_videos, parse_camera_files, read_background_plates
+from .refine_take import refine_sequence
+from .root_tracking import RootTracker, world_to_asf_root
+from .segmentation import silhouette_stream
+from .temporal_smoothing import confidence_from_quality, smooth_rotations, smooth_translations
+
+SEGMENT_SCALE_MIN = 0.25  # segment at no less than 1/4 of the calibrated size (see segmentation)
+
+
+def _model_cameras(model: TrainedModel, calibration):
+    by_name = {c.name: c for c in calibration}
+    missing = [n for n in model.camera_names if n not in by_name]
+    if missing:
+        raise PipelineError(f"the calibration has no camera {missing[0]!r}; the model was trained "
+                            f"on {', '.join(model.camera_names)} (calibration: {', '.join(by_name)})")
+    cams = [by_name[n] for n in model.camera_names]
+    scales = []
+    for cam, (w, h) in zip(cams, model.info["image_sizes"]):
+        scales.append(w / cam.width)
+        if abs(h / cam.height - w / cam.width) > 0.02:
+            raise PipelineError(f"camera {cam.name!r}: the model's images ({w}x{h}) do not have the "
+                                f"calibration's aspect ratio ({cam.width}x{cam.height})")
+    return cams, float(np.median(scales))
+
+
+def _resize_mask(mask, size):
+    if mask is None:
+        return None
+    if mask.shape[1] == size[0] and mask.shape[0] == size[1]:
+        return mask
+    small = cv2.resize(mask, size, interpolation=cv2.INTER_AREA)
+    return np.where(small >= 128, 255, 0).astype(np.uint8)
+
+
+def _fill_rotations(rotations, valid):
+    """Hold the nearest valid frame where a frame could not be estimated."""
+    if valid.all():
+        return rotations
+    if not valid.any():
+        raise PipelineError("no frame of the take had a usable silhouette in any camera")
+    idx = np.arange(len(valid))
+    good = idx[valid]
+    nearest = good[np.clip(np.searchsorted(good, idx), 0, len(good) - 1)]
+    prev = good[np.clip(np.searchsorted(good, idx) - 1, 0, len(good) - 1)]
+    pick = np.where(np.abs(prev - idx) <= np.abs(nearest - idx), prev, nearest)
+    out = rotations.copy()
+    out[~valid] = rotations[pick[~valid]]
+    return out
+
+
+def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_dir=None,
+            background=None, background_frames=None, blend=None, smooth: float = 1.0,
+            fps: float = 120.0, mode: str = "fast", batch: int = 128, first_frame: int = 0,
+            refine: bool = False, refine_starts: int = 0, refine_passes: int = 3,
+            refine_search: bool = True) -> dict:
+    """Run a whole capture; returns a summary dict. ``smooth`` is in seconds-free units:
+    the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off)."""
+    sources = [s is not None for s in (videos, frames_dir, masks_dir)]
+    if sum(sources) != 1:
+        raise PipelineError("give exactly one of --videos, --frames or --masks")
+    if smooth < 0 or not math.isfinite(smooth):
+        raise PipelineError(f"--smooth must be 0 or more, got {smooth}")
+    if fps <= 0:
+        raise PipelineError(f"--fps must be positive, got {fps}")
+    if refine and refine_passes < 1:
+        raise PipelineError(f"--refine-passes must be 1 or more, got {refine_passes}")
+    model = open_model(model_path)
+    cams, model_scale = _model_cameras(model, load_calibration(cameras_path))
+    work_scale = min(1.0, max(model_scale, SEGMENT_SCALE_MIN))
+    if videos is not None:
+        footage = open_videos(cams, parse_camera_files(videos) if not isinstance(videos, dict) else videos,
+                              scale=work_scale, first_frame=first_frame)
+    elif frames_dir is not None:
+        footage = open_image_folders(cams, frames_dir, "images", scale=work_scale)
+    else:
+        footage = open_image_folders(cams, masks_dir, "masks", scale=work_scale)
+    is_colour = not footage.is_mask
+    plates = None
+    if is_colour:
+        if background is not None:
+            plates = read_background_plates(cams, background, scale=work_scale)
+        elif not background_frames:
+            raise PipelineError("colour footage needs a background: --background DIR with "
+                                "<camera>.png clean plates, or --background-frames N")
+    model_sizes = [tuple(s) for s in model.info["image_sizes"]]
+    names = model.camera_names
+    estimator = model.estimator
+    tracker = RootTracker()
+    body = BodyPoints(model)
+    refiner = None
+    if refine:
+        refiner = refiner_for_model(model, search=refine_search)
+    total = footage.frame_numbers()
+    progress = Progress(len(total) if total else 0, label="capture", unit="frames")
+    out = Path(out)
+    results = {"frames": [], "rotations": [], "world": [], "quality": [], "views": []}
+    with atomic_directory(out) as tmp:
+        mask_dir = tmp / "masks"
+        for name in names:
+            (mask_dir / name).mkdir(parents=True)
+        stream = silhouette_stream(footage, plates=plates,
+                                   background_frames=None if plates is not None else background_frames)
+
+        def flush(frames, masks_work):
+            small = [[_resize_mask(m[c], model_sizes[c]) for m in masks_work] for c in range(len(names))]
+            present = np.array([[s is not None and s.any() for s in small[c]] for c in range(len(names))]).T
+            views = [np.stack([s if s is not None else np.zeros(model_sizes[c][::-1], np.uint8)
+                               for s in small[c]]) for c in range(len(names))]
+            rotations, quality = estimator.predict_with_quality(views, mode=mode)
+            points = body(rotations)
+            world = []
+            for i, frame in enumerate(frames):
+                pos = tracker.locate(footage.cameras, {n: masks_work[i][c] for c, n in enumerate(names)},
+                                     points[i], frame, footage.quality)[0]
+                world.append(np.full(3, np.nan) if pos is None else np.asarray(pos))
+            if refiner is not None:
+                by_name = {c.name: c for c in footage.cameras}
+                # the track goes on from the last frame of the batch before
+                previous = results["rotations"][-1][-1] if results["rotations"] else None
+                starts = (estimator.candidates(views, refine_starts)
+                          if refine_starts > 0 else None)
+                rotations, world, _ = refine_sequence(refiner, model, rotations, np.array(world),
+                                                      [by_name[n] for n in names], masks_work,
+                                                      refine_passes, start_rotations=starts,
+                                                      previous=previous)
+            results["world"].extend(list(world))
+            results["frames"].extend(frames)
+            results["rotations"].append(rotations)
+            results["views"].append(present)
+            results["quality"].append({k: np.asarray(v) for k, v in quality.items()})
+            progress.update(len(frames))
+
+        frames, masks_work = [], []
+        for frame, masks in stream:
+            row = [masks.get(n) for n in names]
+            for n, m in zip(names, row):
+                if m is not None:
+                    cv2.imwrite(str(mask_dir / n / f"{frame:06d}.png"), m)
+            frames.append(int(frame))
+            masks_work.append(row)
+            if len(frames) >= batch:
+                flush(frames, masks_work)
+                frames, masks_work = [], []
+        if frames:
+            flush(frames, masks_work)
+        progress.close()
+        if not results["frames"]:
+            raise PipelineError("the footage has no frames")
+        frame_ids = np.array(results["frames"], dtype=int)
+        rotations = np.concatenate(results["rotations"])
+        present = np.concatenate(results["views"])
+        qual = {k: np.concatenate([q[k] for q in results["quality"]]) for k in results["quality"][0]}
+        valid = present.any(axis=1)
+        rotations = _fill_rotations(rotations, valid)
+        world = np.array(results["world"]).reshape(-1, 3)
+        lost = ~np.all(np.isfinite(world), axis=1)
+        world = fill_position_gaps(world)
+        raw_root = world_to_asf_root(world, model.skeleton.scale)
+        raw = rotations_to_motion(model, rotations, raw_root, frame_ids)
+        strength = smooth * fps / 12.0
+        weights = confidence_from_quality(footage.quality, frame_ids, names)
+        weights = np.where(valid, np.maximum(weights, 1e-3), 0.0)
+        off = qual.get("off_manifold", np.zeros(len(frame_ids), bool))
+        weights = np.where(off, weights * 0.25, weights)
+        if strength > 0 and len(frame_ids) > 2:
+            smoothed_rot = smooth_rotations(np.where(valid[:, None, None, None], rotations, np.nan),
+                                            strength, weights)
+            smoothed_world = smooth_translations(np.where(lost[:, None], np.nan, world), strength, weights)
+            smoothed_world = fill_position_gaps(smoothed_world)
+            final = rotations_to_motion(model, _fill_rotations(smoothed_rot, np.all(np.isfinite(smoothed_rot), axis=(1, 2, 3))),
+                                        world_to_asf_root(smoothed_world, model.skeleton.scale), frame_ids)
+        else:
+            final = raw
+        write_asf(model.skeleton, tmp / "actor.asf")
+        write_amc(raw, model.skeleton, tmp / "capture_raw.amc")
+        write_amc(final, model.skeleton, tmp / "capture.amc")
+        write_bvh(model.skeleton, final, tmp / "capture.bvh", fps=fps)
+        report = _quality_report(frame_ids, names, present, qual, lost, weights, footage.quality)
+        (tmp / "quality.json").write_text(json.dumps(report, indent=1) + "\n")
+    if blend:
+        run_blender_job("scene_jobs:apply_take_to_blend", blend=str(blend), take=str(out),
+                        cameras=str(cameras_path), actor=str(model.actor_dir) if model.actor_dir else None,
+                        fps=fps)
+    return report["summary"]
+
+
+def _quality_report(frame_ids, names, present, qual, lost, weights, record) -> dict:
+    frames = []
+    for i, frame in enumerate(frame_ids):
+        cams = {}
+        for c, name in enumerate(names):
+            cams[name] = {"silhouette": bool(present[i, c]), "flags": record.camera_flags(int(frame), name)}
+        flags = []
+        if not present[i].any():
+            flags.append("no_silhouette_interpolated")
+        if bool(qual["off_manifold"][i]):
+            flags.append("off_manifold")
+        if lost[i]:
+            flags.append("root_interpolated")
+        frames.append({"frame": int(frame), "cameras": cams,
+                       "distance_ratio": float(qual["distance_ratio"][i]),
+                       "residual_ratio": float(qual["residual_ratio"][i]),
+                       "confidence": float(weights[i]), "flags": flags})
+    summary = {
+        "frames": int(len(frame_ids)),
+        "frames_without_silhouette": int((~present.any(axis=1)).sum()),
+        "views_missing": int((~present).sum()),
+        "off_manifold_frames": int(np.sum(qual["off_manifold"])),
+        "root_interpolated_frames": int(lost.sum()),
+        "median_distance_ratio": float(np.median(qual["distance_ratio"])),
+    }
+    return {"summary": summary, "notes": list(getattr(record, "notes", [])), "frames": frames}

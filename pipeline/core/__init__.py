@@ -1,0 +1,25 @@
+"""The shared ground every stage stands on: the error family (:class:`PipelineError`),
+atomic writes and versioned JSON files, progress lines, rotation maths, the ASF/world
+axis convention, and the runner that calls Blender worker functions in a child process.
+
+Takes nothing from the other stages; gives them these building blocks.
+"""
+
+from .axes import ASF_TO_WORLD, asf_to_world
+from .blender_jobs import run_blender_job
+from .errors import FileFormatError, PipelineError
+from .fileio import atomic_directory, atomic_write, read_versioned_json, write_text_atomic
+from .progress import Progress
+from .rotations import (
+    angle_between,
+    axis_rotation,
+    euler_to_matrix,
+    matrix_to_euler,
+    matrix_to_quaternion,
+    project_to_rotation,
+    quaternion_to_matrix,
+    rotation_angle,
+    weighted_rotation_mean,
+)
+
+__all__ = ["ASF_TO_WORLD", "FileFormatError", "PipelineError", "Progress", "angle_between", "asf_to_world", "atomic_directory", "atomic_write", "axis_rotation", "euler_to_matrix", "matrix_to_euler", "matrix_to_quaternion", "project_to_rotation", "quaternion_to_matrix", "read_versioned_json", "rotation_angle", "run_blender_job", "weighted_rotation_mean", "write_text_atomic"]

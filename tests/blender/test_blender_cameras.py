@@ -1,0 +1,122 @@
+import cv2
+import numpy as np
+import pytest
+from support import ASSETS, run_bpy
+
+from pipeline.cameras.calibration import load_calibration, save_calibration
+from pipeline.cameras.camera import Camera
+
+BUNDLED = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
+
+# In the child: import a calibration with the operator, then for every camera compare
+# Blender's own projection (world_to_camera_view at that camera's resolution) with
+# OpenCV's pinhole projection over a grid of world points filling the whole image.
+_PROJECTION_CHECK = """
+import sys
+import numpy as np
+from bpy_extras.object_utils import world_to_camera_view
+from mathutils import Vector
+import blender_addon
+from blender_addon import cameras_blender
+from pipeline.cameras.calibration import load_calibration
+bpy.ops.wm.read_factory_settings(use_empty=True)
+blender_addon.register()
+path, exported = sys.argv[1], sys.argv[2]
+scene = bpy.context.scene
+assert bpy.ops.mocap.add_calibrated_cameras(filepath=path) == {"FINISHED"}
+cams = load_calibration(path)
+objs = cameras_blender.scene_cameras(scene)
+rng = np.random.default_rng(0)
+out = {"names": [o.name for o in objs], "err": [], "res": []}
+for cam, obj in zip(cams, objs):
+    cameras_blender.use_camera(scene, obj)
+    w, h = cam.size
+    out["res"].append([scene.render.resolution_x, scene.render.resolution_y])
+    # Pixel centres from corner to corner (and a little beyond), at random depths.
+    u, v = np.meshgrid(np.linspace(-0.5, w - 0.5, 23), np.linspace(-0.5, h - 0.5, 31))
+    px = np.stack([u.ravel(), v.ravel()], 1)
+    xy = (px - cam.K[[0, 1], [2, 2]]) / cam.K[[0, 1], [0, 1]]
+    depth = rng.uniform(0.5, 20.0, len(px))
+    pc = np.concatenate([xy, np.ones((len(px), 1))], 1) * depth[:, None]
+    world = (pc - cam.t) @ cam.R
+    ref = cam.undistorted().project(world)
+    got = []
+    for p in world:
+        ndc = world_to_camera_view(scene, obj, Vector(p))
+        got.append([ndc.x * w - 0.5, (1.0 - ndc.y) * h - 0.5])
+    out["err"].append(float(np.abs(np.array(got) - ref).max()))
+    out["span"] = [float(ref[:, 0].min()), float(ref[:, 0].max())]
+assert bpy.ops.mocap.export_calibrated_cameras(filepath=exported) == {"FINISHED"}
+emit(out)
+"""
+
+
+def _check_rig(path, tmp_path):
+    exported = tmp_path / "exported_Calib.toml"
+    result = run_bpy(_PROJECTION_CHECK, args=[path, exported])
+    original = load_calibration(path)
+    assert [list(c.size) for c in original] == result["res"]
+    assert max(result["err"]) <= 0.5, result["err"]
+    # Far tighter than the spec in practice: only float32 rounding in Blender is left.
+    assert max(result["err"]) < 0.05, result["err"]
+    back = load_calibration(exported)
+    assert [c.name for c in back] == [c.name for c in original]
+    for a, b in zip(original, back):
+        assert a.allclose(b, atol=1e-9), (a, b)
+
+
+@pytest.mark.bpy
+def test_bundled_rig_projects_like_opencv_in_blender(tmp_path):
+    _check_rig(BUNDLED, tmp_path)
+
+
+@pytest.mark.bpy
+def test_random_rig_projects_like_opencv_in_blender(tmp_path):
+    rng = np.random.default_rng(42)
+    cams = []
+    for i, (w, h) in enumerate([(640, 480), (480, 640), (1920, 1080), (1088, 1920), (333, 517)]):
+        fy = rng.uniform(0.5, 2.0) * max(w, h)
+        fx = fy * rng.uniform(0.75, 1.35)  # non-square pixels
+        K = [[fx, 0, w * rng.uniform(0.3, 0.7)], [0, fy, h * rng.uniform(0.3, 0.7)], [0, 0, 1]]
+        R = cv2.Rodrigues(rng.normal(size=3))[0]
+        cams.append(Camera(f"cam{i}", (w, h), K, rng.normal(0, 0.05, 5), R, rng.normal(size=3)))
+    path = tmp_path / "random_Calib.toml"
+    save_calibration(path, cams)
+    _check_rig(path, tmp_path)
+
+
+@pytest.mark.bpy
+def test_moved_camera_exports_its_new_pose_and_blender_cameras_export_too(tmp_path):
+    out = tmp_path / "moved.json"
+    result = run_bpy("""
+import sys
+import numpy as np
+import blender_addon
+from blender_addon import cameras_blender
+blender_addon.register()
+scene = bpy.context.scene
+bpy.ops.mocap.add_calibrated_cameras(filepath=sys.argv[1])
+obj = cameras_blender.scene_cameras(scene)[0]
+obj.location.z += 0.25
+bpy.context.view_layer.update()
+# The factory-startup camera has no calibration: it is exported from its lens and the
+# scene resolution, and sorts after the imported ones.
+scene.render.resolution_x, scene.render.resolution_y = 800, 600
+assert bpy.ops.mocap.export_calibrated_cameras(filepath=sys.argv[2]) == {"FINISHED"}
+try:
+    bpy.ops.mocap.add_calibrated_cameras(filepath=sys.argv[3])
+    bad = "accepted"
+except RuntimeError as exc:  # an operator that reports an error raises in scripts
+    bad = str(exc)
+emit({"bad": bad, "n_cameras": len(cameras_blender.scene_cameras(scene))})
+""", args=[BUNDLED, out, tmp_path / "missing.toml"])
+    assert "missing.toml" in result["bad"] and "no such file" in result["bad"]
+    assert result["n_cameras"] == 5
+    original = load_calibration(BUNDLED)
+    back = load_calibration(out)
+    assert len(back) == 5 and back[4].name == "Camera"
+    assert back[4].size == (800, 600)
+    np.testing.assert_allclose(back[0].centre, original[0].centre + [0, 0, 0.25], atol=1e-5)
+    np.testing.assert_allclose(back[0].R, original[0].R, atol=1e-6)
+    np.testing.assert_allclose(back[0].K, original[0].K)
+    assert back[1].allclose(original[1], atol=1e-9)

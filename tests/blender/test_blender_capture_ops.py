@@ -1,0 +1,80 @@
+"""The Capture panel's operators in real bpy (the capture pipeline itself is tested elsewhere)."""
+
+import numpy as np
+from support import ASSETS, run_bpy
+
+from pipeline.motion.acclaim import read_amc, read_asf, write_amc, write_asf
+
+
+def _take(tmp_path):
+    skel = read_asf(ASSETS / "cmu" / "02.asf")
+    motion = read_amc(ASSETS / "cmu" / "02_01.amc", skel).select(np.arange(20))
+    take = tmp_path / "take1"
+    take.mkdir()
+    write_asf(skel, take / "actor.asf")
+    write_amc(motion, skel, take / "capture.amc")
+    return take
+
+
+def test_apply_take_keys_the_active_armature(tmp_path):
+    take = _take(tmp_path)
+    result = run_bpy(f"""
+import blender_addon
+blender_addon.register()
+bpy.ops.import_anim.acclaim(filepath={str(ASSETS / 'cmu' / '02.asf')!r})
+arm = bpy.context.active_object
+r = bpy.ops.mocap.apply_take(filepath={str(take / 'capture.amc')!r})
+emit({{"result": list(r), "same": bpy.context.active_object == arm,
+      "action": arm.animation_data.action.name, "end": bpy.context.scene.frame_end,
+      "armatures": len([o for o in bpy.data.objects if o.type == 'ARMATURE'])}})
+""")
+    assert result["result"] == ["FINISHED"] and result["same"]
+    assert result["action"] == "take1" and result["end"] == 20 and result["armatures"] == 1
+
+
+def test_apply_take_without_skeleton_reports_an_error(tmp_path):
+    (tmp_path / "capture.amc").write_text("1\nroot 0 0 0 0 0 0\n")
+    result = run_bpy(f"""
+import blender_addon
+blender_addon.register()
+try:
+    bpy.ops.mocap.apply_take(filepath={str(tmp_path / 'capture.amc')!r})
+    emit({{"raised": False}})
+except RuntimeError as exc:
+    emit({{"raised": True, "message": str(exc)}})
+""")
+    assert result["raised"] and "actor.asf" in result["message"]
+
+
+def test_capture_reports_pipeline_errors_in_blender(tmp_path):
+    result = run_bpy(f"""
+import blender_addon
+blender_addon.register()
+try:
+    bpy.ops.mocap.capture(model={str(tmp_path / 'no_model')!r}, cameras={str(ASSETS / 'calib' / 'pose2sim_Calib_scene.toml')!r},
+                          input_kind='MASKS', input_path={str(tmp_path)!r}, out={str(tmp_path / 'take')!r})
+    emit({{"raised": False}})
+except RuntimeError as exc:
+    emit({{"raised": True, "message": str(exc)}})
+""")
+    assert result["raised"] and "Capture failed" in result["message"]
+    assert "Traceback" not in result["message"]
+
+
+def test_capture_operator_asks_for_refinement_by_default(tmp_path):
+    result = run_bpy(f"""
+import blender_addon
+from blender_addon import ops_capture
+blender_addon.register()
+props = {{p.identifier: p.default for p in bpy.ops.mocap.capture.get_rna_type().properties
+          if p.identifier in ("refine", "refine_passes", "refine_search")}}
+cmd = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r}, "T", refine=True, refine_passes=2)
+quick = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r}, "T", refine=True,
+                                    refine_search=False)
+plain = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r}, "T")
+emit({{"props": props, "cmd": cmd, "quick": quick, "plain": plain}})
+""")
+    assert result["props"] == {"refine": True, "refine_passes": 3, "refine_search": True}
+    assert result["cmd"][-3:] == ["--refine", "--refine-passes", "2"]
+    assert result["quick"][-4:] == ["--refine", "--refine-passes", "3", "--no-refine-search"]
+    assert "--refine" not in result["plain"]

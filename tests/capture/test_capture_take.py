@@ -1,0 +1,244 @@
+"""train → predict → capture on a small actor, rig and take, through the real CLI."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+from support import ASSETS, run_bpy, run_cli
+
+from pipeline.render.dataset import open_dataset
+
+CALIB = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
+
+
+def _ok(proc):
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    return proc
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("capture")
+    _ok(run_cli("actor", "build", "--mesh", ASSETS / "actors" / "female.obj", "--asf", ASSETS / "cmu" / "02.asf",
+                "--out", root / "actor"))
+    _ok(run_cli("render", "--actor", root / "actor", "--cameras", CALIB, "--out", root / "train",
+                "--motion", ASSETS / "cmu" / "02_01.amc", ASSETS / "cmu" / "charleston1.amc",
+                "--frames", "1::3", "--scale", "0.0625"))
+    # The test take: walk frames between the training ones.
+    _ok(run_cli("render", "--actor", root / "actor", "--cameras", CALIB, "--out", root / "test",
+                "--motion", ASSETS / "cmu" / "02_01.amc", "--frames", "2:300:6", "--scale", "0.0625"))
+    _ok(run_cli("train", root / "train", "--out", root / "model", "--k-lle", "12", "--k-gen", "4"))
+    return root
+
+
+def _evaluate(root, estimate):
+    proc = _ok(run_cli("evaluate", "--asf", root / "test" / "actor.asf", root / "test" / "poses.amc", estimate))
+    return json.loads(proc.stdout)
+
+
+def test_predict_scores_a_held_out_take(trained):
+    _ok(run_cli("predict", trained / "model", trained / "test", "--out", trained / "est.amc",
+                "--quality", trained / "q.json"))
+    report = _evaluate(trained, trained / "est.amc")
+    assert report["frames"] == open_dataset(trained / "test").n_frames
+    # In-between frames of a take seen in training: neighbours are close in pose.
+    assert report["bone_axis_deg"] < 8.0
+    quality = json.loads((trained / "q.json").read_text())
+    assert len(quality["distance_ratio"]) == report["frames"]
+
+
+def test_model_baselines_train_and_load(trained):
+    _ok(run_cli("train", trained / "train", "--out", trained / "model_knn", "--method", "pca-knn"))
+    _ok(run_cli("predict", trained / "model_knn", trained / "test", "--out", trained / "knn.amc"))
+    assert _evaluate(trained, trained / "knn.amc")["bone_axis_deg"] < 15.0
+    proc = run_cli("train", trained / "train", "--out", trained / "bad", "--method", "ridge", "--k-lle", "3")
+    assert proc.returncode == 2 and "--k-lle" in proc.stderr
+
+
+def _write_masks(dataset, folder, drop=None, blank=None, resize=None, limit=None):
+    for cam in dataset.camera_names:
+        (folder / cam).mkdir(parents=True)
+        for fid, mask in list(zip(dataset.frame_ids, dataset.masks(cam)))[:limit]:
+            if drop == (cam, int(fid)):
+                continue
+            if blank == (cam, int(fid)):
+                mask = np.zeros_like(mask)
+            if resize:
+                mask = cv2.resize(mask, None, fx=resize, fy=resize, interpolation=cv2.INTER_NEAREST)
+            cv2.imwrite(str(folder / cam / f"{int(fid):05d}.png"), mask)
+
+
+def test_capture_from_masks_with_gaps_and_a_blend(trained, tmp_path):
+    test = open_dataset(trained / "test")
+    fid = int(test.frame_ids[5])
+    cams = test.camera_names
+    _write_masks(test, tmp_path / "masks", drop=(cams[1], fid), blank=(cams[2], int(test.frame_ids[7])), resize=2.0)
+    blend = tmp_path / "scene.blend"
+    take = tmp_path / "take"
+    proc = _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks",
+                       "--out", take, "--blend", blend, "--fps", "20"))
+    summary = json.loads(proc.stdout)
+    assert summary["frames"] == test.n_frames and summary["views_missing"] == 2
+    for name in ("capture.amc", "capture_raw.amc", "actor.asf", "capture.bvh", "quality.json"):
+        assert (take / name).is_file()
+    assert len(list((take / "masks" / cams[1]).glob("*.png"))) == test.n_frames - 1
+    quality = json.loads((take / "quality.json").read_text())
+    frame = next(f for f in quality["frames"] if f["frame"] == fid)
+    assert frame["cameras"][cams[1]]["silhouette"] is False and "missing" in frame["cameras"][cams[1]]["flags"]
+    raw = _evaluate(trained, take / "capture_raw.amc")
+    assert raw["bone_axis_deg"] < 10.0
+    info = run_bpy(f"""
+bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
+rigs = [o for o in bpy.data.objects if o.type == 'ARMATURE']
+emit({{"rigs": len(rigs), "meshes": len([o for o in bpy.data.objects if o.type == 'MESH']),
+      "cameras": len([o for o in bpy.data.objects if o.type == 'CAMERA']),
+      "action": rigs[0].animation_data.action.name, "actions": len(bpy.data.actions)}})
+""")
+    assert info["rigs"] == 1 and info["meshes"] == 1 and info["cameras"] == 4
+    # Capturing again into the same .blend updates it: same rig, one more action.
+    _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks",
+                "--out", tmp_path / "take2", "--blend", blend, "--smooth", "0"))
+    again = run_bpy(f"""
+bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
+emit({{"rigs": len([o for o in bpy.data.objects if o.type == 'ARMATURE']), "actions": len(bpy.data.actions)}})
+""")
+    assert again["rigs"] == 1 and again["actions"] == info["actions"] + 1
+
+
+def test_refined_capture_carries_its_track_across_batches(trained, tmp_path, monkeypatch):
+    """The take is refined in batches (2 frames here): each batch's track starts from the
+    last refined pose of the batch before, and every frame comes out."""
+    from pipeline.capture import take
+    from pipeline.motion.acclaim import load_motion
+
+    calls = []
+    real = take.refine_sequence
+
+    def recording(*args, previous=None, **kwargs):
+        out = real(*args, previous=previous, **kwargs)
+        calls.append((None if previous is None else np.array(previous), out[0].copy()))
+        return out
+
+    monkeypatch.setattr(take, "refine_sequence", recording)
+    test = open_dataset(trained / "test")
+    _write_masks(test, tmp_path / "masks", limit=5)
+    take.capture(trained / "model", CALIB, tmp_path / "take", masks_dir=tmp_path / "masks", batch=2,
+            refine=True, refine_passes=1, smooth=0)
+    assert [len(out) for _, out in calls] == [2, 2, 1]
+    assert calls[0][0] is None
+    for (_, before), (previous, _) in zip(calls, calls[1:]):
+        np.testing.assert_allclose(previous, before[-1])
+    _, motion = load_motion(tmp_path / "take" / "capture_raw.amc")
+    assert motion.n_frames == 5
+
+
+def test_capture_refuses_bad_input_cleanly(trained, tmp_path):
+    test = open_dataset(trained / "test")
+    _write_masks(test, tmp_path / "masks")
+    shutil.rmtree(tmp_path / "masks" / test.camera_names[3])
+    proc = run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks", "--out", tmp_path / "t")
+    assert proc.returncode == 2 and test.camera_names[3] in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "t").exists()
+    proc = run_cli("capture", tmp_path / "nomodel", "--cameras", CALIB, "--masks", tmp_path / "masks", "--out", tmp_path / "t")
+    assert proc.returncode == 2 and "nomodel" in proc.stderr
+    (trained / "model" / "training.json").rename(tmp_path / "training.json")
+    try:
+        proc = run_cli("predict", trained / "model", trained / "test", "--out", tmp_path / "x.amc")
+        assert proc.returncode == 2 and "training.json" in proc.stderr
+    finally:
+        (tmp_path / "training.json").rename(trained / "model" / "training.json")
+
+
+def test_capture_from_colour_videos_and_learned_background(trained, tmp_path):
+    """Colour footage as one video per camera; the background is learned from its first frames."""
+    _ok(run_cli("render", "--actor", trained / "actor", "--cameras", CALIB, "--out", tmp_path / "rgb",
+                "--motion", ASSETS / "cmu" / "02_01.amc", "--frames", "100:160:3", "--scale", "0.0625",
+                "--rgb", "--background", "#6a7f8c"))
+    data = open_dataset(tmp_path / "rgb")
+    videos = []
+    for cam in data.camera_names:
+        frames = data.rgb(cam)
+        path = tmp_path / f"{cam}.avi"
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20, (frames.shape[2], frames.shape[1]))
+        for _ in range(5):  # a clean plate: the empty scene before the actor walks in
+            writer.write(np.full_like(frames[0], (140, 127, 106)))
+        for image in frames:
+            writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        writer.release()
+        videos.append(f"{cam}={path}")
+    proc = _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--videos", *videos,
+                       "--background-frames", "5", "--out", tmp_path / "take", "--fps", "40"))
+    summary = json.loads(proc.stdout)
+    assert summary["frames"] == data.n_frames + 5
+    quality = json.loads((tmp_path / "take" / "quality.json").read_text())
+    empty_plate_frames = [f for f in quality["frames"][:5]]
+    assert all(not any(c["silhouette"] for c in f["cameras"].values()) for f in empty_plate_frames)
+    seen = [f for f in quality["frames"][5:] if all(c["silhouette"] for c in f["cameras"].values())]
+    assert len(seen) >= 0.9 * data.n_frames
+
+
+def test_capture_handles_an_all_white_mask_and_refuses_a_wrong_aspect(trained, tmp_path):
+    test = open_dataset(trained / "test")
+    cams = test.camera_names
+    _write_masks(test, tmp_path / "masks")
+    white = np.full(test.masks(cams[0])[0].shape, 255, np.uint8)
+    cv2.imwrite(str(tmp_path / "masks" / cams[0] / f"{int(test.frame_ids[3]):05d}.png"), white)
+    proc = _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks",
+                       "--out", tmp_path / "take"))
+    quality = json.loads((tmp_path / "take" / "quality.json").read_text())
+    frame = next(f for f in quality["frames"] if f["frame"] == int(test.frame_ids[3]))
+    assert "too_large" in frame["cameras"][cams[0]]["flags"]
+    assert json.loads(proc.stdout)["frames"] == test.n_frames
+    wide = tmp_path / "wide"
+    _write_masks(test, wide)
+    for path in (wide / cams[2]).glob("*.png"):
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        cv2.imwrite(str(path), cv2.resize(image, (image.shape[1] * 2, image.shape[0])))
+    proc = run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", wide, "--out", tmp_path / "t2")
+    assert proc.returncode == 2 and cams[2] in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "t2").exists()
+
+
+def test_the_refiner_searches_limbs_over_the_models_training_poses(trained):
+    from pipeline.capture.apply_model import refiner_for_model
+    from pipeline.learn.training import open_model
+
+    model = open_model(trained / "model")
+    refiner = refiner_for_model(model, part_candidates=30)
+    # arms and legs, each with distinct configurations of the training poses
+    assert len(refiner.parts_) == 4
+    n_poses = len(model.estimator.node_rotations_)
+    for cols, values, moving, _ in refiner.parts_:
+        assert len(values) == min(30, n_poses) and len(np.unique(values.round(6), axis=0)) == len(values)
+        assert 0 < moving.sum() < len(moving)
+    assert refiner_for_model(model, part_candidates=0).parts_ == []
+    off = refiner_for_model(model, search=False)  # predict/capture --no-refine-search
+    assert off.parts_ == [] and not off.search_orientation and off.heading_window == 0
+
+
+def test_predict_with_refinement_improves_a_poor_estimate(trained, tmp_path):
+    # Pirouette frames were never trained on: the retrieved poses are far off, and fitting
+    # them to the silhouettes must bring them closer.
+    _ok(run_cli("render", "--actor", trained / "actor", "--cameras", CALIB, "--out", tmp_path / "few",
+                "--motion", ASSETS / "cmu" / "pirouette.amc", "--frames", "100:400:100", "--scale", "0.0625"))
+    _ok(run_cli("predict", trained / "model_knn" if (trained / "model_knn").exists() else trained / "model",
+                tmp_path / "few", "--out", tmp_path / "plain.amc"))
+    _ok(run_cli("predict", trained / "model_knn" if (trained / "model_knn").exists() else trained / "model",
+                tmp_path / "few", "--out", tmp_path / "refined.amc", "--refine"))
+
+    def score(path):
+        proc = _ok(run_cli("evaluate", "--asf", tmp_path / "few" / "actor.asf", tmp_path / "few" / "poses.amc", path))
+        return json.loads(proc.stdout)
+
+    _ok(run_cli("predict", trained / "model", tmp_path / "few", "--out", tmp_path / "quick.amc",
+                "--refine", "--refine-passes", "1", "--no-refine-search", "--refine-starts", "2"))
+    plain, refined = score(tmp_path / "plain.amc"), score(tmp_path / "refined.amc")
+    assert refined["frames"] == plain["frames"] == score(tmp_path / "quick.amc")["frames"] == 4
+    assert plain["bone_axis_deg"] > 10.0
+    assert refined["bone_axis_deg"] < plain["bone_axis_deg"] - 2.0
+    bad = run_cli("predict", trained / "model", tmp_path / "few", "--out", tmp_path / "none.amc",
+                  "--refine", "--refine-passes", "0")
+    assert bad.returncode == 2 and "passes" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "none.amc").exists()

@@ -1,0 +1,226 @@
+"""Background subtraction on synthetic colour frames with known silhouettes.
+
+Scene: a textured background (multi-scale colour noise, a gradient, furniture-like
+blocks), a person-like figure drawn with shading and texture, a soft shadow on the floor
+beside the feet, and sensor noise.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.capture.footage import QualityRecord
+from pipeline.capture.segmentation import BackgroundSegmenter, iou, mask_flags
+from pipeline.core.errors import PipelineError
+
+H, W = 480, 640
+
+
+def background_image(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = np.zeros((H, W, 3), np.float32)
+    # Texture mostly in brightness with some colour, as in a room (walls, floor, clutter).
+    for scale, amp in ((64, 40.0), (16, 20.0), (4, 8.0)):
+        small = rng.normal(0, 1, (H // scale + 2, W // scale + 2, 1)) * [1.0, 1.0, 1.0] \
+            + 0.4 * rng.normal(0, 1, (H // scale + 2, W // scale + 2, 3))
+        img += amp * cv2.resize(small.astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC)
+    yy, xx = np.mgrid[0:H, 0:W]
+    img += (110 + 40 * xx / W + 20 * yy / H)[..., None] * rng.uniform(0.7, 1.2, 3)
+    for _ in range(6):  # blocks: shelves, a door, posters
+        x0, y0 = rng.integers(0, W - 60), rng.integers(0, H - 60)
+        w, h = rng.integers(20, 120, 2)
+        img[y0:y0 + h, x0:x0 + w] = rng.uniform(40, 220, 3)
+    return np.clip(img, 0, 255)
+
+
+def person_mask(cx: float, top: float, scale: float = 1.0, arm_up: bool = False) -> np.ndarray:
+    m = np.zeros((H, W), np.uint8)
+    s = scale
+
+    def pt(x, y):
+        return int(round(cx + x * s)), int(round(top + y * s))
+
+    cv2.circle(m, pt(0, 25), int(22 * s), 1, -1)  # head
+    cv2.ellipse(m, pt(0, 120), (int(40 * s), int(75 * s)), 0, 0, 360, 1, -1)  # torso
+    cv2.line(m, pt(-35, 65), pt(-60, 150 if not arm_up else -10), 1, int(16 * s))  # arms
+    cv2.line(m, pt(35, 65), pt(62, 175), 1, int(16 * s))
+    cv2.line(m, pt(-18, 180), pt(-28, 320), 1, int(22 * s))  # legs
+    cv2.line(m, pt(18, 180), pt(30, 320), 1, int(22 * s))
+    return m.astype(bool)
+
+
+def render_frame(background, mask, seed, shadow_at=None, gain=1.0, noise=3.0):
+    rng = np.random.default_rng(seed)
+    img = background.copy()
+    if shadow_at is not None:  # a soft shadow on the floor: darker, same chroma
+        shade = np.zeros((H, W), np.float32)
+        cv2.ellipse(shade, shadow_at, (90, 16), 0, 0, 360, 1.0, -1)
+        shade = cv2.GaussianBlur(shade, (0, 0), 5)
+        img *= (1.0 - 0.45 * shade)[..., None]
+    yy, xx = np.nonzero(mask)
+    if xx.size == 0:
+        return np.clip(img * gain + rng.normal(0, noise, img.shape), 0, 255).astype(np.uint8)
+    # Clothing: a base colour, lit from the left (shading across the body) with fabric texture.
+    base = np.array([60.0, 90.0, 170.0]) if seed % 2 == 0 else np.array([150.0, 70.0, 40.0])
+    light = 0.6 + 0.5 * (1 - (xx - xx.min()) / max(1, np.ptp(xx)))
+    texture = rng.normal(1.0, 0.05, xx.size)
+    img[yy, xx] = base * (light * texture)[:, None]
+    img = img * gain + rng.normal(0, noise, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    bg = background_image(1)
+    truth = person_mask(300, 100)
+    return bg, truth
+
+
+def _plate_segmenter(bg):
+    plate = np.clip(bg + np.random.default_rng(99).normal(0, 3, bg.shape), 0, 255).astype(np.uint8)
+    return BackgroundSegmenter().fit_plates({"cam": plate})
+
+
+@pytest.mark.parametrize("background_seed", [1, 5])
+def test_clean_plate_with_shadow_and_noise(scene, background_seed):
+    _, truth = scene
+    bg = background_image(background_seed)
+    frame = render_frame(bg, truth, seed=2, shadow_at=(390, 425))
+    seg = _plate_segmenter(bg)
+    mask, flags = seg.segment("cam", frame)
+    assert mask.dtype == np.uint8 and set(np.unique(mask)) <= {0, 255}
+    assert iou(mask, truth) >= 0.95
+    assert flags == []
+    # Without shadow suppression the shadow joins the silhouette: the suppression matters.
+    raw = BackgroundSegmenter(shadow_suppression=False).fit_plates(seg_plates(seg))
+    mask_raw, _ = raw.segment("cam", frame)
+    assert iou(mask_raw, truth) < iou(mask, truth) - 0.03
+
+
+def seg_plates(seg):
+    return {cam: bg.image.astype(np.uint8) for cam, bg in seg.backgrounds_.items()}
+
+
+def test_global_illumination_change(scene):
+    bg, truth = scene
+    seg = _plate_segmenter(bg)
+    for gain in (0.65, 1.3):
+        frame = render_frame(bg, truth, seed=4, shadow_at=(390, 425), gain=gain)
+        mask, flags = seg.segment("cam", frame)
+        assert iou(mask, truth) >= 0.93, gain
+        assert flags == []
+    # Without compensation a darker scene reads as shadow or foreground everywhere.
+    frame = render_frame(bg, truth, seed=4, gain=1.3)
+    plain = BackgroundSegmenter(compensate_illumination=False).fit_plates(seg_plates(seg))
+    mask, _ = plain.segment("cam", frame)
+    assert iou(mask, truth) < 0.9
+
+
+def test_no_person_is_flagged_empty(scene):
+    bg, _ = scene
+    seg = _plate_segmenter(bg)
+    frame = render_frame(bg, np.zeros((H, W), bool), seed=6, shadow_at=(300, 420))
+    mask, flags = seg.segment("cam", frame)
+    assert [f for f, _ in flags] == ["empty"]
+    assert np.count_nonzero(mask) < 0.0005 * H * W
+
+
+def test_partly_out_of_view_and_too_large(scene):
+    bg, _ = scene
+    seg = _plate_segmenter(bg)
+    truth = person_mask(610, 100)  # the right arm and leg leave the image
+    mask, flags = seg.segment("cam", render_frame(bg, truth, seed=8))
+    assert "touches_border" in [f for f, _ in flags]
+    assert iou(mask, truth) >= 0.95
+    other = background_image(7).astype(np.uint8)  # the camera moved: a different scene
+    _, flags = seg.segment("cam", other)
+    assert "too_large" in [f for f, _ in flags]
+
+
+@pytest.mark.parametrize("method", ["median", "mog2"])
+def test_background_learned_from_moving_person(scene, method):
+    bg, _ = scene
+    frames = [(i, {"cam": render_frame(bg, person_mask(60 + 40 * i, 100), seed=10 + i)})
+              for i in range(14)]
+    seg = BackgroundSegmenter(method=method).fit_frames(iter(frames), n_frames=14)
+    truth = person_mask(330, 110, arm_up=True)
+    mask, flags = seg.segment("cam", render_frame(bg, truth, seed=40, shadow_at=(420, 432)))
+    assert iou(mask, truth) >= (0.95 if method == "median" else 0.9)
+    assert flags == []
+
+
+def test_cleanup_components_and_holes():
+    seg = BackgroundSegmenter(open_size=0, close_size=0, hole_fraction=0.05)
+    fg = np.zeros((200, 200), bool)
+    fg[40:160, 60:140] = True  # body
+    fg[100:104, 100:104] = False  # a small hole (missed pixels): filled
+    fg[60:100, 70:90] = False  # a large hole (a real gap): kept
+    fg[10:14, 10:14] = True  # a speck: dropped
+    fg[40:150, 150:165] = True  # an arm separated by a gap: kept (> keep_fraction)
+    mask = seg.clean(fg)
+    assert mask[101, 101] == 255 and mask[80, 80] == 0
+    assert mask[12, 12] == 0 and mask[100, 155] == 255
+    assert seg.clean(np.zeros((50, 50), bool)).max() == 0
+
+
+def test_segment_frame_records_flags(scene):
+    bg, truth = scene
+    seg = BackgroundSegmenter().fit_plates({"a": bg.astype(np.uint8), "b": bg.astype(np.uint8)})
+    q = QualityRecord()
+    masks = seg.segment_frame(5, {"a": render_frame(bg, truth, 1),
+                                  "b": render_frame(bg, np.zeros((H, W), bool), 1),
+                                  "c": None}, q)
+    assert masks["c"] is None and masks["a"].max() == 255
+    assert q.camera_flags(5, "b") == ["empty"] and q.camera_flags(5, "a") == []
+    with pytest.raises(PipelineError, match="'z'"):
+        seg.segment("z", bg)
+    with pytest.raises(PipelineError, match="fit it first"):
+        BackgroundSegmenter().segment("a", bg)
+
+
+def test_mask_flags_for_ready_made_masks():
+    m = np.zeros((100, 100), np.uint8)
+    assert [f for f, _ in mask_flags(m)] == ["empty"]
+    m[:, :] = 255
+    assert {f for f, _ in mask_flags(m)} == {"too_large", "touches_border"}
+    m[:] = 0
+    m[20:80, 30:60] = 255
+    assert mask_flags(m) == []
+
+
+def test_silhouette_stream_for_each_input_kind(tmp_path, scene):
+    from pipeline.cameras.camera import Camera
+    from pipeline.capture.footage import open_image_folders
+    from pipeline.capture.segmentation import silhouette_stream
+
+    bg, _ = scene
+    K = [[500.0, 0, W / 2 - 0.5], [0, 500.0, H / 2 - 0.5], [0, 0, 1]]
+    cams = [Camera(n, (W, H), K, np.zeros(4), np.eye(3), [0, 0, 4.0]) for n in ("a", "b")]
+    truths = {}
+    for f in range(8):
+        truth = person_mask(80 + 60 * f, 100)
+        truths[f] = truth
+        for cam in ("a", "b"):
+            (tmp_path / "img" / cam).mkdir(parents=True, exist_ok=True)
+            (tmp_path / "msk" / cam).mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(tmp_path / "img" / cam / f"{f:03d}.png"), render_frame(bg, truth, f))
+            cv2.imwrite(str(tmp_path / "msk" / cam / f"{f:03d}.png"), truth.astype(np.uint8) * 255)
+    (tmp_path / "img" / "b" / "005.png").unlink()
+
+    footage = open_image_folders(cams, tmp_path / "img")
+    with pytest.raises(PipelineError, match="needs a background"):
+        list(silhouette_stream(footage))
+    out = dict(silhouette_stream(footage, background_frames=8))
+    assert sorted(out) == list(range(8))
+    assert out[5]["b"] is None and footage.quality.has(5, "b", "missing")
+    assert np.mean([iou(out[f]["a"], truths[f]) for f in range(8)]) >= 0.95
+    plates = {"a": bg.astype(np.uint8), "b": bg.astype(np.uint8)}
+    out = dict(silhouette_stream(footage, plates=plates))
+    assert min(iou(out[f]["a"], truths[f]) for f in range(8)) >= 0.95
+
+    masks = open_image_folders(cams, tmp_path / "msk", kind="masks")
+    out = dict(silhouette_stream(masks))
+    assert iou(out[3]["b"], truths[3]) == 1.0
+    assert masks.quality.counts() == {}

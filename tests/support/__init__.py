@@ -1,0 +1,65 @@
+"""Helpers the tests share: the real bpy module and the CLI run in child interpreters.
+
+bpy work runs in a child (``run_bpy``) so that a segfault inside Blender fails that one
+test instead of killing the whole run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+ASSETS = REPO / "assets"
+RESULT_MARK = "@@RESULT@@"
+
+_PRELUDE = f"""
+import json as _json, sys as _sys
+_sys.path.insert(0, {str(REPO)!r})
+def emit(value):
+    print({RESULT_MARK!r} + _json.dumps(value), flush=True)
+"""
+
+
+def run_bpy(script: str, timeout: float = 300, args=(), env=None):
+    """Run ``script`` with the real bpy module in a fresh interpreter.
+
+    The script calls ``emit(obj)`` to hand back a JSON value, which is returned. A
+    non-zero exit (a Python error or a crash inside Blender) fails the calling test with
+    the child's output.
+    """
+    code = _PRELUDE + "\nimport bpy\n" + textwrap.dedent(script)
+    proc = subprocess.run(
+        [sys.executable, "-c", code, *map(str, args)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1", **(env or {})},
+    )
+    if proc.returncode != 0:
+        pytest.fail(
+            f"bpy child exited with {proc.returncode}\n--- stdout\n{proc.stdout[-4000:]}"
+            f"\n--- stderr\n{proc.stderr[-4000:]}"
+        )
+    results = [line[len(RESULT_MARK):] for line in proc.stdout.splitlines()
+               if line.startswith(RESULT_MARK)]
+    return json.loads(results[-1]) if results else None
+
+
+def run_cli(*args, timeout: float = 600, cwd=None):
+    """Run ``python -m pipeline ARGS`` and return the completed process."""
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *map(str, args)],
+        cwd=cwd or REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
