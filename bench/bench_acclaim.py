@@ -1,6 +1,6 @@
 """Parse and FK timings of the Acclaim core on a 2,000-frame CMU-sized take.
 
-    .venv/bin/python bench/bench_acclaim.py
+.venv/bin/python bench/bench_acclaim.py
 """
 
 import tempfile

@@ -66,8 +66,7 @@ def main():
         t_limits, _ = best_of(lambda: ab.import_acclaim(amc, use_limits=True), setup=fresh_scene)
 
     keys = motion.n_frames * (4 * (len(skel.bones) + 1) + 3)
-    print(f"take: {args.take} looped to {motion.n_frames} frames, {len(skel.bones)} bones, "
-          f"{keys:,} keyframes")
+    print(f"take: {args.take} looped to {motion.n_frames} frames, {len(skel.bones)} bones, {keys:,} keyframes")
     print(f"parse ASF+AMC:            {t_parse * 1000:8.1f} ms")
     print(f"forward kinematics:       {t_fk * 1000:8.1f} ms")
     print(f"Blender import (total):   {t_import * 1000:8.1f} ms   (parse + armature + action)")

@@ -72,8 +72,10 @@ def make_data(n_train, n_test, rng):
     masks = render_arm(arm, n_views=4, px=120)
     features = extract_features(masks, size=60).features
     other = extract_features(render_arm(arm[n_train:], n_views=4, px=120, thickness=1.3), size=60).features
-    print(f"   rendered + cut {n_train + n_test} frames: {time.perf_counter() - t:.1f}s, "
-          f"features {features.shape[1]} per frame")
+    print(
+        f"   rendered + cut {n_train + n_test} frames: {time.perf_counter() - t:.1f}s, "
+        f"features {features.shape[1]} per frame"
+    )
     return features[:n_train], arm[:n_train], features[n_train:], arm[n_train:], other
 
 
@@ -82,12 +84,15 @@ def main():
     ap.add_argument("--n", type=int, default=5000, help="training frames")
     ap.add_argument("--test", type=int, default=2000, help="test frames for predict throughput")
     ap.add_argument("--skip-baselines", action="store_true")
-    ap.add_argument("--whole-body", action="store_true",
-                    help="the aligned method in the whole-body setting train picks for a moving body "
-                         "(d 96, mu 1e4, k_lle 40, the mean of k_gen 40) instead of the single-joint one")
+    ap.add_argument(
+        "--whole-body",
+        action="store_true",
+        help="the aligned method in the whole-body setting train picks for a moving body "
+        "(d 96, mu 1e4, k_lle 40, the mean of k_gen 40) instead of the single-joint one",
+    )
     args = ap.parse_args()
     # The machine is shared: a load above the 2 cores stretches every figure below.
-    print("load average at start: %.1f %.1f %.1f" % os.getloadavg())
+    print("load average at start: {:.1f} {:.1f} {:.1f}".format(*os.getloadavg()))
     bench_features()
 
     rng = np.random.default_rng(1)
@@ -97,8 +102,10 @@ def main():
     extra = body_poses(random_arm_poses(args.n, rng))
     chance = arm_error_deg(arm[rng.integers(0, args.n, args.test)], arm_test).mean()
     oracle, _ = pe.oracle_poses(poses_test[:, :2], poses[:, :2], parents=ARM_PARENTS)
-    print(f"   arm error: chance {chance:.1f} deg, nearest training pose (oracle) "
-          f"{arm_error_deg(oracle, arm_test).mean():.2f} deg")
+    print(
+        f"   arm error: chance {chance:.1f} deg, nearest training pose (oracle) "
+        f"{arm_error_deg(oracle, arm_test).mean():.2f} deg"
+    )
 
     def report(est, label, n_pred=args.test):
         err = arm_error_deg(est.predict(x_test[:n_pred])[:, :2], arm_test[:n_pred]).mean()
@@ -108,12 +115,15 @@ def main():
     setting = dict(k_lle=20, k_gen=5, n_components=12, mu=100)
     if args.whole_body:
         from pipeline.learn.training import WHOLE_BODY_PARAMS
+
         setting = dict(WHOLE_BODY_PARAMS)
     print(f"== aligned ({', '.join(f'{k} {v}' for k, v in setting.items())}, PCA <= 200)")
     est = pe.AlignedManifoldEstimator(**setting, parents=parents())
     _, dt = timed(est.fit, x, poses)
-    print(f"   fit N={args.n}: {dt:.1f}s (PCA D = {est.pca_.n_components_}, "
-          f"variance kept {est.summary()['pca_variance_kept']:.3f})")
+    print(
+        f"   fit N={args.n}: {dt:.1f}s (PCA D = {est.pca_.n_components_}, "
+        f"variance kept {est.summary()['pca_variance_kept']:.3f})"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         _, dt_save = timed(save_model, est, Path(tmp) / "model")
         size_mb = sum(f.stat().st_size for f in (Path(tmp) / "model").iterdir()) / 1e6
@@ -124,8 +134,10 @@ def main():
     print(f"   predict fast after load: {args.test / dt:.0f} frames/s ({args.test} frames)")
     n_exact = min(200, args.test)
     _, dt = timed(loaded.predict, x_test[:n_exact], mode="exact")
-    print(f"   predict exact, batches of {loaded.exact_batch_size}: {n_exact / dt:.1f} frames/s "
-          f"({dt / n_exact * 1e3:.0f} ms/frame)")
+    print(
+        f"   predict exact, batches of {loaded.exact_batch_size}: {n_exact / dt:.1f} frames/s "
+        f"({dt / n_exact * 1e3:.0f} ms/frame)"
+    )
     loaded.set_params(exact_batch_size=1)
     _, dt = timed(loaded.predict, x_test[:3], mode="exact")
     print(f"   predict exact, one frame per solve (the report's N+1): {dt / 3:.2f} s/frame")
@@ -134,25 +146,35 @@ def main():
     print("   " + report(loaded.set_params(mode="exact"), "exact, batches of 50", n_pred=200))
     _, q = loaded.predict_with_quality(x_other[:500])
     _, q_in = loaded.predict_with_quality(x_test[:500])
-    print(f"   off-manifold flagged: {q_in['off_manifold'].mean():.1%} same body, "
-          f"{q['off_manifold'].mean():.1%} thicker body (median distance ratio "
-          f"{np.median(q_in['distance_ratio']):.2f} / {np.median(q['distance_ratio']):.2f})")
+    print(
+        f"   off-manifold flagged: {q_in['off_manifold'].mean():.1%} same body, "
+        f"{q['off_manifold'].mean():.1%} thicker body (median distance ratio "
+        f"{np.median(q_in['distance_ratio']):.2f} / {np.median(q['distance_ratio']):.2f})"
+    )
 
     est_r = pe.AlignedManifoldEstimator(k_lle=20, k_gen=5, n_components=12, mu=100, ratio=0.5, parents=parents())
     _, dt = timed(est_r.fit, x, poses, extra_poses=extra)
     print(f"   fit N={args.n} + {args.n} extra poses (R = 0.5): {dt:.1f}s; " + report(est_r, "fast, R=0.5"))
 
-    print("load average now: %.1f %.1f %.1f" % os.getloadavg())
+    print("load average now: {:.1f} {:.1f} {:.1f}".format(*os.getloadavg()))
     if args.skip_baselines:
         return
     print("== baselines")
-    for name, params in (("pca-knn", {"k_gen": 3, "weights": "uniform"}), ("pca-knn", {"k_gen": 5}),
-                         ("lle-knn", {"k_lle": 20}), ("ridge", {}), ("ridge", {"kernel": "rbf"}), ("kpca", {})):
+    for name, params in (
+        ("pca-knn", {"k_gen": 3, "weights": "uniform"}),
+        ("pca-knn", {"k_gen": 5}),
+        ("lle-knn", {"k_lle": 20}),
+        ("ridge", {}),
+        ("ridge", {"kernel": "rbf"}),
+        ("kpca", {}),
+    ):
         b = pe.make_estimator(name, parents=parents(), **params)
         _, dt_fit = timed(b.fit, x, poses)
         _, dt = timed(b.predict, x_test)
-        print(f"   {name:8s} {str(params):32s} fit {dt_fit:5.1f}s, predict {args.test / dt:6.0f} frames/s, "
-              + report(b, name))
+        print(
+            f"   {name:8s} {str(params):32s} fit {dt_fit:5.1f}s, predict {args.test / dt:6.0f} frames/s, "
+            + report(b, name)
+        )
 
 
 if __name__ == "__main__":

@@ -87,10 +87,13 @@ def point_mesh_distance(points, vertices, faces, candidates=24):
 
 def run(actor: str, n_points: int, samples: int, seed: int):
     vertices, faces = read_mesh(REPO / "assets" / "actors" / f"{actor}.obj")
-    scan = simulate_scan(vertices, faces, views="front,back", n_points=n_points, noise_mm=2.0,
-                         outliers=0.001, seed=seed)
-    print(f"== {actor}: simulated front+back scan, {len(scan.points)} points "
-          f"({scan.n_outliers} outliers), 2 mm noise", flush=True)
+    scan = simulate_scan(
+        vertices, faces, views="front,back", n_points=n_points, noise_mm=2.0, outliers=0.001, seed=seed
+    )
+    print(
+        f"== {actor}: simulated front+back scan, {len(scan.points)} points ({scan.n_outliers} outliers), 2 mm noise",
+        flush=True,
+    )
     start = time.perf_counter()
     out_v, out_f = reconstruct_mesh(scan.points, verbose=True)
     elapsed = time.perf_counter() - start
@@ -99,12 +102,15 @@ def run(actor: str, n_points: int, samples: int, seed: int):
     to_result = point_mesh_distance(sample_surface(vertices, faces, samples, rng), out_v, out_f)
     watertight = is_watertight(out_f)
     ok = elapsed <= 90 and to_truth.mean() <= 5e-3 and to_result.mean() <= 5e-3 and watertight
-    print(f"{actor}: time {elapsed:.1f} s | result->truth mean {to_truth.mean() * 1e3:.2f} mm "
-          f"(p95 {np.percentile(to_truth, 95) * 1e3:.2f}, max {to_truth.max() * 1e3:.1f}) | "
-          f"truth->result mean {to_result.mean() * 1e3:.2f} mm "
-          f"(p95 {np.percentile(to_result, 95) * 1e3:.2f}, max {to_result.max() * 1e3:.1f}) | "
-          f"watertight {watertight} | {len(out_v)} vertices | "
-          f"{'meets' if ok else 'MISSES'} targets (<=90 s, <=5 mm, watertight)", flush=True)
+    print(
+        f"{actor}: time {elapsed:.1f} s | result->truth mean {to_truth.mean() * 1e3:.2f} mm "
+        f"(p95 {np.percentile(to_truth, 95) * 1e3:.2f}, max {to_truth.max() * 1e3:.1f}) | "
+        f"truth->result mean {to_result.mean() * 1e3:.2f} mm "
+        f"(p95 {np.percentile(to_result, 95) * 1e3:.2f}, max {to_result.max() * 1e3:.1f}) | "
+        f"watertight {watertight} | {len(out_v)} vertices | "
+        f"{'meets' if ok else 'MISSES'} targets (<=90 s, <=5 mm, watertight)",
+        flush=True,
+    )
     return ok
 
 

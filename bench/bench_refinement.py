@@ -53,8 +53,7 @@ def main(argv=None):
     ap.add_argument("--demo", default="/tmp/you/demo", help="output directory of `pipeline demo`")
     ap.add_argument("--frames", type=int, default=20, help="frames refined per model")
     ap.add_argument("--models", default="model,model_pca-knn")
-    ap.add_argument("--hypotheses", type=int, default=0,
-                    help="nearest training poses also tried as starting points")
+    ap.add_argument("--hypotheses", type=int, default=0, help="nearest training poses also tried as starting points")
     ap.add_argument("--max-nfev", type=int, default=15)
     ap.add_argument("--saturation", type=float, default=None, help="refiner saturation (default: its own)")
     args = ap.parse_args(argv)
@@ -63,9 +62,11 @@ def main(argv=None):
     cam_by_name = {c.name: c for c in dataset.cameras()}
     rows = np.unique(np.linspace(0, dataset.n_frames - 1, args.frames).round().astype(int))
     truth = dataset.poses.select(rows)
-    print(f"test take: {dataset.n_frames} frames, refining {len(rows)}; "
-          f"hypotheses={args.hypotheses} max_nfev={args.max_nfev} "
-          f"saturation={args.saturation}")
+    print(
+        f"test take: {dataset.n_frames} frames, refining {len(rows)}; "
+        f"hypotheses={args.hypotheses} max_nfev={args.max_nfev} "
+        f"saturation={args.saturation}"
+    )
     print("| model | before ° | after ° | before MPJPE mm | after MPJPE mm | s/frame | cost drop |")
     print("|---|---|---|---|---|---|---|")
     for name in args.models.split(","):
@@ -87,9 +88,11 @@ def main(argv=None):
         before = evaluate_motions(dataset.skeleton, truth, estimate, estimate_skeleton=model.skeleton)
         after = evaluate_motions(dataset.skeleton, truth, refined, estimate_skeleton=model.skeleton)
         drop = np.mean([i["cost_after"] / max(i["cost_before"], 1e-12) for i in infos])
-        print(f"| {name} | {before['bone_axis_deg']:.1f} | {after['bone_axis_deg']:.1f} | "
-              f"{before['mpjpe_mm']:.0f} | {after['mpjpe_mm']:.0f} | {per_frame:.2f} | {drop:.2f} |",
-              flush=True)
+        print(
+            f"| {name} | {before['bone_axis_deg']:.1f} | {after['bone_axis_deg']:.1f} | "
+            f"{before['mpjpe_mm']:.0f} | {after['mpjpe_mm']:.0f} | {per_frame:.2f} | {drop:.2f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -72,12 +72,13 @@ def bench_raster(cams, frames, faces, scale, seconds):
     renderer = RasterRenderer(cams, scale)
     cpu = []
     single = rate(renderer, frames, faces, seconds, cpu)
-    print(f"raster, 1 process : {single:7.1f} silhouettes/s; {cpu[0]:.2f} CPU ms each, "
-          f"i.e. {1000 / cpu[0]:.0f}/s per free core")
+    print(
+        f"raster, 1 process : {single:7.1f} silhouettes/s; {cpu[0]:.2f} CPU ms each, "
+        f"i.e. {1000 / cpu[0]:.0f}/s per free core"
+    )
     with multiprocessing.get_context("spawn").Pool(2) as pool:
         rates = pool.map(_raster_worker, [(scale, seconds)] * 2)
-    print(f"raster, 2 processes: {sum(rates):7.1f} silhouettes/s "
-          f"({' + '.join(f'{r:.1f}' for r in rates)})")
+    print(f"raster, 2 processes: {sum(rates):7.1f} silhouettes/s ({' + '.join(f'{r:.1f}' for r in rates)})")
     # Where one camera's time goes.
     raster = renderer._raster[0]
     cam = raster.camera
@@ -88,9 +89,11 @@ def bench_raster(cams, frames, faces, scale, seconds):
     total = stage_times(lambda: renderer.render_camera(0, frames[0], faces))
     project = stage_times(lambda: cam.project_camera_points(cam.to_camera(vertices)))
     fill = stage_times(lambda: _fill(xs, ys, cam.size))
-    print(f"  one camera {total:.2f} ms = projection (cv2-exact, {len(vertices)} vertices) "
-          f"{project:.2f} ms + coverage test of {tri.shape[0]} triangles {fill:.2f} ms "
-          f"+ checks, gathers, lens-bend test {total - project - fill:.2f} ms")
+    print(
+        f"  one camera {total:.2f} ms = projection (cv2-exact, {len(vertices)} vertices) "
+        f"{project:.2f} ms + coverage test of {tri.shape[0]} triangles {fill:.2f} ms "
+        f"+ checks, gathers, lens-bend test {total - project - fill:.2f} ms"
+    )
     return single
 
 
@@ -102,9 +105,11 @@ def bench_bpy(cams, frames, faces, scale, seconds):
     with BpyRenderer(cams, scale) as renderer:
         cpu = []
         speed = rate(renderer, frames, faces, seconds, cpu)
-        print(f"bpy Workbench      : {speed:7.1f} silhouettes/s; {cpu[0]:.1f} CPU ms each "
-              f"(Blender's threads included), oversample chosen in the last frame: "
-              f"{renderer.last_oversample}")
+        print(
+            f"bpy Workbench      : {speed:7.1f} silhouettes/s; {cpu[0]:.1f} CPU ms each "
+            f"(Blender's threads included), oversample chosen in the last frame: "
+            f"{renderer.last_oversample}"
+        )
         renderer.set_mesh(frames[0], faces)
         total = stage_times(lambda: renderer.render_camera(0, frames[0], faces), 10)
         set_mesh = stage_times(lambda: renderer.set_mesh(frames[0], faces), 10)
@@ -120,15 +125,19 @@ def bench_bpy(cams, frames, faces, scale, seconds):
         empty = stage_times(lambda: bare_render(False), 10)
         renderer.mesh_object.hide_render = False
         res = (scene.render.resolution_x, scene.render.resolution_y)
-        print(f"  one camera {total:.1f} ms: set_mesh (foreach_set + update) {set_mesh:.1f} ms; "
-              f"bpy.ops.render.render of the {res[0]}x{res[1]} region {no_write:.1f} ms, "
-              f"+{with_write - no_write:.1f} ms to write the PNG (an empty scene renders in "
-              f"{empty:.1f} ms); box, fit, PNG read and remap "
-              f"{total - set_mesh - with_write:.1f} ms")
-        print("  bottleneck: the render call itself. Each bpy.ops.render.render builds a "
-              "fresh evaluated depsgraph and GPU batches for the 27k-triangle mesh and runs "
-              "Workbench on a software OpenGL context (no GPU here); the image is small, the "
-              "per-call cost is not.")
+        print(
+            f"  one camera {total:.1f} ms: set_mesh (foreach_set + update) {set_mesh:.1f} ms; "
+            f"bpy.ops.render.render of the {res[0]}x{res[1]} region {no_write:.1f} ms, "
+            f"+{with_write - no_write:.1f} ms to write the PNG (an empty scene renders in "
+            f"{empty:.1f} ms); box, fit, PNG read and remap "
+            f"{total - set_mesh - with_write:.1f} ms"
+        )
+        print(
+            "  bottleneck: the render call itself. Each bpy.ops.render.render builds a "
+            "fresh evaluated depsgraph and GPU batches for the 27k-triangle mesh and runs "
+            "Workbench on a software OpenGL context (no GPU here); the image is small, the "
+            "per-call cost is not."
+        )
     return speed
 
 
@@ -141,8 +150,10 @@ def main():
     cams = load_calibration(RIG)
     frames, faces = actor_frames()
     size = cams[0].scaled(args.scale).size
-    print(f"{len(cams)} cameras at scale {args.scale:g} ({size[0]}x{size[1]}), actor "
-          f"{len(frames[0])} vertices, {len(faces)} triangles")
+    print(
+        f"{len(cams)} cameras at scale {args.scale:g} ({size[0]}x{size[1]}), actor "
+        f"{len(frames[0])} vertices, {len(faces)} triangles"
+    )
     raster = bench_raster(cams, frames, faces, args.scale, args.seconds)
     if not args.no_bpy:
         bpy_rate = bench_bpy(cams, frames, faces, args.scale, args.seconds)

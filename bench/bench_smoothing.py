@@ -44,8 +44,11 @@ def noisy_copy(skel, motion, noise_deg, outlier_fraction, seed=0):
 def describe(skel, truth, motion):
     _, local = local_rotations(skel, motion)
     report = evaluate_motions(skel, truth, motion)
-    root_err = np.linalg.norm(root_translation(skel, motion) - root_translation(skel, truth),
-                              axis=1).mean() * skel.scale * 1000
+    root_err = (
+        np.linalg.norm(root_translation(skel, motion) - root_translation(skel, truth), axis=1).mean()
+        * skel.scale
+        * 1000
+    )
     return jitter(local), report["bone_axis_deg"], report["mpjpe_mm"], root_err
 
 
@@ -57,8 +60,10 @@ def main():
     args = parser.parse_args()
     skel, truth = load_motion(args.amc)
     noisy, weights = noisy_copy(skel, truth, args.noise, args.outliers)
-    print(f"take {Path(args.amc).name}: {truth.n_frames} frames; noise {args.noise}° per axis, "
-          f"{int((weights < 1).sum())} outlier frames (35° on 3 bones, confidence 0.1)")
+    print(
+        f"take {Path(args.amc).name}: {truth.n_frames} frames; noise {args.noise}° per axis, "
+        f"{int((weights < 1).sum())} outlier frames (35° on 3 bones, confidence 0.1)"
+    )
     jt, _, _, _ = describe(skel, truth, truth)
     print(f"clean take jitter: {jt:.3f} deg/frame²")
     header = f"{'variant':34s} {'jitter°/f²':>10s} {'bone-axis°':>10s} {'MPJPE mm':>9s} {'root mm':>8s} {'time s':>7s}"
@@ -70,8 +75,7 @@ def main():
         for strength in (4, 8, 16, 32):
             for use_weights in (False, True):
                 t0 = time.perf_counter()
-                out = smooth_motion(skel, noisy, strength, weights if use_weights else None,
-                                    model=model)
+                out = smooth_motion(skel, noisy, strength, weights if use_weights else None, model=model)
                 dt = time.perf_counter() - t0
                 j, b, m, r = describe(skel, truth, out)
                 label = f"{model} s={strength}" + (" +confidence" if use_weights else "")

@@ -44,13 +44,13 @@ _LINEAR = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINE
 
 # --------------------------------------------------------------------------- armature
 
+
 def _object_mode(context):
     if context.mode != "OBJECT" and context.view_layer.objects.active is not None:
         bpy.ops.object.mode_set(mode="OBJECT")
 
 
-def build_armature(skeleton, name: str | None = None, global_scale: float = 1.0,
-                   collection=None, context=None):
+def build_armature(skeleton, name: str | None = None, global_scale: float = 1.0, collection=None, context=None):
     """A new armature object in the ASF rest pose (Z-up, metres × ``global_scale``).
 
     The object is linked to ``collection`` (default: the context's), made active and
@@ -76,8 +76,7 @@ def build_armature(skeleton, name: str | None = None, global_scale: float = 1.0,
         for j, bone_name in enumerate(rest.names):
             edit_bone = data.edit_bones.new(bone_name)
             if edit_bone.name != bone_name:
-                raise errors.PipelineError(f"bone name {bone_name!r} cannot be used in Blender "
-                                           "(longer than 63 bytes?)")
+                raise errors.PipelineError(f"bone name {bone_name!r} cannot be used in Blender (longer than 63 bytes?)")
             edit_bone.head = rest.heads[j]
             edit_bone.tail = rest.tails[j]
             edit_bone.align_roll(rest.matrices[j][:, 2])
@@ -106,8 +105,10 @@ def stored_skeleton(obj):
         raise errors.PipelineError(f"{getattr(obj, 'name', 'nothing')!r} is not an armature")
     text = obj.data.get(ASF_TEXT_PROP)
     if not text:
-        raise errors.PipelineError(f"armature {obj.name!r} carries no Acclaim skeleton; import "
-                                   "it from an ASF/AMC file (or build it with build_armature)")
+        raise errors.PipelineError(
+            f"armature {obj.name!r} carries no Acclaim skeleton; import "
+            "it from an ASF/AMC file (or build it with build_armature)"
+        )
     name = obj.data.get(ASF_NAME_PROP) or f"{obj.name}.asf"
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / Path(name).name
@@ -126,8 +127,7 @@ def rest_from_armature(obj, skeleton):
     for j, name in enumerate(rest.names):
         bone = obj.data.bones.get(name)
         if bone is None:
-            raise errors.PipelineError(f"armature {obj.name!r} has no bone {name!r} of its "
-                                       "Acclaim skeleton")
+            raise errors.PipelineError(f"armature {obj.name!r} has no bone {name!r} of its Acclaim skeleton")
         heads[j] = bone.head_local
         matrices[j] = np.array(bone.matrix_local)[:3, :3]
     matrices = rotations.project_to_rotation(matrices)
@@ -160,6 +160,7 @@ def add_limit_constraints(obj, skeleton) -> dict[str, float]:
 
 # --------------------------------------------------------------------------- motion
 
+
 def set_scene_fps(scene, fps: float) -> None:
     if not fps > 0:
         raise errors.PipelineError(f"frame rate must be positive, not {fps}")
@@ -189,16 +190,16 @@ def _write_curves(action, obj, data_path, frames, values, group):
         fcurve.update()
 
 
-def apply_motion(obj, skeleton, motion, fps: float | None = 120.0, frame_start: int = 1,
-                 action_name: str | None = None, scene=None):
+def apply_motion(
+    obj, skeleton, motion, fps: float | None = 120.0, frame_start: int = 1, action_name: str | None = None, scene=None
+):
     """Key ``motion`` on an armature built for ``skeleton``: a new Action with one key per
     AMC frame from ``frame_start``, assigned to ``obj``. Sets the scene's frame range, and
     its rate unless ``fps`` is None. Returns the action."""
     scene = scene or bpy.context.scene
     rest = rest_from_armature(obj, skeleton)
     names, local = kinematics.local_rotations(skeleton, motion)
-    quaternions, root_location = ap.pose_from_local(
-        rest, local, kinematics.root_translation(skeleton, motion))
+    quaternions, root_location = ap.pose_from_local(rest, local, kinematics.root_translation(skeleton, motion))
     n = motion.n_frames
     frames = int(frame_start) + np.arange(n)
     action = bpy.data.actions.new(action_name or obj.name)
@@ -318,15 +319,15 @@ def read_motion(obj, frame_range: tuple[int, int] | None = None):
                 values[:, i] = offset[:, acclaim.TRANSLATION_DOFS.index(d)]
             elif d == "l":
                 pose_bone = obj.pose.bones[name]
-                values[:, i] = channel(f'{_bone_path(name)}["{LENGTH_PROP}"]', 1,
-                                       [pose_bone.get(LENGTH_PROP, 0.0)])[:, 0]
+                values[:, i] = channel(f'{_bone_path(name)}["{LENGTH_PROP}"]', 1, [pose_bone.get(LENGTH_PROP, 0.0)])[
+                    :, 0
+                ]
         extra[name] = values
 
     action = obj.animation_data.action if obj.animation_data else None
     first_id = int(action.get(FIRST_FRAME_PROP, 1)) if action is not None else 1
     frame_ids = first_id + (frames - frames[0])
-    motion = kinematics.motion_from_local_rotations(skeleton, rest.names, local, root_position,
-                                                    frame_ids, extra)
+    motion = kinematics.motion_from_local_rotations(skeleton, rest.names, local, root_position, frame_ids, extra)
     for values in motion.channels.values():
         # float32 keys leave ~1e-15 crumbs where the source had exact zeros.
         values[np.abs(values) < 1e-10] = 0.0
@@ -335,8 +336,16 @@ def read_motion(obj, frame_range: tuple[int, int] | None = None):
 
 # --------------------------------------------------------------------------- files
 
-def import_acclaim(filepath, asf_filepath=None, global_scale: float = 1.0, fps: float = 120.0,
-                   frame_start: int = 1, use_limits: bool = False, context=None):
+
+def import_acclaim(
+    filepath,
+    asf_filepath=None,
+    global_scale: float = 1.0,
+    fps: float = 120.0,
+    frame_start: int = 1,
+    use_limits: bool = False,
+    context=None,
+):
     """Import an .amc (with its .asf, found beside it unless given) or an .asf alone.
 
     Both files are parsed before anything is created, so a bad file leaves the scene as it
@@ -352,8 +361,9 @@ def import_acclaim(filepath, asf_filepath=None, global_scale: float = 1.0, fps: 
         skeleton, motion = acclaim.load_motion(path, Path(asf_filepath) if asf_filepath else None)
     obj = build_armature(skeleton, name=path.stem, global_scale=global_scale, context=context)
     if motion is not None:
-        apply_motion(obj, skeleton, motion, fps=fps, frame_start=frame_start,
-                     action_name=path.stem, scene=context.scene)
+        apply_motion(
+            obj, skeleton, motion, fps=fps, frame_start=frame_start, action_name=path.stem, scene=context.scene
+        )
     elif fps:
         set_scene_fps(context.scene, fps)
     if use_limits:

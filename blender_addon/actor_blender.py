@@ -98,6 +98,7 @@ def evaluated_vertices(obj, depsgraph=None) -> np.ndarray:
 
 # --------------------------------------------------------------------------- bone heat
 
+
 def heat_weights_for(vertices, faces, starts, ends, names, deforming):
     """Bone-heat (ARMATURE_AUTO) weights (V, J) in the current session, on temporary objects.
 
@@ -166,6 +167,7 @@ def heat_weights(mesh_path, asf_path, amc_path, out_path):
 
 # --------------------------------------------------------------------------- the actor rig
 
+
 def build_actor_objects(actor, name="actor", context=None):
     """Armature (from actor.asf, rest = T-pose) and the skinned mesh parented to it, posed
     by the "actor_bind" action into the scanned pose. Returns (armature, mesh object)."""
@@ -173,8 +175,7 @@ def build_actor_objects(actor, name="actor", context=None):
     context = context or bpy.context
     rig = acclaim_blender.build_armature(actor.skeleton, name=name, context=context)
     collection = rig.users_collection[0]
-    body = mesh_object(f"{name}_mesh", np.asarray(actor.rest_vertices) @ A.T, actor.faces,
-                       collection)
+    body = mesh_object(f"{name}_mesh", np.asarray(actor.rest_vertices) @ A.T, actor.faces, collection)
     set_vertex_groups(body, actor.weights, actor.bone_names)
     modifier = body.modifiers.new("Armature", "ARMATURE")
     modifier.object = rig
@@ -183,8 +184,9 @@ def build_actor_objects(actor, name="actor", context=None):
     modifier.use_deform_preserve_volume = False
     body.parent = rig
     body.matrix_parent_inverse.identity()
-    acclaim_blender.apply_motion(rig, actor.skeleton, actor.bind, fps=None, frame_start=1,
-                                 action_name=BIND_ACTION, scene=context.scene)
+    acclaim_blender.apply_motion(
+        rig, actor.skeleton, actor.bind, fps=None, frame_start=1, action_name=BIND_ACTION, scene=context.scene
+    )
     rig["actor_bind_action"] = BIND_ACTION
     if actor.path is not None:
         rig["actor_dir"] = str(actor.path)
@@ -208,5 +210,9 @@ def build_actor_blend(actor_dir, out_path):
     check = evaluated_vertices(body)
     bind_error = float(np.abs(check - np.asarray(actor.vertices) @ A.T).max())
     bpy.ops.wm.save_as_mainfile(filepath=str(Path(out_path)), check_existing=False)
-    return {"armature": rig.name, "mesh": body.name, "vertex_groups": len(body.vertex_groups),
-            "bind_pose_max_error_m": bind_error}
+    return {
+        "armature": rig.name,
+        "mesh": body.name,
+        "vertex_groups": len(body.vertex_groups),
+        "bind_pose_max_error_m": bind_error,
+    }

@@ -48,9 +48,14 @@ def stored_calibration(obj):
     if data is None:
         return None
     camera = _camera_module().Camera
-    return camera(str(data["name"]), (int(data["width"]), int(data["height"])),
-                  np.reshape(list(data["K"]), (3, 3)), list(data["dist"]),
-                  np.reshape(list(data["R"]), (3, 3)), list(data["t"]))
+    return camera(
+        str(data["name"]),
+        (int(data["width"]), int(data["height"])),
+        np.reshape(list(data["K"]), (3, 3)),
+        list(data["dist"]),
+        np.reshape(list(data["R"]), (3, 3)),
+        list(data["t"]),
+    )
 
 
 def add_calibrated_cameras(scene, cameras, collection_name: str = COLLECTION):
@@ -93,13 +98,21 @@ def camera_from_object(obj, scene):
         render = scene.render
         pct = render.resolution_percentage / 100.0
         params = cam_mod.BlenderCameraParameters(
-            int(round(render.resolution_x * pct)), int(round(render.resolution_y * pct)),
-            render.pixel_aspect_x, render.pixel_aspect_y, obj.data.sensor_fit,
-            obj.data.sensor_width, obj.data.sensor_height, obj.data.lens,
-            obj.data.shift_x, obj.data.shift_y)
+            int(round(render.resolution_x * pct)),
+            int(round(render.resolution_y * pct)),
+            render.pixel_aspect_x,
+            render.pixel_aspect_y,
+            obj.data.sensor_fit,
+            obj.data.sensor_width,
+            obj.data.sensor_height,
+            obj.data.lens,
+            obj.data.shift_x,
+            obj.data.shift_y,
+        )
         R, t = cam_mod.extrinsics_from_blender(matrix)
-        return cam_mod.Camera(obj.name, (params.resolution_x, params.resolution_y),
-                              cam_mod.intrinsics_from_blender(params), [], R, t)
+        return cam_mod.Camera(
+            obj.name, (params.resolution_x, params.resolution_y), cam_mod.intrinsics_from_blender(params), [], R, t
+        )
     expected = cam_mod.blender_matrix_world(stored.R, stored.t)
     if np.abs(matrix - expected).max() <= _MOVED_TOL * max(1.0, np.abs(expected).max()):
         return stored
@@ -139,4 +152,3 @@ def export_scene_cameras(scene, filepath, kind=None):
         cameras = [c.replace(name=o.name) for c, o in zip(cameras, objs)]
     calibration.save_calibration(filepath, cameras, kind=kind)
     return len(cameras)
-

@@ -17,28 +17,47 @@ class IMPORT_ANIM_OT_acclaim(bpy.types.Operator, ImportHelper):
     filename_ext = ".amc"
     filter_glob: StringProperty(default="*.amc;*.asf", options={"HIDDEN"})
     asf_filepath: StringProperty(
-        name="Skeleton (.asf)", subtype="FILE_PATH", default="",
+        name="Skeleton (.asf)",
+        subtype="FILE_PATH",
+        default="",
         description="ASF skeleton of the motion; empty: found beside the .amc "
-                    "(take.amc → take.asf, CMU 02_01.amc → 02.asf)")
+        "(take.amc → take.asf, CMU 02_01.amc → 02.asf)",
+    )
     global_scale: FloatProperty(
-        name="Scale", default=1.0, min=1e-6, soft_min=0.001, soft_max=1000.0,
-        description="Multiplier on top of the ASF length units, which already give metres")
-    fps: FloatProperty(name="Frame Rate", default=120.0, min=0.01, soft_max=1000.0,
-                       description="Frame rate of the motion; sets the scene rate (CMU: 120)")
-    frame_start: IntProperty(name="Start Frame", default=1,
-                             description="Scene frame of the first AMC frame")
+        name="Scale",
+        default=1.0,
+        min=1e-6,
+        soft_min=0.001,
+        soft_max=1000.0,
+        description="Multiplier on top of the ASF length units, which already give metres",
+    )
+    fps: FloatProperty(
+        name="Frame Rate",
+        default=120.0,
+        min=0.01,
+        soft_max=1000.0,
+        description="Frame rate of the motion; sets the scene rate (CMU: 120)",
+    )
+    frame_start: IntProperty(name="Start Frame", default=1, description="Scene frame of the first AMC frame")
     use_limits: BoolProperty(
-        name="Joint Limits", default=False,
+        name="Joint Limits",
+        default=False,
         description="Add Limit Rotation constraints from the ASF dof and limits (exact for "
-                    "bones that point along a joint axis, approximate otherwise)")
+        "bones that point along a joint axis, approximate otherwise)",
+    )
 
     def execute(self, context):
         try:
             worker = _worker()
             obj = worker.import_acclaim(
-                self.filepath, asf_filepath=self.asf_filepath or None,
-                global_scale=self.global_scale, fps=self.fps, frame_start=self.frame_start,
-                use_limits=self.use_limits, context=context)
+                self.filepath,
+                asf_filepath=self.asf_filepath or None,
+                global_scale=self.global_scale,
+                fps=self.fps,
+                frame_start=self.frame_start,
+                use_limits=self.use_limits,
+                context=context,
+            )
         except expected_errors() as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
@@ -54,8 +73,9 @@ class EXPORT_ANIM_OT_acclaim(bpy.types.Operator, ExportHelper):
 
     filename_ext = ".amc"
     filter_glob: StringProperty(default="*.amc", options={"HIDDEN"})
-    use_degrees: BoolProperty(name="Degrees", default=True,
-                              description="Write angles in degrees (:DEGREES), else radians")
+    use_degrees: BoolProperty(
+        name="Degrees", default=True, description="Write angles in degrees (:DEGREES), else radians"
+    )
 
     @classmethod
     def poll(cls, context):
@@ -64,8 +84,7 @@ class EXPORT_ANIM_OT_acclaim(bpy.types.Operator, ExportHelper):
 
     def execute(self, context):
         try:
-            amc, asf = _worker().export_acclaim(context.active_object, self.filepath,
-                                                degrees=self.use_degrees)
+            amc, asf = _worker().export_acclaim(context.active_object, self.filepath, degrees=self.use_degrees)
         except expected_errors() as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}

@@ -23,7 +23,8 @@ from bpy_extras.io_utils import ImportHelper
 from ._core import expected_errors, pipeline_module
 
 _AXES = [("AUTO", "Detect", "Detect from the body's shape")] + [
-    (a, a, f"{a} axis") for a in ("+X", "-X", "+Y", "-Y", "+Z", "-Z")]
+    (a, a, f"{a} axis") for a in ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+]
 
 
 def object_geometry(obj):
@@ -40,8 +41,21 @@ def object_geometry(obj):
 
 
 def build_command(python, geometry_path, is_scan, asf, out, weights, up, front) -> list[str]:
-    cmd = [python, "-m", "pipeline", "actor", "build", "--points" if is_scan else "--mesh",
-           str(geometry_path), "--asf", str(asf), "--out", str(out), "--weights", weights]
+    cmd = [
+        python,
+        "-m",
+        "pipeline",
+        "actor",
+        "build",
+        "--points" if is_scan else "--mesh",
+        str(geometry_path),
+        "--asf",
+        str(asf),
+        "--out",
+        str(out),
+        "--weights",
+        weights,
+    ]
     if up != "AUTO":
         cmd += ["--up", up]
     if front != "AUTO":
@@ -68,18 +82,25 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
     bl_label = "Build Actor"
     bl_options = {"REGISTER", "UNDO"}
 
-    asf_path: StringProperty(name="Template ASF", subtype="FILE_PATH",
-                             description="CMU-style skeleton whose hierarchy and DOFs to keep")
-    directory: StringProperty(name="Actor Folder", subtype="DIR_PATH",
-                              description="ACTOR_DIR to write (replaced as a whole on success)")
+    asf_path: StringProperty(
+        name="Template ASF", subtype="FILE_PATH", description="CMU-style skeleton whose hierarchy and DOFs to keep"
+    )
+    directory: StringProperty(
+        name="Actor Folder", subtype="DIR_PATH", description="ACTOR_DIR to write (replaced as a whole on success)"
+    )
     weight_method: EnumProperty(
-        name="Weights", default="ENVELOPE",
-        items=[("ENVELOPE", "Envelope", "Capsule envelopes per bone with a smooth fall-off"),
-               ("HEAT", "Bone Heat", "Blender's automatic weights, envelope where they fail")])
+        name="Weights",
+        default="ENVELOPE",
+        items=[
+            ("ENVELOPE", "Envelope", "Capsule envelopes per bone with a smooth fall-off"),
+            ("HEAT", "Bone Heat", "Blender's automatic weights, envelope where they fail"),
+        ],
+    )
     up_axis: EnumProperty(name="Up", items=_AXES, default="AUTO")
     front_axis: EnumProperty(name="Front", items=_AXES, default="AUTO")
-    hide_source: BoolProperty(name="Hide Source", default=True,
-                              description="Hide the scanned object once the actor is added")
+    hide_source: BoolProperty(
+        name="Hide Source", default=True, description="Hide the scanned object once the actor is added"
+    )
 
     @classmethod
     def poll(cls, context):
@@ -104,8 +125,7 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
             return {"CANCELLED"}
         vertices, faces = object_geometry(obj)
         is_scan = len(faces) == 0
-        self.report({"INFO"}, f"Building actor from {obj.name} ({len(vertices)} "
-                              f"{'points' if is_scan else 'vertices'})")
+        self.report({"INFO"}, f"Building actor from {obj.name} ({len(vertices)} {'points' if is_scan else 'vertices'})")
         with tempfile.TemporaryDirectory(prefix="mocap-actor-") as tmp:
             path = Path(tmp) / ("scan.ply" if is_scan else "mesh.obj")
             try:
@@ -116,9 +136,16 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
             except (errors.PipelineError, OSError) as exc:
                 self.report({"ERROR"}, str(exc))
                 return {"CANCELLED"}
-            cmd = build_command(pipeline_python(context), path, is_scan,
-                                bpy.path.abspath(self.asf_path), out, self.weight_method.lower(),
-                                self.up_axis, self.front_axis)
+            cmd = build_command(
+                pipeline_python(context),
+                path,
+                is_scan,
+                bpy.path.abspath(self.asf_path),
+                out,
+                self.weight_method.lower(),
+                self.up_axis,
+                self.front_axis,
+            )
             env = dict(os.environ)
             root = str(_package_root())
             env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
@@ -126,9 +153,13 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
         for line in proc.stdout.splitlines():
             print(line)
         if proc.returncode != 0:
-            messages = [ln[len("error: "):] for ln in proc.stderr.splitlines() if ln.startswith("error: ")]
-            self.report({"ERROR"}, messages[-1] if messages else
-                        f"actor build failed (exit {proc.returncode}): {proc.stderr.strip()[-300:]}")
+            messages = [ln[len("error: ") :] for ln in proc.stderr.splitlines() if ln.startswith("error: ")]
+            self.report(
+                {"ERROR"},
+                messages[-1]
+                if messages
+                else f"actor build failed (exit {proc.returncode}): {proc.stderr.strip()[-300:]}",
+            )
             return {"CANCELLED"}
         for line in proc.stdout.splitlines():
             if line.startswith(("actor:", "joints:", "bind pose:", "weights:")):
@@ -146,8 +177,10 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
         rig.select_set(True)
         context.view_layer.objects.active = rig
         context.scene.frame_set(1)
-        self.report({"INFO"}, f"Actor {rig.name} added ({len(meshes[0].vertex_groups) if meshes else 0} "
-                              f"vertex groups) from {out}")
+        self.report(
+            {"INFO"},
+            f"Actor {rig.name} added ({len(meshes[0].vertex_groups) if meshes else 0} vertex groups) from {out}",
+        )
         return {"FINISHED"}
 
 
@@ -161,9 +194,13 @@ class IMPORT_MESH_OT_point_cloud(bpy.types.Operator, ImportHelper):
     filename_ext = ".ply"
     filter_glob: StringProperty(default="*.ply;*.xyz;*.xyzn;*.txt;*.pts;*.asc", options={"HIDDEN"})
     up_axis: EnumProperty(
-        name="File Up", default="+Z",
-        items=[("+Z", "+Z", "The file is Z-up like Blender: coordinates are kept"),
-               ("+Y", "+Y", "The file is Y-up (like OBJ and ASF): (x, y, z) → (x, −z, y)")])
+        name="File Up",
+        default="+Z",
+        items=[
+            ("+Z", "+Z", "The file is Z-up like Blender: coordinates are kept"),
+            ("+Y", "+Y", "The file is Y-up (like OBJ and ASF): (x, y, z) → (x, −z, y)"),
+        ],
+    )
 
     def execute(self, context):
         pointcloud = pipeline_module("scan.pointcloud")
@@ -177,8 +214,9 @@ class IMPORT_MESH_OT_point_cloud(bpy.types.Operator, ImportHelper):
             points = points @ pipeline_module("motion.armature_pose").ASF_TO_BLENDER.T
         from .actor_blender import mesh_object
 
-        obj = mesh_object(Path(self.filepath).stem, points, np.zeros((0, 3), int),
-                          context.collection or context.scene.collection)
+        obj = mesh_object(
+            Path(self.filepath).stem, points, np.zeros((0, 3), int), context.collection or context.scene.collection
+        )
         for other in context.view_layer.objects.selected:
             other.select_set(False)
         obj.select_set(True)

@@ -46,9 +46,12 @@ class MocapPreferences(bpy.types.AddonPreferences):
     bl_idname = _addon_name()
 
     python_path: StringProperty(
-        name="Pipeline Python", subtype="FILE_PATH", default="",
+        name="Pipeline Python",
+        subtype="FILE_PATH",
+        default="",
         description="Interpreter with numpy, scipy, scikit-learn and OpenCV that runs the "
-                    "capture pipeline; empty: the project's .venv")
+        "capture pipeline; empty: the project's .venv",
+    )
 
     def draw(self, context):
         self.layout.prop(self, "python_path")
@@ -61,16 +64,29 @@ def pipeline_python(context) -> str:
     return bpy.path.abspath(path) if path else default_python()
 
 
-def capture_command(python, model, cameras, input_kind, input_path, out, background="",
-                    smooth=1.0, fps=120.0, blend="", refine=False, refine_passes=3,
-                    refine_search=True) -> list[str]:
+def capture_command(
+    python,
+    model,
+    cameras,
+    input_kind,
+    input_path,
+    out,
+    background="",
+    smooth=1.0,
+    fps=120.0,
+    blend="",
+    refine=False,
+    refine_passes=3,
+    refine_search=True,
+) -> list[str]:
     cmd = [python, "-m", "pipeline", "capture", model, "--cameras", cameras]
     source = Path(input_path)
     if input_kind == "VIDEOS":
         videos = sorted(p for p in source.iterdir() if p.is_file()) if source.is_dir() else []
         if not videos:
             raise pipeline_module("core.errors").PipelineError(
-                f"{source}: expected a folder with one video per camera, named <camera>.<ext>")
+                f"{source}: expected a folder with one video per camera, named <camera>.<ext>"
+            )
         cmd.append("--videos")
         cmd += [f"{p.stem}={p}" for p in videos]
     else:
@@ -119,8 +135,9 @@ def apply_take(context, filepath, fps=None):
     if previous is not None:
         # Keep earlier takes (and the actor's bind pose) when the rig gets a new one.
         previous.use_fake_user = True
-    action = acclaim_blender.apply_motion(obj, target, motion, fps=fps, action_name=amc.parent.name or amc.stem,
-                                          scene=context.scene)
+    action = acclaim_blender.apply_motion(
+        obj, target, motion, fps=fps, action_name=amc.parent.name or amc.stem, scene=context.scene
+    )
     action.use_fake_user = True
     return obj, action
 
@@ -157,28 +174,46 @@ class MOCAP_OT_capture(bpy.types.Operator):
     bl_label = "Capture"
 
     model: StringProperty(name="Model", subtype="DIR_PATH", description="Trained MODEL folder")
-    cameras: StringProperty(name="Calibration", subtype="FILE_PATH",
-                            description="Calib.toml, EasyMocap folder or calibration JSON")
-    input_kind: EnumProperty(name="Input", items=[
-        ("FRAMES", "Image Folders", "DIR/<camera>/<frame>.png|jpg"),
-        ("VIDEOS", "Videos", "a folder with one video per camera, named <camera>.<ext>"),
-        ("MASKS", "Silhouette Masks", "DIR/<camera>/<frame>.png, white = person")], default="FRAMES")
+    cameras: StringProperty(
+        name="Calibration", subtype="FILE_PATH", description="Calib.toml, EasyMocap folder or calibration JSON"
+    )
+    input_kind: EnumProperty(
+        name="Input",
+        items=[
+            ("FRAMES", "Image Folders", "DIR/<camera>/<frame>.png|jpg"),
+            ("VIDEOS", "Videos", "a folder with one video per camera, named <camera>.<ext>"),
+            ("MASKS", "Silhouette Masks", "DIR/<camera>/<frame>.png, white = person"),
+        ],
+        default="FRAMES",
+    )
     input_path: StringProperty(name="Footage", subtype="DIR_PATH")
-    background: StringProperty(name="Clean Plates", subtype="DIR_PATH",
-                               description="Optional folder with <camera>.png background plates")
+    background: StringProperty(
+        name="Clean Plates", subtype="DIR_PATH", description="Optional folder with <camera>.png background plates"
+    )
     out: StringProperty(name="Take Folder", subtype="DIR_PATH", description="TAKE_DIR to write")
     smooth: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=10.0)
     fps: FloatProperty(name="Frame Rate", default=120.0, min=0.01)
-    refine: BoolProperty(name="Refine", default=True,
-                         description="Fit every frame to the silhouettes by posing the model's actor "
-                                     "(much more accurate; 5–8 s per frame for 3 passes on a 2-core machine)")
-    refine_passes: IntProperty(name="Passes", default=3, min=1, soft_max=6,
-                               description="Refinement passes over the take, forwards and backwards")
-    refine_search: BoolProperty(name="Search", default=True,
-                                description="In the first pass, try each limb in the training poses' "
-                                            "configurations and track the body facing the other way too "
-                                            "(slower; without it a limb on the wrong side or a body facing "
-                                            "the wrong way stays so)")
+    refine: BoolProperty(
+        name="Refine",
+        default=True,
+        description="Fit every frame to the silhouettes by posing the model's actor "
+        "(much more accurate; 5–8 s per frame for 3 passes on a 2-core machine)",
+    )
+    refine_passes: IntProperty(
+        name="Passes",
+        default=3,
+        min=1,
+        soft_max=6,
+        description="Refinement passes over the take, forwards and backwards",
+    )
+    refine_search: BoolProperty(
+        name="Search",
+        default=True,
+        description="In the first pass, try each limb in the training poses' "
+        "configurations and track the body facing the other way too "
+        "(slower; without it a limb on the wrong side or a body facing "
+        "the wrong way stays so)",
+    )
 
     _process = None
     _timer = None
@@ -188,24 +223,39 @@ class MOCAP_OT_capture(bpy.types.Operator):
         return context.window_manager.invoke_props_dialog(self, width=420)
 
     def _command(self, context):
-        return capture_command(pipeline_python(context), bpy.path.abspath(self.model),
-                               bpy.path.abspath(self.cameras), self.input_kind,
-                               bpy.path.abspath(self.input_path), bpy.path.abspath(self.out),
-                               bpy.path.abspath(self.background) if self.background else "",
-                               self.smooth, self.fps, refine=self.refine, refine_passes=self.refine_passes,
-                               refine_search=self.refine_search)
+        return capture_command(
+            pipeline_python(context),
+            bpy.path.abspath(self.model),
+            bpy.path.abspath(self.cameras),
+            self.input_kind,
+            bpy.path.abspath(self.input_path),
+            bpy.path.abspath(self.out),
+            bpy.path.abspath(self.background) if self.background else "",
+            self.smooth,
+            self.fps,
+            refine=self.refine,
+            refine_passes=self.refine_passes,
+            refine_search=self.refine_search,
+        )
 
     def _start(self, context):
         env = dict(os.environ)
         root = str(_package_root())
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
-        return subprocess.Popen(self._command(context), cwd=root, env=env, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True, bufsize=1)
+        return subprocess.Popen(
+            self._command(context),
+            cwd=root,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+        )
 
     def _finish(self, context, returncode, lines):
         if returncode != 0:
             errors = [ln for ln in lines if ln.startswith("error: ")]
-            message = errors[-1][len("error: "):] if errors else (lines[-1] if lines else f"exit code {returncode}")
+            message = errors[-1][len("error: ") :] if errors else (lines[-1] if lines else f"exit code {returncode}")
             self.report({"ERROR"}, f"Capture failed: {message}")
             return {"CANCELLED"}
         take = Path(bpy.path.abspath(self.out)) / "capture.amc"

@@ -31,8 +31,12 @@ def import_motion_to_blend(amc: str, blend: str, asf: str | None = None, fps: fl
     scene = bpy.context.scene
     action = obj.animation_data.action if obj.animation_data else None
     save_blend_atomic(blend)
-    return {"armature": obj.name, "action": action.name if action else None,
-            "frame_start": scene.frame_start, "frame_end": scene.frame_end}
+    return {
+        "armature": obj.name,
+        "action": action.name if action else None,
+        "frame_start": scene.frame_start,
+        "frame_end": scene.frame_end,
+    }
 
 
 def _find_actor_rig(skeleton_bones):
@@ -47,8 +51,9 @@ def _find_actor_rig(skeleton_bones):
     return None
 
 
-def apply_take_to_blend(blend: str, take: str, cameras: str | None = None, actor: str | None = None,
-                        fps: float = 120.0) -> dict:
+def apply_take_to_blend(
+    blend: str, take: str, cameras: str | None = None, actor: str | None = None, fps: float = 120.0
+) -> dict:
     """Put a captured take into ``blend`` (created if missing, updated otherwise): the actor
     rig (from ``actor`` or built from the take's skeleton) and the calibrated cameras are
     added if the scene lacks them, and the take becomes a new Action on the rig."""

@@ -66,9 +66,13 @@ def main(argv=None) -> int:
     parser.add_argument("--k-gen", nargs="+", type=int, default=[5, 10])
     parser.add_argument("--k-lle", nargs="+", type=int, default=[20])
     parser.add_argument("--weights", nargs="+", choices=("lle", "uniform"), default=["lle"])
-    parser.add_argument("--against", nargs="+", metavar="NAME=VALUE",
-                        default=["n_components=12", "mu=100", "k_gen=5", "k_lle=20", "weights=lle"],
-                        help="the setting the chosen one is compared with on the other folds")
+    parser.add_argument(
+        "--against",
+        nargs="+",
+        metavar="NAME=VALUE",
+        default=["n_components=12", "mu=100", "k_gen=5", "k_lle=20", "weights=lle"],
+        help="the setting the chosen one is compared with on the other folds",
+    )
     args = parser.parse_args(argv)
     log(machine_line())
     timings = Timings()
@@ -99,12 +103,18 @@ def main(argv=None) -> int:
         held[take] = {"default": e_def, "chosen": e_best}
         rows.append([take_label(take), f"{e_def:.1f}", f"{e_best:.1f}"])
         log(f"  held-out fold {take_label(take)}: default {e_def:.1f}°, chosen {e_best:.1f}°")
-    rows.append(["mean", f"{np.mean([v['default'] for v in held.values()]):.1f}",
-                 f"{np.mean([v['chosen'] for v in held.values()]):.1f}"])
+    rows.append(
+        [
+            "mean",
+            f"{np.mean([v['default'] for v in held.values()]):.1f}",
+            f"{np.mean([v['chosen'] for v in held.values()]):.1f}",
+        ]
+    )
     print(f"\n### chosen {chosen} vs the default {default} on the other folds\n")
     print(markdown_table(["fold", "compared with °", "chosen °"], rows))
-    write_results("experiment_aligned_params", {"machine": machine_line(), "grid": results,
-                                                "chosen": chosen, "held_out": held})
+    write_results(
+        "experiment_aligned_params", {"machine": machine_line(), "grid": results, "chosen": chosen, "held_out": held}
+    )
     return 0
 
 

@@ -46,6 +46,7 @@ _START = time.monotonic()
 
 # --------------------------------------------------------------------------- logging
 
+
 def log(message: str) -> None:
     print(f"[{time.monotonic() - _START:6.1f} s] {message}", flush=True)
 
@@ -80,15 +81,19 @@ def machine_line() -> str:
         load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     except OSError:
         load = "?"
-    return (f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"load average at start {load}")
+    return (
+        f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"load average at start {load}"
+    )
 
 
 def markdown_table(headers, rows) -> str:
     cells = [[str(c) for c in headers]] + [[str(c) for c in r] for r in rows]
     widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
-    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(cells[0], widths)) + " |",
-             "|" + "|".join("-" * (w + 2) for w in widths) + "|"]
+    lines = [
+        "| " + " | ".join(c.ljust(w) for c, w in zip(cells[0], widths)) + " |",
+        "|" + "|".join("-" * (w + 2) for w in widths) + "|",
+    ]
     lines += ["| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |" for r in cells[1:]]
     return "\n".join(lines)
 
@@ -123,6 +128,7 @@ def finish(timings: Timings, results: dict, name: str) -> Path:
 
 # --------------------------------------------------------------------------- actors
 
+
 def _cli(*args) -> None:
     from pipeline.cli import main
 
@@ -146,8 +152,7 @@ def _build(source: Path, actor: Path, weights: str) -> None:
     import shutil
 
     shutil.rmtree(actor, ignore_errors=True)
-    _cli("actor", "build", "--mesh", source, "--asf", TEMPLATE, "--out", actor, "--no-blend",
-         "--weights", weights)
+    _cli("actor", "build", "--mesh", source, "--asf", TEMPLATE, "--out", actor, "--no-blend", "--weights", weights)
 
 
 def scanned_actor(body: str, seed: int = 0, weights: str = WEIGHTS) -> Path:
@@ -161,8 +166,9 @@ def scanned_actor(body: str, seed: int = 0, weights: str = WEIGHTS) -> Path:
     scan, recon = root / f"{body}_scan.ply", root / f"{body}_recon.obj"
     log(f"actor: simulating a scan of {body} and reconstructing it")
     if not scan.is_file():
-        _cli("actor", "simulate-scan", ASSETS / "actors" / f"{body}.obj", "--out", scan,
-             "--noise-mm", 2, "--seed", seed)
+        _cli(
+            "actor", "simulate-scan", ASSETS / "actors" / f"{body}.obj", "--out", scan, "--noise-mm", 2, "--seed", seed
+        )
     if not recon.is_file():
         _cli("actor", "reconstruct", scan, "--out", recon, "--quiet")
     _build(recon, actor, weights)
@@ -182,8 +188,21 @@ def rescanned_actor(body: str, seed: int = 1, weights: str = WEIGHTS) -> Path:
     scan, recon = root / f"{body}_rescan.ply", root / f"{body}_rerecon.obj"
     log(f"actor: scanning the {body} training actor again for the validation actor")
     if not scan.is_file():
-        _cli("actor", "simulate-scan", source, "--out", scan, "--noise-mm", 2, "--seed", seed,
-             "--up", "+Y", "--front", "+Z")
+        _cli(
+            "actor",
+            "simulate-scan",
+            source,
+            "--out",
+            scan,
+            "--noise-mm",
+            2,
+            "--seed",
+            seed,
+            "--up",
+            "+Y",
+            "--front",
+            "+Z",
+        )
     if not recon.is_file():
         _cli("actor", "reconstruct", scan, "--out", recon, "--quiet")
     _build(recon, actor, weights)
@@ -206,6 +225,7 @@ def other_body(body: str) -> str:
 
 # --------------------------------------------------------------------------- poses
 
+
 def shoulder_training_poses(actor, n: int, seed: int, joints=("lhumerus",), margin_deg: float = 0.0):
     """What ``render --joints lhumerus --synthetic N --no-yaw --seed S`` renders.
 
@@ -215,8 +235,7 @@ def shoulder_training_poses(actor, n: int, seed: int, joints=("lhumerus",), marg
     """
     from pipeline.motion.training_poses import PoseSet, sample_synthetic_poses
 
-    poses = sample_synthetic_poses(actor.skeleton, n, bind=actor.bind, joints=list(joints),
-                                   yaw=False, seed=seed)
+    poses = sample_synthetic_poses(actor.skeleton, n, bind=actor.bind, joints=list(joints), yaw=False, seed=seed)
     if margin_deg <= 0:
         return poses
     rng = np.random.default_rng(seed + 104729)
@@ -228,8 +247,7 @@ def shoulder_training_poses(actor, n: int, seed: int, joints=("lhumerus",), marg
         for i, (lo, hi) in enumerate(bone.limits or [(-np.pi / 3, np.pi / 3)] * len(bone.dofs)):
             values[:, i] = rng.uniform(max(lo - pad, -np.pi), min(hi + pad, np.pi), n)
         channels[name] = values
-    return PoseSet(poses.skeleton, Motion(poses.motion.frame_ids.copy(), channels), poses.offsets,
-                   poses.sources)
+    return PoseSet(poses.skeleton, Motion(poses.motion.frame_ids.copy(), channels), poses.offsets, poses.sources)
 
 
 def cmu_shoulder_poses(actor, per_take: int, bone: str = "lhumerus", takes=CMU_TAKES):
@@ -253,6 +271,7 @@ def cmu_shoulder_poses(actor, per_take: int, bone: str = "lhumerus", takes=CMU_T
 
 # --------------------------------------------------------------------------- datasets
 
+
 def render_cached(name: str, actor_dir: Path, pose_set, scale: float, workers: int = 2):
     """Render ``pose_set`` on the actor into ``out/bench/datasets/<name>`` (skipped when
     already rendered with the same settings) and open it."""
@@ -269,8 +288,16 @@ def render_cached(name: str, actor_dir: Path, pose_set, scale: float, workers: i
         pass
     log(f"render {name}: {pose_set.n_frames} frames x 4 cameras at scale {scale:g}")
     cameras = load_calibration(CALIB)
-    render_dataset(actor_dir, cameras, pose_set, out, scale=scale, workers=min(workers, os.cpu_count() or 1),
-                   overwrite=True, progress=False)
+    render_dataset(
+        actor_dir,
+        cameras,
+        pose_set,
+        out,
+        scale=scale,
+        workers=min(workers, os.cpu_count() or 1),
+        overwrite=True,
+        progress=False,
+    )
     return open_dataset(out)
 
 
@@ -278,14 +305,18 @@ def _same_render(data, actor_dir, pose_set, scale) -> bool:
     from pipeline.render.render_dataset import pose_bytes
 
     settings = data.manifest.get("settings", {})
-    return (settings.get("scale") == float(scale)
-            and settings.get("actor") == str(Path(actor_dir).resolve())
-            and settings.get("poses") == hashlib.sha256(pose_bytes(pose_set)).hexdigest()[:16])
+    return (
+        settings.get("scale") == float(scale)
+        and settings.get("actor") == str(Path(actor_dir).resolve())
+        and settings.get("poses") == hashlib.sha256(pose_bytes(pose_set)).hexdigest()[:16]
+    )
 
 
 def dataset_key(data) -> str:
-    return str(data.manifest.get("settings_digest", "")) or hashlib.sha256(
-        json.dumps(data.manifest, sort_keys=True).encode()).hexdigest()[:16]
+    return (
+        str(data.manifest.get("settings_digest", ""))
+        or hashlib.sha256(json.dumps(data.manifest, sort_keys=True).encode()).hexdigest()[:16]
+    )
 
 
 def load_masks(data) -> list[np.ndarray]:
@@ -319,8 +350,10 @@ def estimator_defaults(skeleton) -> dict:
     from pipeline.learn.training import bone_weights, skeleton_parents
 
     names = bone_names(skeleton)
-    return {"parents": skeleton_parents(skeleton, names).tolist(),
-            "bone_weights": bone_weights(skeleton, names).tolist()}
+    return {
+        "parents": skeleton_parents(skeleton, names).tolist(),
+        "bone_weights": bone_weights(skeleton, names).tolist(),
+    }
 
 
 def bone_names(skeleton) -> list[str]:
@@ -328,6 +361,7 @@ def bone_names(skeleton) -> list[str]:
 
 
 # --------------------------------------------------------------------------- scoring
+
 
 class Scorer:
     """Bone-axis error (eq. 33) of estimated local rotations against a test dataset's truth.
@@ -352,8 +386,7 @@ class Scorer:
         from pipeline.motion.kinematics import motion_from_local_rotations
 
         n = rotations.shape[0]
-        return motion_from_local_rotations(self.skeleton, self.names, rotations, np.zeros((n, 3)),
-                                           self.truth.frame_ids)
+        return motion_from_local_rotations(self.skeleton, self.names, rotations, np.zeros((n, 3)), self.truth.frame_ids)
 
     def per_frame(self, rotations) -> np.ndarray:
         """(N,) error in degrees, averaged over the scored bones."""
@@ -367,8 +400,9 @@ class Scorer:
         """``pipeline evaluate``'s JSON (evaluate_motions) for these estimates."""
         from pipeline.motion.metrics import evaluate_motions
 
-        return evaluate_motions(self.truth_skeleton, self.truth, self.motion(rotations), bones=self.bones,
-                                estimate_skeleton=self.skeleton)
+        return evaluate_motions(
+            self.truth_skeleton, self.truth, self.motion(rotations), bones=self.bones, estimate_skeleton=self.skeleton
+        )
 
     def directions(self, rotations=None, bone="lhumerus") -> np.ndarray:
         """(N, 3) world unit direction of ``bone`` (the truth when ``rotations`` is None)."""
@@ -380,8 +414,13 @@ class Scorer:
 
 def summary(errors) -> dict:
     e = np.asarray(errors, float)
-    return {"mean": float(e.mean()), "median": float(np.median(e)), "p90": float(np.percentile(e, 90)),
-            "max": float(e.max()), "n": int(e.size)}
+    return {
+        "mean": float(e.mean()),
+        "median": float(np.median(e)),
+        "p90": float(np.percentile(e, 90)),
+        "max": float(e.max()),
+        "n": int(e.size),
+    }
 
 
 def bone_directions(skeleton, rotations, bone="lhumerus") -> np.ndarray:
@@ -389,8 +428,9 @@ def bone_directions(skeleton, rotations, bone="lhumerus") -> np.ndarray:
     from pipeline.motion.kinematics import forward_kinematics, motion_from_local_rotations
 
     n = rotations.shape[0]
-    motion = motion_from_local_rotations(skeleton, bone_names(skeleton), rotations, np.zeros((n, 3)),
-                                         np.arange(1, n + 1))
+    motion = motion_from_local_rotations(
+        skeleton, bone_names(skeleton), rotations, np.zeros((n, 3)), np.arange(1, n + 1)
+    )
     pose = forward_kinematics(skeleton, motion)
     return pose.directions()[:, pose.index(bone)]
 
@@ -473,10 +513,11 @@ def _corrupt_one(mask, kind, strength, rng, cv2):
         x0, x1 = int(feet.min()), int(feet.max()) + reach
     else:
         x0, x1 = int(feet.min()) - reach, int(feet.max())
-    mask[max(0, bottom - height + 1):bottom + 1, max(0, x0):max(0, x1 + 1)] = 255
+    mask[max(0, bottom - height + 1) : bottom + 1, max(0, x0) : max(0, x1 + 1)] = 255
 
 
 # --------------------------------------------------------------------------- plotting
+
 
 def pyplot():
     import matplotlib

@@ -46,12 +46,21 @@ DEFAULT_BASELINES = {"pca-knn": {"k_gen": 5}, "lle-knn": {"k_lle": 20}, "ridge":
 
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--strengths", type=float, nargs="+", default=[0.5, 1.0, 2.0],
-                    help="corruption strengths besides 0 (default 0.5 1 2)")
+    ap.add_argument(
+        "--strengths",
+        type=float,
+        nargs="+",
+        default=[0.5, 1.0, 2.0],
+        help="corruption strengths besides 0 (default 0.5 1 2)",
+    )
     ap.add_argument("--every", type=int, default=3, help="use every n-th test frame (default 3: 200 frames)")
     ap.add_argument("--quick", action="store_true", help="small smoke run")
-    ap.add_argument("--shoulder-args", default="", help="arguments of experiment_shoulder.py whose data "
-                    "and tuned parameters to use, e.g. '--n-train 6000' (default: its defaults)")
+    ap.add_argument(
+        "--shoulder-args",
+        default="",
+        help="arguments of experiment_shoulder.py whose data "
+        "and tuned parameters to use, e.g. '--n-train 6000' (default: its defaults)",
+    )
     args = ap.parse_args(argv)
     shoulder = shoulder_args(args.shoulder_args.split() + (["--quick"] if args.quick else []))
     if args.quick:
@@ -91,8 +100,9 @@ def example_figure(masks, strength):
     clean = masks[view][frame]
     ys, xs = np.nonzero(clean)
     box = (slice(max(ys.min() - 15, 0), ys.max() + 15), slice(max(xs.min() - 30, 0), xs.max() + 30))
-    images = [("clean", clean)] + [(k, corrupt([m[frame:frame + 1] for m in masks], k, strength, 7)[view][0])
-                                   for k in KINDS]
+    images = [("clean", clean)] + [
+        (k, corrupt([m[frame : frame + 1] for m in masks], k, strength, 7)[view][0]) for k in KINDS
+    ]
     for ax, (title, image) in zip(axes, images):
         ax.imshow(image[box], cmap="gray", interpolation="nearest")
         ax.set_title(title, fontsize=9)
@@ -115,16 +125,22 @@ def main(argv=None):
 
     models = {}
     with timings("fits"):
-        est = pe.AlignedManifoldEstimator(**{k: v for k, v in aligned_params.items() if k != "size"}, size=size,
-                                          **data.defaults).fit(x_train, data.rot)
+        est = pe.AlignedManifoldEstimator(
+            **{k: v for k, v in aligned_params.items() if k != "size"}, size=size, **data.defaults
+        ).fit(x_train, data.rot)
         models["aligned fast"] = (est, "fast", {})
         models["aligned exact"] = (est, "exact", {})
-        models["aligned exact, no fallback"] = (est, "exact", {"exact_max_median_ratio": np.inf,
-                                                               "off_manifold_threshold": np.inf,
-                                                               "exact_max_new_neighbors": 1.0})
+        models["aligned exact, no fallback"] = (
+            est,
+            "exact",
+            {"exact_max_median_ratio": np.inf, "off_manifold_threshold": np.inf, "exact_max_new_neighbors": 1.0},
+        )
         for method, cfg in baseline_params.items():
-            models[method] = (pe.make_estimator(method, size=size, **cfg, **data.defaults).fit(x_train, data.rot),
-                              "fast", {})
+            models[method] = (
+                pe.make_estimator(method, size=size, **cfg, **data.defaults).fit(x_train, data.rot),
+                "fast",
+                {},
+            )
     log(f"fitted {len(models)} models on {x_train.shape[0]} frames (size {size})")
 
     test = data.tests["product"]
@@ -144,13 +160,21 @@ def main(argv=None):
             full = np.repeat(rot[:1], test.n_frames, axis=0)
             full[truth_rows] = rot
             err = scorer.per_frame(full)[truth_rows]
-            out[name] = {"mean": float(err.mean()), "median": float(np.median(err)),
-                         "placed_exact": float(np.mean(quality.get("placed_exact", [0.0]))),
-                         "off_manifold": float(np.mean(quality["off_manifold"]))}
+            out[name] = {
+                "mean": float(err.mean()),
+                "median": float(np.median(err)),
+                "placed_exact": float(np.mean(quality.get("placed_exact", [0.0]))),
+                "off_manifold": float(np.mean(quality["off_manifold"])),
+            }
         return out
 
-    results = {"settings": {**vars(args), "shoulder": vars(shoulder)}, "machine": machine_line(),
-               "params": {"aligned": aligned_params, **baseline_params}, "frames": int(rows.size), "runs": {}}
+    results = {
+        "settings": {**vars(args), "shoulder": vars(shoulder)},
+        "machine": machine_line(),
+        "params": {"aligned": aligned_params, **baseline_params},
+        "frames": int(rows.size),
+        "runs": {},
+    }
     with timings("features"):
         clean = extract_features(masks, size).features
     results["runs"]["clean"] = score(clean)
@@ -160,23 +184,35 @@ def main(argv=None):
             with timings("corrupt + features"):
                 feats = extract_features(corrupt(masks, kind, s, seed=11), size).features
             results["runs"][f"{kind}@{s:g}"] = score(feats)
-            log(f"{kind} @ {s:g}: " + ", ".join(f"{m} {r['mean']:.2f}" for m, r in results["runs"][f"{kind}@{s:g}"].items()))
+            log(
+                f"{kind} @ {s:g}: "
+                + ", ".join(f"{m} {r['mean']:.2f}" for m, r in results["runs"][f"{kind}@{s:g}"].items())
+            )
 
     names = list(models)
     runs = results["runs"]
     print(f"\n== mean lhumerus bone-axis error (deg), product's case, {rows.size} test frames")
     for kind in KINDS:
         header = ["method", "clean", *[f"{kind} {s:g}" for s in args.strengths]]
-        table = [[n, f"{runs['clean'][n]['mean']:.2f}", *[f"{runs[f'{kind}@{s:g}'][n]['mean']:.2f}"
-                                                           for s in args.strengths]] for n in names]
+        table = [
+            [n, f"{runs['clean'][n]['mean']:.2f}", *[f"{runs[f'{kind}@{s:g}'][n]['mean']:.2f}" for s in args.strengths]]
+            for n in names
+        ]
         print(markdown_table(header, table) + "\n")
-    summary_rows = [[n, f"{runs['clean'][n]['mean']:.2f}",
-                     *[f"{runs[f'{k}@1'][n]['mean']:.2f}" for k in KINDS if f"{k}@1" in runs]] for n in names]
-    summary_table = markdown_table(["method", "clean", *[f"{k} 1" for k in KINDS if f"{k}@1" in runs]],
-                                   summary_rows)
+    summary_rows = [
+        [n, f"{runs['clean'][n]['mean']:.2f}", *[f"{runs[f'{k}@1'][n]['mean']:.2f}" for k in KINDS if f"{k}@1" in runs]]
+        for n in names
+    ]
+    summary_table = markdown_table(["method", "clean", *[f"{k} 1" for k in KINDS if f"{k}@1" in runs]], summary_rows)
     print("== summary at strength 1\n" + summary_table)
-    exact_rows = [[k, *[f"{runs[k][n]['placed_exact']:.0%}" for n in ("aligned exact", "aligned exact, no fallback")],
-                   f"{runs[k]['aligned fast']['off_manifold']:.0%}"] for k in runs]
+    exact_rows = [
+        [
+            k,
+            *[f"{runs[k][n]['placed_exact']:.0%}" for n in ("aligned exact", "aligned exact, no fallback")],
+            f"{runs[k]['aligned fast']['off_manifold']:.0%}",
+        ]
+        for k in runs
+    ]
     print("\n== share of frames the exact mode placed exactly, and flagged off the manifold")
     print(markdown_table(["condition", "exact", "exact, no fallback", "off-manifold"], exact_rows))
     results["summary_markdown"] = summary_table
@@ -197,8 +233,10 @@ def main(argv=None):
         axes[0, 0].set_ylabel("mean lhumerus error (deg)")
         axes[1, 0].set_ylabel("mean lhumerus error (deg)")
         axes[0, 0].legend(fontsize=7)
-        fig.suptitle(f"De-noising: product's case ({rows.size} CMU test frames), silhouettes spoilt at "
-                     "increasing strength", fontsize=11)
+        fig.suptitle(
+            f"De-noising: product's case ({rows.size} CMU test frames), silhouettes spoilt at increasing strength",
+            fontsize=11,
+        )
         save_figure(fig, "denoising_curves")
         example_figure(masks, 1.0)
     finish(timings, results, f"denoising_{settings_tag(shoulder)}")

@@ -63,11 +63,17 @@ CASES = {"product": f"{BODY}_mesh", "generic": f"{OTHER}_mesh"}
 BASELINES = ("pca-knn", "lle-knn", "ridge", "kpca")
 
 
+def _fold_error(result: dict, method: str) -> float:
+    """One fold's bone-axis error of ``method`` (the aligned method's fast mode)."""
+    return result.get("aligned fast" if method == "aligned" else method, {}).get("bone_axis_deg", float("nan"))
+
+
 def take_label(take: str) -> str:
     return take.replace(".amc", "")
 
 
 # --------------------------------------------------------------------------- data
+
 
 def build_data(cfg, timings):
     """Actors and every dataset the folds need (rendered once, cached under out/bench)."""
@@ -80,21 +86,22 @@ def build_data(cfg, timings):
     with timings("render"):
         for take in CMU_TAKES:
             poses = poses_from_motions(skel, [ASSETS / "cmu" / take], frames=cfg["train_frames"])
-            data["takes"][take] = render_cached(f"fb_train_{take_label(take)}", train_actor, poses,
-                                                cfg["scale"])
+            data["takes"][take] = render_cached(f"fb_train_{take_label(take)}", train_actor, poses, cfg["scale"])
         for case, test_dir in tests.items():
             test_skel = load_actor(test_dir).skeleton
             for take in CMU_TAKES:
                 poses = poses_from_motions(test_skel, [ASSETS / "cmu" / take], frames=cfg["test_frames"])
-                data["tests"][case, take] = render_cached(f"fb_test_{case}_{take_label(take)}_{test_set_tag(cfg)}", test_dir,
-                                                          poses, cfg["scale"])
+                data["tests"][case, take] = render_cached(
+                    f"fb_test_{case}_{take_label(take)}_{test_set_tag(cfg)}", test_dir, poses, cfg["scale"]
+                )
         uniform = sample_synthetic_poses(skel, cfg["uniform"], bind=actor.bind, seed=1)
         data["uniform"] = render_cached(f"fb_uniform{cfg['uniform']}", train_actor, uniform, cfg["scale"])
         for take in CMU_TAKES:
             source = mix_source(skel, take)
             mix = mix_pose_set(source, cfg["mix"], seed=1)
-            data["mix"][take] = render_cached(f"fb_mix{cfg['mix']}_no_{take_label(take)}", train_actor, mix,
-                                              cfg["scale"])
+            data["mix"][take] = render_cached(
+                f"fb_mix{cfg['mix']}_no_{take_label(take)}", train_actor, mix, cfg["scale"]
+            )
     return data
 
 
@@ -120,6 +127,7 @@ def pose_only_mix(skeleton, test_take, n, seed=2):
 
 # --------------------------------------------------------------------------- scoring
 
+
 class FullBodyScorer:
     """Bone-axis error and MPJPE (``evaluate_motions``) of local rotations on the training
     skeleton against a test dataset's truth on its own skeleton."""
@@ -134,8 +142,12 @@ class FullBodyScorer:
     def __call__(self, rotations) -> dict:
         ev = self.scorer.report(rotations)
         per_frame = self.scorer.per_frame(rotations)
-        return {"bone_axis_deg": ev["bone_axis_deg"], "mpjpe_mm": ev["mpjpe_mm"],
-                "p90_deg": float(np.percentile(per_frame, 90)), "per_bone": ev["per_bone"]}
+        return {
+            "bone_axis_deg": ev["bone_axis_deg"],
+            "mpjpe_mm": ev["mpjpe_mm"],
+            "p90_deg": float(np.percentile(per_frame, 90)),
+            "per_bone": ev["per_bone"],
+        }
 
 
 def run_fold(cfg, data, test_take, synth, timings):
@@ -159,8 +171,7 @@ def run_fold(cfg, data, test_take, synth, timings):
     pool = rot if extra is None else np.concatenate([rot, extra])
     parts = body_parts(skel)
     for case in CASES:
-        near, _ = oracle_poses(test_rot[case], pool, parents=defaults["parents"],
-                               bone_weights=defaults["bone_weights"])
+        near, _ = oracle_poses(test_rot[case], pool, parents=defaults["parents"], bone_weights=defaults["bone_weights"])
         results[case]["oracle"] = scorers[case](near)
         pw, _ = partwise_nearest(test_rot[case], pool, names, defaults["parents"], parts, defaults["bone_weights"])
         results[case]["part-wise oracle"] = scorers[case](pw)
@@ -196,30 +207,45 @@ def run_fold(cfg, data, test_take, synth, timings):
                 preds[case, label] = pred
                 if cfg.get("refine_starts") and label in cfg["refine"] and case in cfg["refine_cases"]:
                     starts[case, label] = est.candidates(test_x[case], cfg["refine_starts"])
-        log(f"  {take_label(test_take)} / {synth} / {method}: " + ", ".join(
-            f"{case} {results[case].get('aligned fast' if method == 'aligned' else method, {}).get('bone_axis_deg', float('nan')):.1f}°"
-            for case in CASES))
+        log(
+            f"  {take_label(test_take)} / {synth} / {method}: "
+            + ", ".join(f"{case} {_fold_error(results[case], method):.1f}°" for case in CASES)
+        )
     for case in cfg["refine_cases"]:
         for label in cfg["refine"]:
             if (case, label) not in preds:
                 continue
             with timings(f"refine {label}"):
                 t0 = time.monotonic()
-                refined = refine_estimates(data, tests[case], preds[case, label], cfg["refine_passes"], pool,
-                                           cfg["search_passes"], cfg["extrapolate"], starts.get((case, label)),
-                                           **cfg["refiner"])
+                refined = refine_estimates(
+                    data,
+                    tests[case],
+                    preds[case, label],
+                    cfg["refine_passes"],
+                    pool,
+                    cfg["search_passes"],
+                    cfg["extrapolate"],
+                    starts.get((case, label)),
+                    **cfg["refiner"],
+                )
                 ms = 1000 * (time.monotonic() - t0) / len(preds[case, label])
             r = scorers[case](refined)
             r["refine_ms_per_frame"] = ms
             results[case][f"{label} + refine"] = r
-            log(f"  {take_label(test_take)} / {synth} / {label} + refine: {case} {r['bone_axis_deg']:.1f}° "
-                f"({ms / 1000:.2f} s per frame)")
-    return {"n_train_images": int(x.shape[0]), "n_pose_only": 0 if extra is None else int(len(extra)),
-            "results": results}
+            log(
+                f"  {take_label(test_take)} / {synth} / {label} + refine: {case} {r['bone_axis_deg']:.1f}° "
+                f"({ms / 1000:.2f} s per frame)"
+            )
+    return {
+        "n_train_images": int(x.shape[0]),
+        "n_pose_only": 0 if extra is None else int(len(extra)),
+        "results": results,
+    }
 
 
-def refine_estimates(data, test_data, rotations, passes, pool, search_passes, extrapolate=True,
-                     start_rotations=None, **refiner_params):
+def refine_estimates(
+    data, test_data, rotations, passes, pool, search_passes, extrapolate=True, start_rotations=None, **refiner_params
+):
     """The product's refinement of a take's estimates, as ``predict --refine`` runs it: roots
     placed from the silhouettes, then each frame fitted to the test masks starting from the
     estimate (its limbs searched over configurations of the fold's training poses ``pool``)
@@ -233,9 +259,18 @@ def refine_estimates(data, test_data, rotations, passes, pool, search_passes, ex
     refiner = fit_refiner(model, data["actor"], pool, **refiner_params)
     cams, rows = dataset_views(model, test_data)
     world = locate_roots(model, cams, rows, rotations)
-    refined, _, _ = refine_sequence(refiner, model, rotations, world, cams, rows, passes,
-                                    start_rotations=start_rotations, search_passes=search_passes,
-                                    extrapolate=extrapolate)
+    refined, _, _ = refine_sequence(
+        refiner,
+        model,
+        rotations,
+        world,
+        cams,
+        rows,
+        passes,
+        start_rotations=start_rotations,
+        search_passes=search_passes,
+        extrapolate=extrapolate,
+    )
     return refined
 
 
@@ -252,12 +287,14 @@ def stub_model(data):
             link.symlink_to(data["actor_dir"].resolve(), target_is_directory=True)
         skel = data["actor"].skeleton
         some = next(iter(data["takes"].values()))
-        data["model"] = TrainedModel(path, None, skel, {"cameras": some.camera_names,
-                                                         "bones": ["root", *skel.topological_order()]})
+        data["model"] = TrainedModel(
+            path, None, skel, {"cameras": some.camera_names, "bones": ["root", *skel.topological_order()]}
+        )
     return data["model"]
 
 
 # --------------------------------------------------------------------------- report
+
 
 def tables(all_results, synths):
     lines = []
@@ -271,9 +308,11 @@ def tables(all_results, synths):
                 mm = [folds[t]["results"][case][label]["mpjpe_mm"] for t in folds]
                 rows.append([label, *[f"{e:.1f}" for e in errs], f"**{np.mean(errs):.1f}**", f"{np.mean(mm):.0f}"])
             heads = ["method", *[f"{take_label(t)} °" for t in folds], "mean °", "mean MPJPE mm"]
-            n_img = {folds[t]['n_train_images'] for t in folds}
-            lines.append(f"\n### {case} case, synthetic = {synth} (training images per fold: "
-                         f"{', '.join(map(str, sorted(n_img)))})\n")
+            n_img = {folds[t]["n_train_images"] for t in folds}
+            lines.append(
+                f"\n### {case} case, synthetic = {synth} (training images per fold: "
+                f"{', '.join(map(str, sorted(n_img)))})\n"
+            )
             lines.append(markdown_table(heads, rows))
     return "\n".join(lines)
 
@@ -283,12 +322,19 @@ def figure(all_results, synths, methods_order):
     fig, axes = plt.subplots(1, len(CASES), figsize=(11, 4), sharey=True)
     width = 0.8 / len(synths)
     for ax, case in zip(axes, CASES):
-        labels = [m for m in methods_order if any(m in all_results[s][t]["results"][case]
-                                                  for s in synths for t in all_results[s])]
+        labels = [
+            m
+            for m in methods_order
+            if any(m in all_results[s][t]["results"][case] for s in synths for t in all_results[s])
+        ]
         for i, synth in enumerate(synths):
             folds = all_results[synth]
-            means = [np.mean([folds[t]["results"][case][m]["bone_axis_deg"] for t in folds])
-                     if m in next(iter(folds.values()))["results"][case] else np.nan for m in labels]
+            means = [
+                np.mean([folds[t]["results"][case][m]["bone_axis_deg"] for t in folds])
+                if m in next(iter(folds.values()))["results"][case]
+                else np.nan
+                for m in labels
+            ]
             ax.bar(np.arange(len(labels)) + (i - (len(synths) - 1) / 2) * width, means, width, label=synth)
         ax.set_xticks(np.arange(len(labels)))
         ax.set_xticklabels(labels, rotation=45, ha="right", fontsize=8)
@@ -309,8 +355,10 @@ def per_bone_figure(all_results, synth, labels):
     fig, ax = plt.subplots(figsize=(10, 3.5))
     width = 0.8 / len(labels)
     for i, label in enumerate(labels):
-        vals = [np.mean([folds[t]["results"]["product"][label]["per_bone"][b]["bone_axis_deg"] for t in folds])
-                for b in MAJOR_BONES]
+        vals = [
+            np.mean([folds[t]["results"]["product"][label]["per_bone"][b]["bone_axis_deg"] for t in folds])
+            for b in MAJOR_BONES
+        ]
         ax.bar(np.arange(len(MAJOR_BONES)) + (i - (len(labels) - 1) / 2) * width, vals, width, label=label)
     ax.set_xticks(np.arange(len(MAJOR_BONES)))
     ax.set_xticklabels(MAJOR_BONES, rotation=45, ha="right", fontsize=8)
@@ -324,10 +372,17 @@ def per_bone_figure(all_results, synth, labels):
 
 # --------------------------------------------------------------------------- main
 
+
 def config(quick: bool, methods, refine=(), refine_cases=("product",)):
-    cfg = {"scale": 0.125, "train_frames": "::2", "exact": True,
-           "methods": list(methods), "refine": list(refine), "refine_cases": list(refine_cases),
-           "params": {"aligned": {}, "parts": {}, "lle-knn": {}, "kpca": {}}}
+    cfg = {
+        "scale": 0.125,
+        "train_frames": "::2",
+        "exact": True,
+        "methods": list(methods),
+        "refine": list(refine),
+        "refine_cases": list(refine_cases),
+        "params": {"aligned": {}, "parts": {}, "lle-knn": {}, "kpca": {}},
+    }
     if quick:
         cfg.update(tag="q", test_frames="::12", uniform=300, mix=300, pose_only=600)
     else:
@@ -338,61 +393,128 @@ def config(quick: bool, methods, refine=(), refine_cases=("product",)):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small training and test sets")
-    parser.add_argument("--methods", nargs="+",
-                        default=["aligned", "parts", *BASELINES], help="methods to run")
-    parser.add_argument("--synthetic", nargs="+", default=["uniform", "mix", "mix+pose"],
-                        choices=["uniform", "mix", "mix+pose"])
+    parser.add_argument("--methods", nargs="+", default=["aligned", "parts", *BASELINES], help="methods to run")
+    parser.add_argument(
+        "--synthetic", nargs="+", default=["uniform", "mix", "mix+pose"], choices=["uniform", "mix", "mix+pose"]
+    )
     parser.add_argument("--folds", nargs="+", default=list(CMU_TAKES), help="left-out takes")
     parser.add_argument("--no-exact", action="store_true", help="skip the aligned exact mode")
-    parser.add_argument("--refine", nargs="*", default=["aligned fast", "ridge"], metavar="LABEL",
-                        help="results refined against the test silhouettes (analysis-by-synthesis "
-                             "with tracking, as predict/capture --refine), e.g. 'aligned fast' ridge")
+    parser.add_argument(
+        "--refine",
+        nargs="*",
+        default=["aligned fast", "ridge"],
+        metavar="LABEL",
+        help="results refined against the test silhouettes (analysis-by-synthesis "
+        "with tracking, as predict/capture --refine), e.g. 'aligned fast' ridge",
+    )
     parser.add_argument("--refine-cases", nargs="+", default=["product"], choices=list(CASES))
     parser.add_argument("--refine-passes", type=int, default=3)
-    parser.add_argument("--refine-starts", type=int, default=0, metavar="K",
-                        help="the first pass also starts from each method's K own candidate poses "
-                             "(as predict/capture --refine-starts; methods that regress have none)")
-    parser.add_argument("--limb-candidates", type=int, default=200,
-                        help="limb configurations searched per limb before each local solve (0: none)")
+    parser.add_argument(
+        "--refine-starts",
+        type=int,
+        default=0,
+        metavar="K",
+        help="the first pass also starts from each method's K own candidate poses "
+        "(as predict/capture --refine-starts; methods that regress have none)",
+    )
+    parser.add_argument(
+        "--limb-candidates",
+        type=int,
+        default=200,
+        help="limb configurations searched per limb before each local solve (0: none)",
+    )
     parser.add_argument("--search-passes", type=int, default=1, help="passes that search the limbs")
-    parser.add_argument("--orientation-search", action="store_true",
-                        help="also try the estimate's body turned about its root (off in the product)")
-    parser.add_argument("--heading-window", type=int, default=5,
-                        help="frames the reversed-heading track must fit better to take over (0: off)")
-    parser.add_argument("--hold-spread", type=float, default=0.5, metavar="DEG",
-                        help="channels the training poses hold within this spread are not refined (0: off)")
-    parser.add_argument("--no-ball-joints", dest="ball_joints", action="store_false",
-                        help="solve the root, hips and shoulders as bounded Euler channels, as the rest")
-    parser.add_argument("--tumble-ratio", type=float, default=2.0,
-                        help="a tracked frame costing this many times the frame before's is solved again "
-                             "from the last answer turned about the body's axes (0: off)")
-    parser.add_argument("--tumble-deg", type=float, nargs="+", default=[20.0, 40.0], metavar="DEG",
-                        help="the tumble's turns: ± each of these angles about each of the body's axes")
-    parser.add_argument("--tumble-typical", type=float, default=2.0,
-                        help="a tracked frame costing this many times the median of the pass's frames "
-                             "before it is tumbled too (0: off)")
-    parser.add_argument("--tumble-cost", type=float, default=None,
-                        help="a tracked frame costing more than this is tumbled too (default: never)")
-    parser.add_argument("--no-extrapolate", dest="extrapolate", action="store_false",
-                        help="no start from the root turned on at the last two answers' rate")
-    parser.add_argument("--test-frames", help="test frames of each take, e.g. ::4 (default) or 0:160:4; "
-                                              "a slice other than the default renders its own test sets")
-    parser.add_argument("--aligned", nargs="+", default=[], metavar="NAME=VALUE",
-                        help="aligned estimator parameters, e.g. n_components=96 mu=10000 k_lle=40 k_gen=40 weights=uniform "
-                             "(experiments/experiment_aligned_params.py's whole-body choice)")
+    parser.add_argument(
+        "--orientation-search",
+        action="store_true",
+        help="also try the estimate's body turned about its root (off in the product)",
+    )
+    parser.add_argument(
+        "--heading-window",
+        type=int,
+        default=5,
+        help="frames the reversed-heading track must fit better to take over (0: off)",
+    )
+    parser.add_argument(
+        "--hold-spread",
+        type=float,
+        default=0.5,
+        metavar="DEG",
+        help="channels the training poses hold within this spread are not refined (0: off)",
+    )
+    parser.add_argument(
+        "--no-ball-joints",
+        dest="ball_joints",
+        action="store_false",
+        help="solve the root, hips and shoulders as bounded Euler channels, as the rest",
+    )
+    parser.add_argument(
+        "--tumble-ratio",
+        type=float,
+        default=2.0,
+        help="a tracked frame costing this many times the frame before's is solved again "
+        "from the last answer turned about the body's axes (0: off)",
+    )
+    parser.add_argument(
+        "--tumble-deg",
+        type=float,
+        nargs="+",
+        default=[20.0, 40.0],
+        metavar="DEG",
+        help="the tumble's turns: ± each of these angles about each of the body's axes",
+    )
+    parser.add_argument(
+        "--tumble-typical",
+        type=float,
+        default=2.0,
+        help="a tracked frame costing this many times the median of the pass's frames "
+        "before it is tumbled too (0: off)",
+    )
+    parser.add_argument(
+        "--tumble-cost",
+        type=float,
+        default=None,
+        help="a tracked frame costing more than this is tumbled too (default: never)",
+    )
+    parser.add_argument(
+        "--no-extrapolate",
+        dest="extrapolate",
+        action="store_false",
+        help="no start from the root turned on at the last two answers' rate",
+    )
+    parser.add_argument(
+        "--test-frames",
+        help="test frames of each take, e.g. ::4 (default) or 0:160:4; "
+        "a slice other than the default renders its own test sets",
+    )
+    parser.add_argument(
+        "--aligned",
+        nargs="+",
+        default=[],
+        metavar="NAME=VALUE",
+        help="aligned estimator parameters, e.g. n_components=96 mu=10000 k_lle=40 k_gen=40 weights=uniform "
+        "(experiments/experiment_aligned_params.py's whole-body choice)",
+    )
     parser.add_argument("--tag", default="", help="suffix of the results JSON (a part of the folds)")
-    parser.add_argument("--merge", nargs="+", metavar="TAG",
-                        help="only report: put together the results of runs made with these --tag")
+    parser.add_argument(
+        "--merge", nargs="+", metavar="TAG", help="only report: put together the results of runs made with these --tag"
+    )
     args = parser.parse_args(argv)
     cfg = config(args.quick, args.methods, args.refine, args.refine_cases)
     cfg["refine_passes"] = args.refine_passes
     cfg["refine_starts"] = args.refine_starts
     cfg["search_passes"] = args.search_passes
     cfg["extrapolate"] = args.extrapolate
-    cfg["refiner"] = {"part_candidates": args.limb_candidates, "search_orientation": args.orientation_search,
-                      "heading_window": args.heading_window, "hold_spread_deg": args.hold_spread,
-                      "ball_joints": args.ball_joints, "tumble_ratio": args.tumble_ratio,
-                      "tumble_deg": args.tumble_deg, "tumble_typical": args.tumble_typical}
+    cfg["refiner"] = {
+        "part_candidates": args.limb_candidates,
+        "search_orientation": args.orientation_search,
+        "heading_window": args.heading_window,
+        "hold_spread_deg": args.hold_spread,
+        "ball_joints": args.ball_joints,
+        "tumble_ratio": args.tumble_ratio,
+        "tumble_deg": args.tumble_deg,
+        "tumble_typical": args.tumble_typical,
+    }
     if args.tumble_cost is not None:
         cfg["refiner"]["tumble_cost"] = args.tumble_cost
     if args.test_frames:
@@ -419,8 +541,9 @@ def main(argv=None) -> int:
                 timings_s[k] = timings_s.get(k, 0.0) + v
             refined += [r for r in saved["config"]["refine"] if r not in refined]
         report(all_results, list(all_results), refined)
-        print(markdown_table(["stage", "wall s (summed over the runs)"],
-                             [[k, f"{v:.1f}"] for k, v in timings_s.items()]))
+        print(
+            markdown_table(["stage", "wall s (summed over the runs)"], [[k, f"{v:.1f}"] for k, v in timings_s.items()])
+        )
         return 0
     timings = Timings()
     log(machine_line())
@@ -433,16 +556,24 @@ def main(argv=None) -> int:
             all_results[synth][take] = run_fold(cfg, data, take, synth, timings)
     report(all_results, args.synthetic, cfg["refine"])
     print(timings.table())
-    path = write_results(name, {"config": cfg, "machine": machine_line(), "results": all_results,
-                                "timings": timings.seconds})
+    path = write_results(
+        name, {"config": cfg, "machine": machine_line(), "results": all_results, "timings": timings.seconds}
+    )
     log(f"results -> {path.relative_to(REPO)}")
     return 0
 
 
 def report(all_results, synths, refined):
     print(tables(all_results, synths))
-    order = ["aligned fast", "aligned exact", "parts", *BASELINES,
-             *[f"{label} + refine" for label in refined], "oracle", "part-wise oracle"]
+    order = [
+        "aligned fast",
+        "aligned exact",
+        "parts",
+        *BASELINES,
+        *[f"{label} + refine" for label in refined],
+        "oracle",
+        "part-wise oracle",
+    ]
     figure(all_results, synths, order)
     best = "mix" if "mix" in all_results else synths[0]
     product = next(iter(all_results[best].values()))["results"]["product"]

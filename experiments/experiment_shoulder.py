@@ -72,10 +72,15 @@ def parse_args(argv=None):
     ap.add_argument("--n-val", type=int, default=400, help="validation poses per validation actor (default 400)")
     ap.add_argument("--per-take", type=int, default=150, help="test frames per CMU take (default 150)")
     ap.add_argument("--scale", type=float, default=0.125, help="render scale of the calibration (default 1/8)")
-    ap.add_argument("--sizes", type=int, nargs="+", default=[40, 60],
-                    help="crop sizes the validation chooses from (default 40 60)")
-    ap.add_argument("--margin", type=float, default=0.0,
-                    help="widen the sampled ASF limits by this many degrees (default 0: within limits)")
+    ap.add_argument(
+        "--sizes", type=int, nargs="+", default=[40, 60], help="crop sizes the validation chooses from (default 40 60)"
+    )
+    ap.add_argument(
+        "--margin",
+        type=float,
+        default=0.0,
+        help="widen the sampled ASF limits by this many degrees (default 0: within limits)",
+    )
     ap.add_argument("--workers", type=int, default=2, help="render processes (default 2)")
     ap.add_argument("--quick", action="store_true", help="small smoke run (~1-2 min)")
     args = ap.parse_args(argv)
@@ -88,11 +93,14 @@ def settings_tag(args) -> str:
     """Names this run's results and figures: runs with other settings do not overwrite them."""
     if args.quick:
         return "quick"
-    return (f"{args.body}_n{args.n_train}_m{args.margin:g}_s{args.scale:g}_"
-            f"sz{'-'.join(map(str, args.sizes))}_t{args.per_take}")
+    return (
+        f"{args.body}_n{args.n_train}_m{args.margin:g}_s{args.scale:g}_"
+        f"sz{'-'.join(map(str, args.sizes))}_t{args.per_take}"
+    )
 
 
 # --------------------------------------------------------------------------- data
+
 
 def build_data(args, timings):
     body, other = args.body, other_body(args.body)
@@ -103,26 +111,45 @@ def build_data(args, timings):
         test_dirs = {"product": mesh_actor(body), "generic": mesh_actor(other), "same actor": train_dir}
         train_actor, rescan_actor = load_actor(train_dir), load_actor(rescan_dir)
     with timings("render"):
-        train = render_cached(f"sh_train_{body}_{tag}_n{args.n_train}", train_dir,
-                              shoulder_training_poses(train_actor, args.n_train, 0, margin_deg=args.margin),
-                              args.scale, args.workers)
+        train = render_cached(
+            f"sh_train_{body}_{tag}_n{args.n_train}",
+            train_dir,
+            shoulder_training_poses(train_actor, args.n_train, 0, margin_deg=args.margin),
+            args.scale,
+            args.workers,
+        )
         val = {
-            "rescanned": render_cached(f"sh_val_{body}_rescanned_{tag}_n{args.n_val}", rescan_dir,
-                                       shoulder_training_poses(rescan_actor, args.n_val, 1, margin_deg=args.margin),
-                                       args.scale, args.workers),
-            "training actor": render_cached(f"sh_val_{body}_scanned_{tag}_n{args.n_val}", train_dir,
-                                            shoulder_training_poses(train_actor, args.n_val, 1,
-                                                                    margin_deg=args.margin),
-                                            args.scale, args.workers),
+            "rescanned": render_cached(
+                f"sh_val_{body}_rescanned_{tag}_n{args.n_val}",
+                rescan_dir,
+                shoulder_training_poses(rescan_actor, args.n_val, 1, margin_deg=args.margin),
+                args.scale,
+                args.workers,
+            ),
+            "training actor": render_cached(
+                f"sh_val_{body}_scanned_{tag}_n{args.n_val}",
+                train_dir,
+                shoulder_training_poses(train_actor, args.n_val, 1, margin_deg=args.margin),
+                args.scale,
+                args.workers,
+            ),
         }
         tests = {}
         for case, actor_dir in test_dirs.items():
             name = actor_dir.name if case != "same actor" else f"{body}_training"
-            tests[case] = render_cached(f"sh_test_{name}_s{args.scale:g}_t{args.per_take}", actor_dir,
-                                        cmu_shoulder_poses(load_actor(actor_dir), args.per_take),
-                                        args.scale, args.workers)
-    actors = {"train": train_actor, "product": load_actor(test_dirs["product"]),
-              "generic": load_actor(test_dirs["generic"]), "same actor": train_actor}
+            tests[case] = render_cached(
+                f"sh_test_{name}_s{args.scale:g}_t{args.per_take}",
+                actor_dir,
+                cmu_shoulder_poses(load_actor(actor_dir), args.per_take),
+                args.scale,
+                args.workers,
+            )
+    actors = {
+        "train": train_actor,
+        "product": load_actor(test_dirs["product"]),
+        "generic": load_actor(test_dirs["generic"]),
+        "same actor": train_actor,
+    }
     return train, val, tests, actors
 
 
@@ -141,8 +168,11 @@ class Data:
     def x(self, which, size):
         key = (which, size)
         if key not in self._features:
-            data = {"train": self.train, **{f"val:{k}": v for k, v in self.val.items()},
-                    **{f"test:{k}": v for k, v in self.tests.items()}}[which]
+            data = {
+                "train": self.train,
+                **{f"val:{k}": v for k, v in self.val.items()},
+                **{f"test:{k}": v for k, v in self.tests.items()},
+            }[which]
             self._features[key] = features_cached(data, size)
         return self._features[key]
 
@@ -152,10 +182,10 @@ class Data:
 
 # --------------------------------------------------------------------------- tuning
 
+
 def tune_aligned(data, args, timings):
     """Coordinate search on the rescanned validation set, starting from the prototype."""
-    grid = {"size": list(args.sizes), "k_lle": [10, 20, 30], "mu": [10.0, 100.0, 1000.0],
-            "n_components": [6, 12, 20]}
+    grid = {"size": list(args.sizes), "k_lle": [10, 20, 30], "mu": [10.0, 100.0, 1000.0], "n_components": [6, 12, 20]}
     if args.quick:
         grid = {"size": list(args.sizes), "k_lle": [20], "mu": [100.0], "n_components": [12]}
     k_gens = [3, 5, 8, 12]
@@ -196,9 +226,15 @@ def tune_aligned(data, args, timings):
 BASELINES = {
     "pca-knn": ([{"weights": "lle"}, {"weights": "uniform"}], [1, 3, 5, 8, 12]),
     "lle-knn": ([{"k_lle": 20, "n_components": 12}], [3, 5, 8, 12]),
-    "ridge": ([{"kernel": "rbf", "alpha": a} for a in (1e-3, 1e-2, 1e-1)] + [{"kernel": "linear", "alpha": 1e-2}], None),
-    "kpca": ([{"n_components": c, "gamma_scale": g} for c in (12, 50) for g in (0.5, 2.0)]
-             + [{"n_components": 50, "preimage": "ridge"}], [3, 5, 8]),
+    "ridge": (
+        [{"kernel": "rbf", "alpha": a} for a in (1e-3, 1e-2, 1e-1)] + [{"kernel": "linear", "alpha": 1e-2}],
+        None,
+    ),
+    "kpca": (
+        [{"n_components": c, "gamma_scale": g} for c in (12, 50) for g in (0.5, 2.0)]
+        + [{"n_components": 50, "preimage": "ridge"}],
+        [3, 5, 8],
+    ),
 }
 
 
@@ -211,7 +247,7 @@ def tune_baseline(method, data, size, timings, quick=False):
         est = pe.make_estimator(method, size=size, **cfg, **data.defaults)
         with timings("tuning fits"):
             est.fit(data.x("train", size), data.rot)
-        for kg in (k_gens or [None]):
+        for kg in k_gens or [None]:
             if kg is not None:
                 est.set_params(k_gen=kg)
             err = data.val_error(est, size)
@@ -222,6 +258,7 @@ def tune_baseline(method, data, size, timings, quick=False):
 
 
 # --------------------------------------------------------------------------- scoring
+
 
 def bind_offset_deg(train_actor, test_actor) -> float:
     """Angle between the two actors' fitted lhumerus directions at their bind poses: the
@@ -260,6 +297,7 @@ def oracles(data):
 
 # --------------------------------------------------------------------------- figures
 
+
 def error_surface(data, params, args, timings):
     """Fig. 17: product-case error over k_gen × R for the aligned method and pca-knn (the
     same images at each R; the aligned method also gets the other poses, without images)."""
@@ -270,13 +308,15 @@ def error_surface(data, params, args, timings):
     n = x.shape[0]
     rng = np.random.default_rng(0)
     order = rng.permutation(n)
-    surfaces = {m: {c: np.zeros((len(ratios), len(k_gens))) for c in ("product", "generic")}
-                for m in ("aligned", "pca-knn")}
+    surfaces = {
+        m: {c: np.zeros((len(ratios), len(k_gens))) for c in ("product", "generic")} for m in ("aligned", "pca-knn")
+    }
     for i, r in enumerate(ratios):
-        keep = np.sort(order[:max(int(round(r * n)), params["k_lle"] + 2)])
+        keep = np.sort(order[: max(int(round(r * n)), params["k_lle"] + 2)])
         rest = np.setdiff1d(np.arange(n), keep)
-        aligned = pe.AlignedManifoldEstimator(**{k: v for k, v in params.items() if k != "size"}, size=size,
-                                              **data.defaults)
+        aligned = pe.AlignedManifoldEstimator(
+            **{k: v for k, v in params.items() if k != "size"}, size=size, **data.defaults
+        )
         knn = pe.PcaKnnEstimator(size=size, **data.defaults)
         with timings("surface fits"):
             aligned.fit(x[keep], data.rot[keep], extra_poses=data.rot[rest] if rest.size else None)
@@ -287,33 +327,50 @@ def error_surface(data, params, args, timings):
                 for case in ("product", "generic"):
                     rot = est.predict(data.x(f"test:{case}", size))
                     surfaces[method][case][i, j] = data.test_scorers[case].per_frame(rot).mean()
-        log(f"surface R = {r}: aligned {surfaces['aligned']['product'][i].min():.2f}, "
-            f"pca-knn {surfaces['pca-knn']['product'][i].min():.2f} deg (best k_gen, product)")
+        log(
+            f"surface R = {r}: aligned {surfaces['aligned']['product'][i].min():.2f}, "
+            f"pca-knn {surfaces['pca-knn']['product'][i].min():.2f} deg (best k_gen, product)"
+        )
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     a, b = surfaces["aligned"]["product"], surfaces["pca-knn"]["product"]
     vmin, vmax = min(a.min(), b.min()), np.percentile(np.concatenate([a.ravel(), b.ravel()]), 90)
-    for ax, grid, title, cmap, lim in ((axes[0], a, "aligned manifold (fast)", "viridis", (vmin, vmax)),
-                                       (axes[1], b, "PCA + k neighbours", "viridis", (vmin, vmax)),
-                                       (axes[2], a - b, "aligned − PCA", "RdBu_r", None)):
+    for ax, grid, title, cmap, lim in (
+        (axes[0], a, "aligned manifold (fast)", "viridis", (vmin, vmax)),
+        (axes[1], b, "PCA + k neighbours", "viridis", (vmin, vmax)),
+        (axes[2], a - b, "aligned − PCA", "RdBu_r", None),
+    ):
         if lim is None:
             m = np.abs(grid).max()
             lim = (-m, m)
         im = ax.imshow(grid, origin="lower", aspect="auto", cmap=cmap, vmin=lim[0], vmax=lim[1])
         for (ii, jj), v in np.ndenumerate(grid):
-            ax.text(jj, ii, f"{v:.1f}", ha="center", va="center", fontsize=7,
-                    color="w" if cmap == "viridis" and v < (lim[0] + lim[1]) / 2 else "k")
+            ax.text(
+                jj,
+                ii,
+                f"{v:.1f}",
+                ha="center",
+                va="center",
+                fontsize=7,
+                color="w" if cmap == "viridis" and v < (lim[0] + lim[1]) / 2 else "k",
+            )
         ax.set_xticks(range(len(k_gens)), k_gens)
         ax.set_yticks(range(len(ratios)), ratios)
         ax.set_xlabel("k_gen")
         ax.set_ylabel("R (pose points with images / all)")
         ax.set_title(title, fontsize=10)
         fig.colorbar(im, ax=ax, shrink=0.8, label="deg")
-    fig.suptitle(f"Fig. 17: mean lhumerus bone-axis error, product's case (N = {n}, k_lle {params['k_lle']}, "
-                 f"mu {params['mu']:g}, d {params['n_components']})", fontsize=10)
+    fig.suptitle(
+        f"Fig. 17: mean lhumerus bone-axis error, product's case (N = {n}, k_lle {params['k_lle']}, "
+        f"mu {params['mu']:g}, d {params['n_components']})",
+        fontsize=10,
+    )
     save_figure(fig, "shoulder_fig17_surface")
-    return {"ratios": ratios, "k_gen": k_gens,
-            "surfaces": {m: {c: s.tolist() for c, s in v.items()} for m, v in surfaces.items()}}
+    return {
+        "ratios": ratios,
+        "k_gen": k_gens,
+        "surfaces": {m: {c: s.tolist() for c, s in v.items()} for m, v in surfaces.items()},
+    }
 
 
 def spectra_and_embeddings(data, est, params):
@@ -330,8 +387,10 @@ def spectra_and_embeddings(data, est, params):
     spectra = {}
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.2), sharey=True)
-    for ax, vals, title in ((axes[0], vals_x, "LLE of the images (before alignment)"),
-                            (axes[1], vals_y, f"common manifold (after, mu = {params['mu']:g})")):
+    for ax, vals, title in (
+        (axes[0], vals_x, "LLE of the images (before alignment)"),
+        (axes[1], vals_y, f"common manifold (after, mu = {params['mu']:g})"),
+    ):
         lam = 1.0 / np.maximum(vals[1:], 1e-300)  # λ_K = 1/λ_M, constant vector dropped
         share = lam / lam.sum()
         spectra[title] = share.tolist()
@@ -396,9 +455,11 @@ def neighbour_sphere(data, est, params, frame_errors):
         ax.set_xlabel("deg from the true axis")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="lower left", fontsize=8)
-    fig.suptitle(f"Fig. 18: arm axes of the {kmax} nearest training points of a test frame (product's case, the "
-                 "frame with the median error;\nazimuthal equidistant projection of the sphere about the true axis)",
-                 fontsize=10)
+    fig.suptitle(
+        f"Fig. 18: arm axes of the {kmax} nearest training points of a test frame (product's case, the "
+        "frame with the median error;\nazimuthal equidistant projection of the sphere about the true axis)",
+        fontsize=10,
+    )
     save_figure(fig, "shoulder_fig18_sphere")
     return spread
 
@@ -416,14 +477,17 @@ def _azimuthal(points, centre):
 
 # --------------------------------------------------------------------------- main
 
+
 def main(argv=None):
     args = parse_args(argv)
     tag = settings_tag(args)
     FIGURE_TAG["prefix"] = "" if tag == settings_tag(parse_args([])) else f"{tag}_"
     timings = Timings()
     log(f"shoulder experiment: {machine_line()}")
-    log(f"settings: body {args.body}, N = {args.n_train}, validation {args.n_val}, {args.per_take} frames per "
-        f"take, scale {args.scale:g}, sizes {args.sizes}, limits margin {args.margin:g} deg")
+    log(
+        f"settings: body {args.body}, N = {args.n_train}, validation {args.n_val}, {args.per_take} frames per "
+        f"take, scale {args.scale:g}, sizes {args.sizes}, limits margin {args.margin:g} deg"
+    )
     train, val, tests, actors = build_data(args, timings)
     data = Data(train, val, tests)
     with timings("features"):
@@ -434,13 +498,11 @@ def main(argv=None):
     params, val_err, tune_rows = tune_aligned(data, args, timings)
     size = params["size"]
     log(f"chosen on validation: {params} ({val_err:.2f} deg)")
-    results = {"settings": vars(args), "machine": machine_line(), "aligned_params": params,
-               "tuning": tune_rows}
+    results = {"settings": vars(args), "machine": machine_line(), "aligned_params": params, "tuning": tune_rows}
 
     methods = {}
     val_errors = {"aligned, fast (tuned)": val_err}
-    est = pe.AlignedManifoldEstimator(**{k: v for k, v in params.items() if k != "size"}, size=size,
-                                      **data.defaults)
+    est = pe.AlignedManifoldEstimator(**{k: v for k, v in params.items() if k != "size"}, size=size, **data.defaults)
     with timings("final fits"):
         est.fit(data.x("train", size), data.rot)
     with timings("predict (fast)"):
@@ -455,8 +517,7 @@ def main(argv=None):
     val_errors["aligned, fast (prototype params)"] = data.val_error(proto, proto_size)
     knn3 = pe.PcaKnnEstimator(k_gen=3, weights="uniform", size=size, **data.defaults)
     knn3.fit(data.x("train", size), data.rot)
-    methods["pca-knn, 3 uniform (the report's PCA)"] = ({"k_gen": 3, "weights": "uniform"},
-                                                        *evaluate(data, knn3, size))
+    methods["pca-knn, 3 uniform (the report's PCA)"] = ({"k_gen": 3, "weights": "uniform"}, *evaluate(data, knn3, size))
     val_errors["pca-knn, 3 uniform (the report's PCA)"] = data.val_error(knn3, size)
     for method in BASELINES:
         cfg, val_errors[f"{method} (tuned)"] = tune_baseline(method, data, size, timings, args.quick)
@@ -470,16 +531,22 @@ def main(argv=None):
 
     rows = []
     for label, (cfg, means, frames, extra) in methods.items():
-        rows.append([label, f"{val_errors[label]:.2f}" if label in val_errors else "-"]
-                    + [f"{means[c]:.2f}" for c in CASES]
-                    + [f"{np.median(frames['product']):.2f} / {np.percentile(frames['product'], 90):.1f}"]
-                    + [", ".join(f"{c} {v:.0%}" for c, v in extra.items()) or "-"])
+        rows.append(
+            [label, f"{val_errors[label]:.2f}" if label in val_errors else "-"]
+            + [f"{means[c]:.2f}" for c in CASES]
+            + [f"{np.median(frames['product']):.2f} / {np.percentile(frames['product'], 90):.1f}"]
+            + [", ".join(f"{c} {v:.0%}" for c, v in extra.items()) or "-"]
+        )
     rows.append(["oracle: nearest training pose", "-"] + [f"{pose_oracle[c]:.2f}" for c in CASES] + ["-", "-"])
     rows.append(["oracle: nearest training arm axis", "-"] + [f"{axis_oracle[c]:.2f}" for c in CASES] + ["-", "-"])
-    rows.append(["skeleton-fit offset at bind (a perfect estimator's error)", "-"]
-                + [f"{offsets[c]:.2f}" for c in CASES] + ["-", "-"])
-    table = markdown_table(["method", "validation", "product", "generic", "same actor", "product median / p90",
-                            "placed exact"], rows)
+    rows.append(
+        ["skeleton-fit offset at bind (a perfect estimator's error)", "-"]
+        + [f"{offsets[c]:.2f}" for c in CASES]
+        + ["-", "-"]
+    )
+    table = markdown_table(
+        ["method", "validation", "product", "generic", "same actor", "product median / p90", "placed exact"], rows
+    )
     print("\n== mean lhumerus bone-axis error, degrees (evaluate_motions, bones=['lhumerus'])")
     print(table)
 
@@ -489,19 +556,32 @@ def main(argv=None):
         v = d.poses.channels[BONE]
         inside[case] = ~((v < lim[:, 0]) | (v > lim[:, 1])).any(axis=1)
     f = methods["aligned, fast (tuned)"][2]
-    split_rows = [[case, f"{inside[case].mean():.0%}", f"{f[case][inside[case]].mean():.2f}",
-                   f"{f[case][~inside[case]].mean():.2f}" if (~inside[case]).any() else "-"] for case in CASES]
+    split_rows = [
+        [
+            case,
+            f"{inside[case].mean():.0%}",
+            f"{f[case][inside[case]].mean():.2f}",
+            f"{f[case][~inside[case]].mean():.2f}" if (~inside[case]).any() else "-",
+        ]
+        for case in CASES
+    ]
     print("\n== aligned fast (tuned): test frames within / outside the ASF limits of lhumerus")
     print(markdown_table(["case", "frames within limits", "error within", "error outside"], split_rows))
 
-    results.update({
-        "table": {label: {"params": cfg, "mean": means, "product": summary(frames["product"]),
-                          "placed_exact": extra} for label, (cfg, means, frames, extra) in methods.items()},
-        "validation": val_errors, "oracle_pose": pose_oracle, "oracle_axis": axis_oracle,
-        "bind_offset": offsets, "within_limits": {c: [float(inside[c].mean()), float(f[c][inside[c]].mean())]
-                                                  for c in CASES},
-        "markdown": table,
-    })
+    results.update(
+        {
+            "table": {
+                label: {"params": cfg, "mean": means, "product": summary(frames["product"]), "placed_exact": extra}
+                for label, (cfg, means, frames, extra) in methods.items()
+            },
+            "validation": val_errors,
+            "oracle_pose": pose_oracle,
+            "oracle_axis": axis_oracle,
+            "bind_offset": offsets,
+            "within_limits": {c: [float(inside[c].mean()), float(f[c][inside[c]].mean())] for c in CASES},
+            "markdown": table,
+        }
+    )
 
     with timings("figures"):
         results["surface"] = error_surface(data, params, args, timings)
@@ -511,16 +591,24 @@ def main(argv=None):
     sr = results["surface"]
     print("\n== Fig. 17 surface (product's case), rows R, columns k_gen " + str(sr["k_gen"]))
     for m in ("aligned", "pca-knn"):
-        print(markdown_table(["R", *sr["k_gen"]], [[r, *[f"{v:.2f}" for v in row]]
-                                                   for r, row in zip(sr["ratios"], sr["surfaces"][m]["product"])]))
+        print(
+            markdown_table(
+                ["R", *sr["k_gen"]],
+                [[r, *[f"{v:.2f}" for v in row]] for r, row in zip(sr["ratios"], sr["surfaces"][m]["product"])],
+            )
+        )
         print(f"({m})")
     print("\n== Fig. 15: share of the first 20 kernel eigenvalues in the top 3")
     for k, v in results["spectra"]["top3_share"].items():
         print(f"   {k}: {v:.2f}")
     print("\n== Fig. 18: mean angle (deg) between the true arm axis and its k neighbours' axes (product's case)")
     ks = list(next(iter(spread.values())))
-    print(markdown_table(["neighbours found in", *[f"k = {k}" for k in ks]],
-                         [[name, *[f"{v[k]:.2f}" for k in ks]] for name, v in spread.items()]))
+    print(
+        markdown_table(
+            ["neighbours found in", *[f"k = {k}" for k in ks]],
+            [[name, *[f"{v[k]:.2f}" for k in ks]] for name, v in spread.items()],
+        )
+    )
     finish(timings, results, f"shoulder_{settings_tag(args)}")
 
 

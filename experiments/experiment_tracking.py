@@ -23,7 +23,8 @@ Same folds, features and scoring as ``experiment_fullbody.py`` (product's case, 
 tests ``::4``, no refinement). The choice of (row, lam) is made on one fold
 (``--choose-on``) and read on the others.
 
-    .venv/bin/python experiments/experiment_tracking.py --methods aligned pca-knn lle-knn kpca  # 464 s, renders cached, 3 other jobs
+    .venv/bin/python experiments/experiment_tracking.py --methods aligned pca-knn lle-knn kpca
+    # 464 s, renders cached, 3 other jobs
     .venv/bin/python experiments/experiment_tracking.py --lambdas 3 30 --k 20
 """
 
@@ -81,7 +82,7 @@ def unit_steps(feats):
 
 
 def unit_unary(dist):
-    return dist ** 2 / max(float(np.median(dist[:, 0] ** 2)), 1e-12)
+    return dist**2 / max(float(np.median(dist[:, 0] ** 2)), 1e-12)
 
 
 def own_rows(est, x_test, k, lambdas, score):
@@ -119,7 +120,8 @@ def aligned_image_rows(est, x_test, k, lambdas, score):
             chosen = nodes[np.arange(len(nodes)), path]
             rows[f"images, {name} steps, chosen, lam {lam:g}"] = score(est.node_rotations_[chosen])
             rows[f"images, {name} steps, mean of k_gen, lam {lam:g}"] = score(
-                est._poses_at(est.embedding_[chosen], est.embedding_))
+                est._poses_at(est.embedding_[chosen], est.embedding_)
+            )
     return rows
 
 
@@ -165,32 +167,70 @@ def main(argv=None) -> int:
                     rows.update(aligned_image_rows(est, x_test, args.k, args.lambdas, score))
             for row, value in rows.items():
                 results.setdefault((method, row), {})[take] = value
-            log(f"  {fb.take_label(take)} / {method}: per frame {rows[PER_FRAME]:.1f}°, "
-                f"best decoded {min(rows.values()):.1f}°")
+            log(
+                f"  {fb.take_label(take)} / {method}: per frame {rows[PER_FRAME]:.1f}°, "
+                f"best decoded {min(rows.values()):.1f}°"
+            )
     folds = args.folds
     held_out = [t for t in folds if t != args.choose_on]
-    header = ["method", "row", *[fb.take_label(t) + " °" for t in folds], "mean °",
-              f"mean without {fb.take_label(args.choose_on)} °"]
+    header = [
+        "method",
+        "row",
+        *[fb.take_label(t) + " °" for t in folds],
+        "mean °",
+        f"mean without {fb.take_label(args.choose_on)} °",
+    ]
     table = []
     for (method, row), by_fold in results.items():
-        table.append([method, row, *[f"{by_fold[t]:.1f}" for t in folds], f"{np.mean([by_fold[t] for t in folds]):.1f}",
-                      f"{np.mean([by_fold[t] for t in held_out]):.1f}" if held_out else "–"])
+        table.append(
+            [
+                method,
+                row,
+                *[f"{by_fold[t]:.1f}" for t in folds],
+                f"{np.mean([by_fold[t] for t in folds]):.1f}",
+                f"{np.mean([by_fold[t] for t in held_out]):.1f}" if held_out else "–",
+            ]
+        )
     print(markdown_table(header, table))
     if args.choose_on in folds and held_out:
         picks = []
         for method in args.methods:
             rows = {row: v for (m, row), v in results.items() if m == method}
             best = min(rows, key=lambda r: rows[r][args.choose_on])
-            picks.append([method, best, f"{rows[best][args.choose_on]:.1f}",
-                          f"{np.mean([rows[best][t] for t in held_out]):.1f}",
-                          f"{np.mean([rows[PER_FRAME][t] for t in held_out]):.1f}"])
+            picks.append(
+                [
+                    method,
+                    best,
+                    f"{rows[best][args.choose_on]:.1f}",
+                    f"{np.mean([rows[best][t] for t in held_out]):.1f}",
+                    f"{np.mean([rows[PER_FRAME][t] for t in held_out]):.1f}",
+                ]
+            )
         print(f"\nEach method's row chosen on {fb.take_label(args.choose_on)}, read on the other folds:\n")
-        print(markdown_table(["method", "chosen row", f"{fb.take_label(args.choose_on)} °", "held-out mean °",
-                              "held-out mean per frame °"], picks))
+        print(
+            markdown_table(
+                [
+                    "method",
+                    "chosen row",
+                    f"{fb.take_label(args.choose_on)} °",
+                    "held-out mean °",
+                    "held-out mean per frame °",
+                ],
+                picks,
+            )
+        )
     print(timings.table())
-    path = write_results("experiment_tracking", {
-        "machine": machine_line(), "k": args.k, "lambdas": args.lambdas, "folds": folds,
-        "results": {f"{m} | {r}": v for (m, r), v in results.items()}, "timings": timings.seconds})
+    path = write_results(
+        "experiment_tracking",
+        {
+            "machine": machine_line(),
+            "k": args.k,
+            "lambdas": args.lambdas,
+            "folds": folds,
+            "results": {f"{m} | {r}": v for (m, r), v in results.items()},
+            "timings": timings.seconds,
+        },
+    )
     log(f"results -> {path}")
     return 0
 

@@ -83,8 +83,7 @@ class StepRunner:
         for number, step in enumerate(steps, start=1):
             digest = upstream = self._digest(step, upstream)
             # a step that ran (e.g. its output was deleted) feeds new results to the later ones
-            done = (not ran and self.state.get(step.name) == digest
-                    and all(p.exists() for p in step.outputs))
+            done = not ran and self.state.get(step.name) == digest and all(p.exists() for p in step.outputs)
             prefix = f"[{number}/{total}] {step.name}"
             if done:
                 print(f"{prefix}: already done, reusing {', '.join(p.name for p in step.outputs)}", flush=True)
@@ -116,8 +115,13 @@ def motion_steps(out: Path) -> list[Step]:
         write_amc(read_amc(amc, skel), skel, motion_dir / "02_01.amc")
 
     def scene():
-        run_blender_job("scene_jobs:import_motion_to_blend", amc=str(amc), asf=str(asf),
-                        blend=str(motion_dir / "walk.blend"), fps=120)
+        run_blender_job(
+            "scene_jobs:import_motion_to_blend",
+            amc=str(amc),
+            asf=str(asf),
+            blend=str(motion_dir / "walk.blend"),
+            fps=120,
+        )
 
     return [
         Step("BVH of the walk (02_01)", [motion_dir / "02_01.bvh"], bvh, {"asf": str(asf), "amc": str(amc)}),
@@ -139,8 +143,9 @@ def background_plates(cameras, folder: Path, seed: int = 0) -> Path:
         for _ in range(12):
             x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
             colour = tuple(int(v) for v in rng.integers(60, 220, 3))
-            cv2.rectangle(image, (x0, y0), (x0 + int(rng.integers(20, w // 3)), y0 + int(rng.integers(20, h // 4))),
-                          colour, -1)
+            cv2.rectangle(
+                image, (x0, y0), (x0 + int(rng.integers(20, w // 3)), y0 + int(rng.integers(20, h // 4))), colour, -1
+            )
         image = cv2.GaussianBlur(image, (0, 0), 1.5)
         cv2.imwrite(str(folder / f"{cam.name}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
     return folder
@@ -200,8 +205,19 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
             raise RuntimeError(f"step failed: python -m pipeline {' '.join(map(str, args))}")
 
     def do_scan():
-        cli("actor", "simulate-scan", ASSETS / "actors" / f"{cfg['scanned_body']}.obj", "--out", scan,
-            "--views", "front,back", "--noise-mm", "2", "--seed", "0")
+        cli(
+            "actor",
+            "simulate-scan",
+            ASSETS / "actors" / f"{cfg['scanned_body']}.obj",
+            "--out",
+            scan,
+            "--views",
+            "front,back",
+            "--noise-mm",
+            "2",
+            "--seed",
+            "0",
+        )
 
     def do_reconstruct():
         cli("actor", "reconstruct", scan, "--out", recon)
@@ -210,15 +226,38 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
         cli("actor", "build", "--mesh", recon, "--asf", template, "--out", actor_dir)
 
     def do_other():
-        cli("actor", "build", "--mesh", ASSETS / "actors" / f"{cfg['other_body']}.obj", "--asf", template,
-            "--out", other_dir)
+        cli(
+            "actor",
+            "build",
+            "--mesh",
+            ASSETS / "actors" / f"{cfg['other_body']}.obj",
+            "--asf",
+            template,
+            "--out",
+            other_dir,
+        )
 
     def do_train_set():
-        cli("render", "--actor", actor_dir, "--cameras", calib, "--out", train, "--overwrite",
-            "--motion", *[ASSETS / "cmu" / t for t in cfg["training_takes"]], "--frames", cfg["training_frames"],
+        cli(
+            "render",
+            "--actor",
+            actor_dir,
+            "--cameras",
+            calib,
+            "--out",
+            train,
+            "--overwrite",
+            "--motion",
+            *[ASSETS / "cmu" / t for t in cfg["training_takes"]],
+            "--frames",
+            cfg["training_frames"],
             *(["--synthetic", cfg["synthetic"]] if cfg["synthetic"] else []),
             *(["--mix", cfg["mix"]] if cfg.get("mix") else []),
-            "--scale", cfg["train_scale"], "--workers", 2)
+            "--scale",
+            cfg["train_scale"],
+            "--workers",
+            2,
+        )
 
     def do_model():
         params = [a for k, v in cfg.get("method_params", {}).items() for a in (f"--{k}", v)]
@@ -230,16 +269,47 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
 
     def do_test_set():
         background_plates(load_calibration(calib), plates)
-        cli("render", "--actor", other_dir, "--cameras", calib, "--out", test, "--overwrite",
-            "--motion", ASSETS / "cmu" / cfg["test_take"], "--frames", cfg["test_frames"],
-            "--scale", cfg["footage_scale"], "--rgb", "--background", plates,
-            "--workers", 2)
+        cli(
+            "render",
+            "--actor",
+            other_dir,
+            "--cameras",
+            calib,
+            "--out",
+            test,
+            "--overwrite",
+            "--motion",
+            ASSETS / "cmu" / cfg["test_take"],
+            "--frames",
+            cfg["test_frames"],
+            "--scale",
+            cfg["footage_scale"],
+            "--rgb",
+            "--background",
+            plates,
+            "--workers",
+            2,
+        )
         export_frames(test, frames)
 
     def do_capture():
-        cli("capture", model, "--cameras", calib, "--frames", frames, "--background", plates, "--out", take,
-            "--blend", out / "scene.blend", "--fps", cfg["fps"],
-            *(["--refine", "--refine-passes", cfg.get("refine_passes", 3)] if cfg.get("refine") else []))
+        cli(
+            "capture",
+            model,
+            "--cameras",
+            calib,
+            "--frames",
+            frames,
+            "--background",
+            plates,
+            "--out",
+            take,
+            "--blend",
+            out / "scene.blend",
+            "--fps",
+            cfg["fps"],
+            *(["--refine", "--refine-passes", cfg.get("refine_passes", 3)] if cfg.get("refine") else []),
+        )
 
     def do_report():
         write_report(out, cfg)
@@ -248,19 +318,48 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
         Step(f"simulate a laser scan of the {cfg['scanned_body']} body", [scan], do_scan, {"cfg": cfg["scanned_body"]}),
         Step("reconstruct the scan (RBF surface)", [recon], do_reconstruct, {"v": 1}),
         Step("build the scanned actor (skeleton fit + skin)", [actor_dir / "actor.asf"], do_build, {"v": 1}),
-        Step(f"build the {cfg['other_body']} actor who performs the test take", [other_dir / "actor.asf"], do_other,
-             {"cfg": cfg["other_body"]}),
-        Step("render the training silhouettes", [train / "manifest.json"], do_train_set,
-             {k: cfg.get(k) for k in ("training_takes", "training_frames", "synthetic", "mix", "train_scale")}),
-        Step(f"train the {cfg.get('method', 'aligned')} model", [model / "training.json"], do_model,
-             {"v": 1, "method": cfg.get("method", "aligned"), "mix": cfg.get("mix"), "synthetic": cfg["synthetic"],
-              "params": cfg.get("method_params", {})}),
-        Step("train the baselines", [out / f"model_{m}" / "training.json" for m in cfg.get("baselines", ())],
-             do_baselines, {"baselines": list(cfg.get("baselines", ())), "mix": cfg.get("mix")}),
-        Step("render the test take as colour footage", [frames], do_test_set,
-             {k: cfg[k] for k in ("test_take", "test_frames", "footage_scale")}),
-        Step("capture the take from the footage", [take / "capture.amc", out / "scene.blend"], do_capture,
-             {"fps": cfg["fps"], "refine": bool(cfg.get("refine")), "passes": cfg.get("refine_passes", 3), "v": 2}),
+        Step(
+            f"build the {cfg['other_body']} actor who performs the test take",
+            [other_dir / "actor.asf"],
+            do_other,
+            {"cfg": cfg["other_body"]},
+        ),
+        Step(
+            "render the training silhouettes",
+            [train / "manifest.json"],
+            do_train_set,
+            {k: cfg.get(k) for k in ("training_takes", "training_frames", "synthetic", "mix", "train_scale")},
+        ),
+        Step(
+            f"train the {cfg.get('method', 'aligned')} model",
+            [model / "training.json"],
+            do_model,
+            {
+                "v": 1,
+                "method": cfg.get("method", "aligned"),
+                "mix": cfg.get("mix"),
+                "synthetic": cfg["synthetic"],
+                "params": cfg.get("method_params", {}),
+            },
+        ),
+        Step(
+            "train the baselines",
+            [out / f"model_{m}" / "training.json" for m in cfg.get("baselines", ())],
+            do_baselines,
+            {"baselines": list(cfg.get("baselines", ())), "mix": cfg.get("mix")},
+        ),
+        Step(
+            "render the test take as colour footage",
+            [frames],
+            do_test_set,
+            {k: cfg[k] for k in ("test_take", "test_frames", "footage_scale")},
+        ),
+        Step(
+            "capture the take from the footage",
+            [take / "capture.amc", out / "scene.blend"],
+            do_capture,
+            {"fps": cfg["fps"], "refine": bool(cfg.get("refine")), "passes": cfg.get("refine_passes", 3), "v": 2},
+        ),
         Step("write the report", [out / "report.html"], do_report, {"v": 2}),
     ]
 
@@ -277,31 +376,62 @@ def write_report(out: Path, cfg: dict = DEMO) -> None:
         motion = read_amc(path, est_skel)
         ev = evaluate_motions(truth_skel, truth, motion, estimate_skeleton=est_skel)
         evaluations[label] = ev
-        rows.append({"estimate": label, "bone_axis_deg": ev["bone_axis_deg"], "mpjpe_mm": ev["mpjpe_mm"],
-                     "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
+        rows.append(
+            {
+                "estimate": label,
+                "bone_axis_deg": ev["bone_axis_deg"],
+                "mpjpe_mm": ev["mpjpe_mm"],
+                "p90_deg": ev["p90_bone_axis_deg"],
+                "frames": ev["frames"],
+            }
+        )
     for label, model_dir in [(f"{cfg.get('method', 'aligned')} on the rendered silhouettes", out / "model")] + [
-            (f"{m} on the rendered silhouettes", out / f"model_{m}") for m in cfg.get("baselines", ())]:
+        (f"{m} on the rendered silhouettes", out / f"model_{m}") for m in cfg.get("baselines", ())
+    ]:
         motion, _ = predict_dataset(open_model(model_dir), out / "datasets" / "test_take")
         ev = evaluate_motions(truth_skel, truth, motion, estimate_skeleton=est_skel)
-        rows.append({"estimate": label, "bone_axis_deg": ev["bone_axis_deg"], "mpjpe_mm": ev["mpjpe_mm"],
-                     "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
+        rows.append(
+            {
+                "estimate": label,
+                "bone_axis_deg": ev["bone_axis_deg"],
+                "mpjpe_mm": ev["mpjpe_mm"],
+                "p90_deg": ev["p90_bone_axis_deg"],
+                "frames": ev["frames"],
+            }
+        )
     model = open_model(out / "model")
     train = open_dataset(out / "datasets" / "train")
     names, test_rot = local_rotations(est_skel, retarget(truth_skel, truth, est_skel))
     _, train_rot = local_rotations(train.skeleton, train.poses)
-    nearest, _ = oracle_poses(test_rot, train_rot, parents=model.estimator.parents,
-                              bone_weights=model.estimator.bone_weights)
+    nearest, _ = oracle_poses(
+        test_rot, train_rot, parents=model.estimator.parents, bone_weights=model.estimator.bone_weights
+    )
     oracle = motion_from_local_rotations(est_skel, names, nearest, np.zeros((len(nearest), 3)), truth.frame_ids)
     ev = evaluate_motions(truth_skel, truth, oracle, estimate_skeleton=est_skel)
-    rows.append({"estimate": "oracle: nearest training pose", "bone_axis_deg": ev["bone_axis_deg"],
-                 "mpjpe_mm": ev["mpjpe_mm"], "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
+    rows.append(
+        {
+            "estimate": "oracle: nearest training pose",
+            "bone_axis_deg": ev["bone_axis_deg"],
+            "mpjpe_mm": ev["mpjpe_mm"],
+            "p90_deg": ev["p90_bone_axis_deg"],
+            "frames": ev["frames"],
+        }
+    )
     parents = np.asarray(model.estimator.parents)
-    assembled, _ = partwise_nearest(test_rot, train_rot, names, parents, body_parts(est_skel),
-                                    model.estimator.bone_weights)
+    assembled, _ = partwise_nearest(
+        test_rot, train_rot, names, parents, body_parts(est_skel), model.estimator.bone_weights
+    )
     partwise = motion_from_local_rotations(est_skel, names, assembled, np.zeros((len(assembled), 3)), truth.frame_ids)
     ev = evaluate_motions(truth_skel, truth, partwise, estimate_skeleton=est_skel)
-    rows.append({"estimate": "oracle: each body part its nearest", "bone_axis_deg": ev["bone_axis_deg"],
-                 "mpjpe_mm": ev["mpjpe_mm"], "p90_deg": ev["p90_bone_axis_deg"], "frames": ev["frames"]})
+    rows.append(
+        {
+            "estimate": "oracle: each body part its nearest",
+            "bone_axis_deg": ev["bone_axis_deg"],
+            "mpjpe_mm": ev["mpjpe_mm"],
+            "p90_deg": ev["p90_bone_axis_deg"],
+            "frames": ev["frames"],
+        }
+    )
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
     main = evaluations["captured (smoothed)"]
@@ -312,25 +442,52 @@ def write_report(out: Path, cfg: dict = DEMO) -> None:
     cams = test.cameras()
     rgb = [test.rgb(c) for c in test.camera_names]
     pick = np.linspace(0, test.n_frames - 1, 4).astype(int)
-    overlay_frames(rgb, cams, est_skel, estimate, np.zeros((estimate.n_frames, 3)), pick, figures / "overlay.png",
-                   truth=(truth_skel, truth, test.placements))
+    overlay_frames(
+        rgb,
+        cams,
+        est_skel,
+        estimate,
+        np.zeros((estimate.n_frames, 3)),
+        pick,
+        figures / "overlay.png",
+        truth=(truth_skel, truth, test.placements),
+    )
     quality = json.loads((take / "quality.json").read_text())
     images = ["figures/per_bone.png", "figures/trajectories.png"] + (["figures/manifold.png"] if manifold else [])
-    write_html(out / "report.html", "Silhouette Mocap demo", [
-        ("Setup", f"Training actor: a simulated front+back laser scan of the bundled {cfg['scanned_body']} body, "
-         f"reconstructed with RBFs, skeleton fitted and skinned. Training poses: {', '.join(cfg['training_takes'])} "
-         f"(frames {cfg['training_frames']}), {cfg.get('mix', 0)} mix-and-match poses (each body part from "
-         f"another random training frame, random heading) and {cfg['synthetic']} poses sampled within the ASF "
-         f"limits, model {cfg.get('method', 'aligned')}, "
-         f"rendered in the 4 calibrated cameras at {cfg['train_scale']} of their resolution. Test: "
-         f"{cfg['test_take']} (left out of training) performed by the {cfg['other_body']} body, rendered as colour "
-         "footage over a background and captured from it with background subtraction.", []),
-        ("Errors", "Bone-axis error is the report's eq. 33 over the major bones of docs/conventions.md; MPJPE is root-relative.",
-         images[:2]),
-        ("Manifold", "The common embedding of training silhouettes and poses (first coordinates).", images[2:]),
-        ("Frames", "Footage with the estimated skeleton (red) and the truth (green) drawn over it.", ["figures/overlay.png"]),
-        ("Capture quality", json.dumps(quality["summary"]), []),
-    ], {"Error table": rows})
+    write_html(
+        out / "report.html",
+        "Silhouette Mocap demo",
+        [
+            (
+                "Setup",
+                f"Training actor: a simulated front+back laser scan of the bundled {cfg['scanned_body']} body, "
+                "reconstructed with RBFs, skeleton fitted and skinned. "
+                f"Training poses: {', '.join(cfg['training_takes'])} "
+                f"(frames {cfg['training_frames']}), {cfg.get('mix', 0)} mix-and-match poses (each body part from "
+                f"another random training frame, random heading) and {cfg['synthetic']} poses sampled within the ASF "
+                f"limits, model {cfg.get('method', 'aligned')}, "
+                f"rendered in the 4 calibrated cameras at {cfg['train_scale']} of their resolution. Test: "
+                f"{cfg['test_take']} (left out of training) performed by the {cfg['other_body']} body, "
+                "rendered as colour "
+                "footage over a background and captured from it with background subtraction.",
+                [],
+            ),
+            (
+                "Errors",
+                "Bone-axis error is the report's eq. 33 over the major bones of docs/conventions.md; "
+                "MPJPE is root-relative.",
+                images[:2],
+            ),
+            ("Manifold", "The common embedding of training silhouettes and poses (first coordinates).", images[2:]),
+            (
+                "Frames",
+                "Footage with the estimated skeleton (red) and the truth (green) drawn over it.",
+                ["figures/overlay.png"],
+            ),
+            ("Capture quality", json.dumps(quality["summary"]), []),
+        ],
+        {"Error table": rows},
+    )
     dump_json(out / "errors.json", {"rows": rows, "per_bone": main["per_bone"]})
     for name in ("capture.amc", "capture.bvh"):
         shutil.copy2(take / name, out / name)

@@ -49,7 +49,9 @@ def trajectory_figure(truth_skel, truth, est_skel, estimate, path, bones=("lhume
     for ax, bone in zip(np.atleast_1d(axes), bones):
         for k, (label, colour) in enumerate((("x", "#cc3311"), ("y", "#009988"), ("z", "#0077bb"))):
             ax.plot(truth.frame_ids, dt[:, pt.index(bone), k], color=colour, lw=1.5, label=f"true {label}")
-            ax.plot(estimate.frame_ids, de[:, pe.index(bone), k], color=colour, lw=1, ls="--", label=f"estimated {label}")
+            ax.plot(
+                estimate.frame_ids, de[:, pe.index(bone), k], color=colour, lw=1, ls="--", label=f"estimated {label}"
+            )
         ax.set_ylabel(bone)
         ax.set_ylim(-1.05, 1.05)
         ax.grid(alpha=0.3)
@@ -73,8 +75,14 @@ def manifold_figure(estimator, path, colour=None) -> Path | None:
     fig, axes = plt.subplots(1, 2, figsize=(9, 4))
     for ax, (a, b) in zip(axes, ((0, 1), (1, 2) if embedding.shape[1] > 2 else (0, 1))):
         ax.scatter(embedding[~images, a], embedding[~images, b], s=3, c="#bbbbbb", label="pose only (E_syn)")
-        ax.scatter(embedding[images, a], embedding[images, b], s=4,
-                   c=colour if colour is not None else "#4477aa", cmap="viridis", label="image + pose")
+        ax.scatter(
+            embedding[images, a],
+            embedding[images, b],
+            s=4,
+            c=colour if colour is not None else "#4477aa",
+            cmap="viridis",
+            label="image + pose",
+        )
         ax.set_xlabel(f"y{a + 1}")
         ax.set_ylabel(f"y{b + 1}")
     axes[0].legend(fontsize=7, markerscale=3)
@@ -123,16 +131,20 @@ def overlay_frames(images_by_camera, cameras, skeleton, motion, offsets, rows, p
 
 def write_html(path, title: str, sections: list[tuple[str, str, list[str]]], tables: dict[str, list[dict]]) -> Path:
     """``sections``: (heading, paragraph, [image file names]); ``tables``: name → rows."""
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
-             "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;line-height:1.4}"
-             "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}"
-             "img{max-width:100%;border:1px solid #eee;margin:4px 0}</style></head><body>",
-             f"<h1>{html.escape(title)}</h1>"]
+    parts = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;line-height:1.4}"
+        "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}"
+        "img{max-width:100%;border:1px solid #eee;margin:4px 0}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+    ]
     for name, rows in tables.items():
         if not rows:
             continue
         cols = list(rows[0])
-        parts.append(f"<h2>{html.escape(name)}</h2><table><tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in cols) + "</tr>")
+        parts.append(
+            f"<h2>{html.escape(name)}</h2><table><tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in cols) + "</tr>"
+        )
         for row in rows:
             cells = []
             for c in cols:
@@ -156,8 +168,9 @@ def error_table(rows: list[dict]) -> str:
     widths = [max(len(c), *(len(f"{r[c]:.2f}" if isinstance(r[c], float) else str(r[c])) for r in rows)) for c in cols]
     lines = ["  ".join(c.ljust(w) for c, w in zip(cols, widths))]
     for r in rows:
-        lines.append("  ".join((f"{r[c]:.2f}" if isinstance(r[c], float) else str(r[c])).ljust(w)
-                               for c, w in zip(cols, widths)))
+        lines.append(
+            "  ".join((f"{r[c]:.2f}" if isinstance(r[c], float) else str(r[c])).ljust(w) for c, w in zip(cols, widths))
+        )
     return "\n".join(lines)
 
 
@@ -165,14 +178,24 @@ def dump_json(path, value) -> None:
     write_text_atomic(path, json.dumps(value, indent=2) + "\n")
 
 
-__all__ = ["per_bone_figure", "trajectory_figure", "manifold_figure", "overlay_frames", "write_html",
-           "error_table", "dump_json", "MAJOR_BONES"]
+__all__ = [
+    "per_bone_figure",
+    "trajectory_figure",
+    "manifold_figure",
+    "overlay_frames",
+    "write_html",
+    "error_table",
+    "dump_json",
+    "MAJOR_BONES",
+]
 
 
 def markdown_error_table(rows: list[dict]) -> str:
     """The demo's ``errors.json`` rows as a Markdown table (the README shows it)."""
     lines = ["| estimate | frames | bone-axis error | p90 | MPJPE |", "|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['estimate']} | {r['frames']} | {r['bone_axis_deg']:.2f}° | {r['p90_deg']:.1f}° "
-                     f"| {r['mpjpe_mm']:.1f} mm |")
+        lines.append(
+            f"| {r['estimate']} | {r['frames']} | {r['bone_axis_deg']:.2f}° | {r['p90_deg']:.1f}° "
+            f"| {r['mpjpe_mm']:.1f} mm |"
+        )
     return "\n".join(lines)

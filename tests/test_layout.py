@@ -88,8 +88,7 @@ def test_stages_import_only_earlier_stages(module):
     mine = ORDER.index(stage(module))
     for imp in ALL[module]:
         for target in internal_targets(imp):
-            assert ORDER.index(stage(target)) <= mine, (
-                f"{imp.where()}: {stage(module)} imports {target}, a later stage")
+            assert ORDER.index(stage(target)) <= mine, f"{imp.where()}: {stage(module)} imports {target}, a later stage"
 
 
 @pytest.mark.parametrize("module", sorted(ALL))
@@ -99,7 +98,8 @@ def test_other_stages_are_reached_through_their_package(module):
         if not target.startswith("pipeline.") or stage(target) in ("app", stage(module)):
             continue
         assert target == f"pipeline.{stage(target)}", (
-            f"{imp.where()}: import {target} through its package pipeline.{stage(target)}")
+            f"{imp.where()}: import {target} through its package pipeline.{stage(target)}"
+        )
 
 
 @pytest.mark.parametrize("module", sorted(ALL))
@@ -127,7 +127,8 @@ def test_function_level_imports_say_why(module):
             continue
         previous_end = imp.node.end_lineno
         assert j >= 0 and lines[j].strip().startswith("# deferred:"), (
-            f"{imp.where()}: a function-level import needs a '# deferred: <why>' comment above it")
+            f"{imp.where()}: a function-level import needs a '# deferred: <why>' comment above it"
+        )
         assert block_start
 
 
@@ -160,7 +161,7 @@ def test_no_import_cycle():
         for nxt in sorted(graph[node]):
             if state.get(nxt) == "open":
                 # a package's __init__ importing its own submodules is how packages work
-                cycle = stack[stack.index(nxt):] + [nxt]
+                cycle = stack[stack.index(nxt) :] + [nxt]
                 if not _package_self_load(cycle):
                     pytest.fail("import cycle: " + " -> ".join(cycle))
             elif nxt not in state:
@@ -177,8 +178,11 @@ def _package_self_load(cycle) -> bool:
     """A cycle made only of a package and modules inside it, closed by the submodule's
     implicit load of its parent package (Python loads the package before the submodule)."""
     pkg = cycle[0] if cycle[0] in PACKAGES else None
-    return pkg is not None and all(m == pkg or m.startswith(pkg + ".") for m in cycle) and any(
-        m.rpartition(".")[0] == pkg for m in cycle[1:-1])
+    return (
+        pkg is not None
+        and all(m == pkg or m.startswith(pkg + ".") for m in cycle)
+        and any(m.rpartition(".")[0] == pkg for m in cycle[1:-1])
+    )
 
 
 def test_each_stage_package_says_what_it_takes_and_gives():

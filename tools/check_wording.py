@@ -15,24 +15,33 @@ import subprocess
 import sys
 from pathlib import Path
 
-ORDINALS = ("first|second|third|fourth|fifth|sixth|seventh|eighth|ninth|tenth|eleventh|twelfth|"
-            "thirteenth|previous|earlier|later|last|next|this|that|one")
+ORDINALS = (
+    "first|second|third|fourth|fifth|sixth|seventh|eighth|ninth|tenth|eleventh|twelfth|"
+    "thirteenth|previous|earlier|later|last|next|this|that|one"
+)
 PATTERNS = [
     (re.compile(rf"\bsessions?\s+\d+|\b(?:{ORDINALS})\s+sessions?\b(?:'s)?", re.I), "a development session"),
     (re.compile(r"\brounds?\s+\d+\b", re.I), "a development round"),
     (re.compile(r"\bissues?\s*#?\d+|\bPR\s*#\d+", re.I), "an issue number"),
     (re.compile(r"\bcommits?\s+`?[0-9a-f]{7,40}\b", re.I), "a commit hash"),
     (re.compile(r"`(?=[0-9a-f]*\d)(?=[0-9a-f]*[a-f])[0-9a-f]{7,40}`"), "a commit hash"),
-    (re.compile(r"\b(?:at|from|since|before|after|of)\s+(?=[0-9a-f]*\d)(?=[0-9a-f]*[a-f])[0-9a-f]{7,12}\b"),
-     "a commit hash"),
+    (
+        re.compile(r"\b(?:at|from|since|before|after|of)\s+(?=[0-9a-f]*\d)(?=[0-9a-f]*[a-f])[0-9a-f]{7,12}\b"),
+        "a commit hash",
+    ),
 ]
 SKIP_PARTS = {"assets", ".git", ".venv", "out", "dist", "build"}
 SELF = Path(__file__).resolve()
 
 
 def candidate_files(root: Path) -> list[Path]:
-    listing = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"],
-                             cwd=root, capture_output=True, text=True, check=True).stdout.splitlines()
+    listing = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.splitlines()
     return [root / name for name in listing]
 
 

@@ -54,6 +54,7 @@ def surface_samples(vertices, faces=None, count: int = 60000, seed: int = 0) -> 
 
 # --------------------------------------------------------------------------- body frame
 
+
 @dataclass
 class BodyFrame:
     """canonical = (p − origin) @ rotation.T : rows of ``rotation`` are left, up, front."""
@@ -128,16 +129,20 @@ def detect_body_frame(points, up=None, front=None) -> BodyFrame:
         cos = abs(reference @ up_given) if not confident else reference @ up_given
         tilt = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
         if tilt > 35:
-            raise PipelineError(f"the actor is not upright along --up {up}: its feet-to-head axis "
-                                f"is {tilt:.0f}° away from it (lying down?); the fitter needs a "
-                                "standing actor")
+            raise PipelineError(
+                f"the actor is not upright along --up {up}: its feet-to-head axis "
+                f"is {tilt:.0f}° away from it (lying down?); the fitter needs a "
+                "standing actor"
+            )
         up_vec, up_source = up_given, "given"
     else:
         nearest = int(np.argmax(np.abs(detected)))
         if nearest == 0:
-            raise PipelineError("the body's feet-to-head axis is horizontal (along X): the actor "
-                                "seems to be lying down; stand the scan up, or pass --up X if X "
-                                "really is up")
+            raise PipelineError(
+                "the body's feet-to-head axis is horizontal (along X): the actor "
+                "seems to be lying down; stand the scan up, or pass --up X if X "
+                "really is up"
+            )
         up_vec = detected.copy()
         snapped = np.zeros(3)
         snapped[nearest] = np.sign(detected[nearest])
@@ -179,8 +184,7 @@ def _legs_score(points, axis) -> float:
     length = hi - lo
     score = 0.0
     for frac in (0.06, 0.10, 0.14):
-        q, labels, count = slab_components(points, axis, lo + frac * length,
-                                            0.012 * length, 0.012 * length)
+        q, labels, count = slab_components(points, axis, lo + frac * length, 0.012 * length, 0.012 * length)
         sizes = np.bincount(labels[labels >= 0], minlength=count)
         if count < 2:
             continue
@@ -216,5 +220,3 @@ def _front_sign(points, up, front) -> float:
     forward = np.percentile(f, 98) - np.median(s)
     backward = np.median(s) - np.percentile(f, 2)
     return 1.0 if forward >= backward else -1.0
-
-

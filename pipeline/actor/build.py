@@ -72,8 +72,7 @@ class Actor:
             names, rotations, origins = bone_frames(self.skeleton, rest_motion(self.skeleton))
             if names != self.bone_names:
                 raise PipelineError("weights.npz bone order does not match actor.asf")
-            self._skin = LinearBlendSkin(self.rest_vertices, self.weights, names,
-                                         rotations[0], origins[0])
+            self._skin = LinearBlendSkin(self.rest_vertices, self.weights, names, rotations[0], origins[0])
         return self._skin
 
     def motion_for(self, motion: Motion, skeleton: Skeleton | None = None) -> Motion:
@@ -90,6 +89,7 @@ class Actor:
 
 
 # --------------------------------------------------------------------------- loading
+
 
 def load_actor(path) -> Actor:
     """Read an ACTOR_DIR written by :func:`build_actor`."""
@@ -111,14 +111,18 @@ def load_actor(path) -> Actor:
     except (KeyError, ValueError, OSError) as exc:
         raise FileFormatError(path / "weights.npz", f"not an actor weights file ({exc})") from None
     if version > FORMAT_VERSION:
-        raise FileFormatError(path / "weights.npz", f"format version {version} is newer than "
-                              f"this program's {FORMAT_VERSION}")
+        raise FileFormatError(
+            path / "weights.npz", f"format version {version} is newer than this program's {FORMAT_VERSION}"
+        )
     expected = ["root", *skeleton.topological_order()]
     if names != expected:
         raise FileFormatError(path / "weights.npz", "bone names do not match actor.asf")
     if weights.shape != (len(vertices), len(names)) or rest_vertices.shape != vertices.shape:
-        raise FileFormatError(path / "weights.npz", f"weights {weights.shape} / rest vertices "
-                              f"{rest_vertices.shape} do not match mesh.obj ({len(vertices)} vertices)")
+        raise FileFormatError(
+            path / "weights.npz",
+            f"weights {weights.shape} / rest vertices "
+            f"{rest_vertices.shape} do not match mesh.obj ({len(vertices)} vertices)",
+        )
     report = {}
     if (path / "fit_report.json").is_file():
         report = json.loads((path / "fit_report.json").read_text(encoding="utf-8"))
@@ -127,16 +131,20 @@ def load_actor(path) -> Actor:
 
 # --------------------------------------------------------------------------- building
 
+
 def _reconstruct(points, normals, progress):
     """Scan points → watertight mesh (the RBF implicit surface of §4.2) and its report."""
     validate_points(points)  # a clear error before an expensive fit of a bad scan
     progress(f"reconstructing a mesh from {len(points)} scan points (RBF implicit surface)")
     surface = RBFSurface().fit(points, normals)
     vertices, faces = surface.mesh()
-    info = {"vertices": len(vertices), "faces": len(faces),
-            "watertight": bool(surface.watertight_),
-            "fit_error_max": float(surface.fit_error_max_),
-            "evaluation_error_max": float(surface.evaluation_error_max_)}
+    info = {
+        "vertices": len(vertices),
+        "faces": len(faces),
+        "watertight": bool(surface.watertight_),
+        "fit_error_max": float(surface.fit_error_max_),
+        "evaluation_error_max": float(surface.evaluation_error_max_),
+    }
     return vertices, faces, info
 
 
@@ -148,8 +156,7 @@ def _load_input(mesh, points, progress):
         return vertices, faces, {"input": str(mesh), "kind": "mesh"}
     cloud = pointcloud.read_point_cloud(points)
     vertices, faces, info = _reconstruct(cloud.points, cloud.normals, progress)
-    return vertices, faces, {"input": str(points), "kind": "scan", "scan_points": len(cloud),
-                             "reconstruction": info}
+    return vertices, faces, {"input": str(points), "kind": "scan", "scan_points": len(cloud), "reconstruction": info}
 
 
 def heat_weights_in_blender(vertices, faces, skeleton, bind, names, timeout=900):
@@ -160,9 +167,15 @@ def heat_weights_in_blender(vertices, faces, skeleton, bind, names, timeout=900)
         skeleton.source = "actor.asf"
         write_asf(skeleton, tmp / "actor.asf")
         write_amc(bind, skeleton, tmp / "bind.amc")
-        result = run_blender_job("actor_blender:heat_weights", timeout=timeout, echo=False,
-                                 mesh_path=str(tmp / "mesh.obj"), asf_path=str(tmp / "actor.asf"),
-                                 amc_path=str(tmp / "bind.amc"), out_path=str(tmp / "heat.npz"))
+        result = run_blender_job(
+            "actor_blender:heat_weights",
+            timeout=timeout,
+            echo=False,
+            mesh_path=str(tmp / "mesh.obj"),
+            asf_path=str(tmp / "actor.asf"),
+            amc_path=str(tmp / "bind.amc"),
+            out_path=str(tmp / "heat.npz"),
+        )
         with np.load(tmp / "heat.npz", allow_pickle=False) as data:
             heat_names = [str(n) for n in data["bone_names"]]
             raw = np.asarray(data["weights"], dtype=float)
@@ -174,13 +187,26 @@ def heat_weights_in_blender(vertices, faces, skeleton, bind, names, timeout=900)
 
 
 def write_blend_in_blender(actor_dir, out_path, timeout=900):
-    return run_blender_job("actor_blender:build_actor_blend", timeout=timeout, echo=False,
-                           actor_dir=str(actor_dir), out_path=str(out_path))
+    return run_blender_job(
+        "actor_blender:build_actor_blend", timeout=timeout, echo=False, actor_dir=str(actor_dir), out_path=str(out_path)
+    )
 
 
-def build_actor(out_dir, template, mesh=None, points=None, up=None, front=None,
-                weights: str = "envelope", blend: bool = True, progress=print, max_faces: int | None = 40000,
-                heat_function=None, blend_function=None, vertices_faces=None) -> dict:
+def build_actor(
+    out_dir,
+    template,
+    mesh=None,
+    points=None,
+    up=None,
+    front=None,
+    weights: str = "envelope",
+    blend: bool = True,
+    progress=print,
+    max_faces: int | None = 40000,
+    heat_function=None,
+    blend_function=None,
+    vertices_faces=None,
+) -> dict:
     """Build ACTOR_DIR from a mesh or a scan and a template ASF; returns the fit report.
 
     ``heat_function(vertices, faces, skeleton, bind, names) -> (weights, info)`` and
@@ -191,8 +217,7 @@ def build_actor(out_dir, template, mesh=None, points=None, up=None, front=None,
     # scipy is only needed to build, not to load and pose an actor (Blender's Python has none)
     started = time.monotonic()
     if weights not in WEIGHT_METHODS:
-        raise PipelineError(f"unknown weight method {weights!r} (expected one of "
-                            f"{', '.join(WEIGHT_METHODS)})")
+        raise PipelineError(f"unknown weight method {weights!r} (expected one of {', '.join(WEIGHT_METHODS)})")
     template_path = Path(template)
     tpl = read_asf(template_path)
     check_template(tpl)
@@ -221,8 +246,9 @@ def build_actor(out_dir, template, mesh=None, points=None, up=None, front=None,
     parents = skeleton.parents
     deforming = np.array([n != "root" and skeleton.bones[n].length > 0 for n in names])
     progress("computing envelope weights")
-    envelope = skin_weights.envelope_weights(canon, bind_pose.starts[0], bind_pose.ends[0],
-                                             names, parents, deforming=deforming)
+    envelope = skin_weights.envelope_weights(
+        canon, bind_pose.starts[0], bind_pose.ends[0], names, parents, deforming=deforming
+    )
     weight_info = {"method": weights}
     if weights == "heat":
         progress("computing bone-heat weights in Blender")
@@ -231,8 +257,7 @@ def build_actor(out_dir, template, mesh=None, points=None, up=None, front=None,
             heat, info = function(canon, faces, skeleton, bind, names)
         except PipelineError as exc:
             progress(f"bone heat failed ({exc}); using envelope weights")
-            final, merge = skin_weights.limit_influences(envelope), {
-                "fallback": f"envelope (bone heat failed: {exc})"}
+            final, merge = skin_weights.limit_influences(envelope), {"fallback": f"envelope (bone heat failed: {exc})"}
         else:
             final, merge = skin_weights.merge_heat_with_envelope(heat, envelope, names, deforming)
             merge["blender"] = info
@@ -244,21 +269,42 @@ def build_actor(out_dir, template, mesh=None, points=None, up=None, front=None,
     final = final.astype(np.float32).astype(float)
     final /= final.sum(axis=1, keepdims=True)
     _, rest_rot, rest_origin = bone_frames(skeleton, rest_motion(skeleton))
-    rest_vertices, degenerate = unpose(canon, final, bind_rot[0], bind_origin[0], rest_rot[0],
-                                       rest_origin[0])
+    rest_vertices, degenerate = unpose(canon, final, bind_rot[0], bind_origin[0], rest_rot[0], rest_origin[0])
     skin = LinearBlendSkin(rest_vertices, final, names, rest_rot[0], rest_origin[0])
     rebuilt = skin.deform(bind_rot[0], bind_origin[0])[0]
-    report = _report(fitter, skeleton, bind_pose, source, canon, faces, final, names, weight_info,
-                     degenerate, float(np.abs(rebuilt - canon).max()))
+    report = _report(
+        fitter,
+        skeleton,
+        bind_pose,
+        source,
+        canon,
+        faces,
+        final,
+        names,
+        weight_info,
+        degenerate,
+        float(np.abs(rebuilt - canon).max()),
+    )
     with atomic_directory(out_dir) as tmp:
         write_asf(skeleton, tmp / "actor.asf")
         write_amc(bind, skeleton, tmp / "bind.amc")
-        write_obj(tmp / "mesh.obj", canon, faces,
-                  comments=["actor mesh in its bind pose (bind.amc): metres, +Y up, facing +Z",
-                            f"built from {source['input']}"])
-        np.savez(tmp / "weights.npz", format_version=np.array(FORMAT_VERSION),
-                 weights=final.astype(np.float32), bone_names=np.array(names),
-                 rest_vertices=rest_vertices, method=np.array(weights))
+        write_obj(
+            tmp / "mesh.obj",
+            canon,
+            faces,
+            comments=[
+                "actor mesh in its bind pose (bind.amc): metres, +Y up, facing +Z",
+                f"built from {source['input']}",
+            ],
+        )
+        np.savez(
+            tmp / "weights.npz",
+            format_version=np.array(FORMAT_VERSION),
+            weights=final.astype(np.float32),
+            bone_names=np.array(names),
+            rest_vertices=rest_vertices,
+            method=np.array(weights),
+        )
         # the report goes in before the .blend so the Blender side can read a complete actor
         write_text_atomic(tmp / "fit_report.json", json.dumps(report, indent=1))
         if blend:
@@ -274,8 +320,7 @@ def _round(v, nd=4):
     return [round(float(x), nd) for x in np.asarray(v).ravel()]
 
 
-def _report(fitter, skeleton, bind_pose, source, canon, faces, weights, names, weight_info,
-            degenerate, rebuild_error):
+def _report(fitter, skeleton, bind_pose, source, canon, faces, weights, names, weight_info, degenerate, rebuild_error):
     frame = fitter.frame_
     landmarks = {k: _round(v) for k, v in fitter.joints_.items()}
     lengths = {name: round(bone.length * skeleton.scale, 4) for name, bone in skeleton.bones.items()}
@@ -289,9 +334,14 @@ def _report(fitter, skeleton, bind_pose, source, canon, faces, weights, names, w
     return {
         "format_version": FORMAT_VERSION,
         "source": source,
-        "frame": {"up": _round(frame.rotation[1]), "front": _round(frame.rotation[2]),
-                  "left": _round(frame.rotation[0]), "origin": _round(frame.origin),
-                  "up_source": frame.up_source, "front_source": frame.front_source},
+        "frame": {
+            "up": _round(frame.rotation[1]),
+            "front": _round(frame.rotation[2]),
+            "left": _round(frame.rotation[0]),
+            "origin": _round(frame.origin),
+            "up_source": frame.up_source,
+            "front_source": frame.front_source,
+        },
         "height_m": round(float(fitter.info_["height_m"]), 4),
         "crotch_m": round(float(fitter.info_["crotch_m"]), 4),
         "elbow_bend_deg": {k: round(float(v), 1) for k, v in fitter.info_["bend_deg"].items()},
@@ -300,11 +350,13 @@ def _report(fitter, skeleton, bind_pose, source, canon, faces, weights, names, w
         "unreached_bones": fitter.residuals_,
         "bind_fk_max_miss_m": round(max(misses), 5),
         "mesh": {"vertices": int(len(canon)), "faces": int(len(faces))},
-        "weights": {**weight_info, "max_influences": int(influences.max()),
-                    "mean_influences": round(float(influences.mean()), 2),
-                    "bones_with_weight": [n for n, col in zip(names, weights.T) if col.max() > 0]},
-        "rest_pose": {"degenerate_vertices": degenerate,
-                      "bind_rebuild_max_error_m": round(rebuild_error, 7)},
+        "weights": {
+            **weight_info,
+            "max_influences": int(influences.max()),
+            "mean_influences": round(float(influences.mean()), 2),
+            "bones_with_weight": [n for n, col in zip(names, weights.T) if col.max() > 0],
+        },
+        "rest_pose": {"degenerate_vertices": degenerate, "bind_rebuild_max_error_m": round(rebuild_error, 7)},
     }
 
 
@@ -319,15 +371,17 @@ def summary_lines(report: dict) -> list[str]:
         f"{lm['lshoulder'][1]:.3f} m, neck {lm['neck'][1]:.3f} m; elbow bend "
         f"{report['elbow_bend_deg']['l']:.0f}/{report['elbow_bend_deg']['r']:.0f} deg",
         f"bind pose: FK lands within {1000 * report['bind_fk_max_miss_m']:.1f} mm of every fitted "
-        f"joint" + (f" (unreached by DOFs: {', '.join(report['unreached_bones'])})"
-                    if report["unreached_bones"] else ""),
+        f"joint"
+        + (f" (unreached by DOFs: {', '.join(report['unreached_bones'])})" if report["unreached_bones"] else ""),
         f"weights: {report['weights']['method']}"
-        + (f", fallback {report['weights']['fallback']}" if report['weights'].get('fallback', 'none') != 'none' else "")
+        + (f", fallback {report['weights']['fallback']}" if report["weights"].get("fallback", "none") != "none" else "")
         + f", {report['weights']['mean_influences']:.1f} bones per vertex on average",
     ]
     degenerate = report["rest_pose"]["degenerate_vertices"]
     if degenerate:
-        lines.append(f"warning: {degenerate} vertices blend bones turned too far apart to unpose "
-                     f"exactly; the bind pose rebuilds them within "
-                     f"{1000 * report['rest_pose']['bind_rebuild_max_error_m']:.1f} mm")
+        lines.append(
+            f"warning: {degenerate} vertices blend bones turned too far apart to unpose "
+            f"exactly; the bind pose rebuilds them within "
+            f"{1000 * report['rest_pose']['bind_rebuild_max_error_m']:.1f} mm"
+        )
     return lines

@@ -22,8 +22,22 @@ from scipy.spatial import cKDTree
 from ..core import PipelineError
 from .body_frame import components_2d, slab_components
 
-LANDMARKS = ("lhip", "lknee", "lankle", "rhip", "rknee", "rankle", "lshoulder", "lelbow", "lwrist",
-             "rshoulder", "relbow", "rwrist", "neck", "head")
+LANDMARKS = (
+    "lhip",
+    "lknee",
+    "lankle",
+    "rhip",
+    "rknee",
+    "rankle",
+    "lshoulder",
+    "lelbow",
+    "lwrist",
+    "rshoulder",
+    "relbow",
+    "rwrist",
+    "neck",
+    "head",
+)
 
 # Proportions between measured landmarks for joints the surface does not show. They are
 # ratios of body segments (not absolute sizes), so they follow a taller, wider or
@@ -129,8 +143,7 @@ class JointFinder:
         key = round(float(height_frac), 4)
         if key not in self._cache:
             H = self.height_
-            self._cache[key] = slab_components(points, np.array([0.0, 1.0, 0.0]), key * H,
-                                                0.012 * H, 0.012 * H)
+            self._cache[key] = slab_components(points, np.array([0.0, 1.0, 0.0]), key * H, 0.012 * H, 0.012 * H)
         return self._cache[key]
 
     def _component_near(self, points, height_frac, xz, max_dist):
@@ -150,8 +163,7 @@ class JointFinder:
         self._cache = {}
         H = float(points[:, 1].max() - points[:, 1].min())
         if not np.isfinite(H) or H < 0.3:
-            raise PipelineError(f"the body is only {H:.2f} m tall; the fitter needs a full-size "
-                                "actor in metres")
+            raise PipelineError(f"the body is only {H:.2f} m tall; the fitter needs a full-size actor in metres")
         self.height_ = H
         self._tree = cKDTree(points)
         joints, chains = {}, {}
@@ -161,8 +173,10 @@ class JointFinder:
         neck, head, crown, neck_info = self._neck_head(points, mid_x)
         trunk = neck[1] - crotch
         if trunk < 0.15 * H:
-            raise PipelineError("could not separate the trunk: the neck base is found barely above "
-                                "the crotch; is the actor standing upright?")
+            raise PipelineError(
+                "could not separate the trunk: the neck base is found barely above "
+                "the crotch; is the actor standing upright?"
+            )
         hip_y = crotch + HIP_ABOVE_CROTCH * trunk
         torso_at_hip = self._component_near(points, hip_y / H, (mid_x, legs["mid_z"]), 0.2 * H)
         if torso_at_hip is not None:
@@ -173,8 +187,7 @@ class JointFinder:
             leg = legs[side]
             offset = leg["crotch_xz"][0] - mid_x
             if sign * offset <= 0:
-                raise PipelineError("the legs are crossed or the facing direction is wrong; "
-                                    "pass --front")
+                raise PipelineError("the legs are crossed or the facing direction is wrong; pass --front")
             hip = np.array([mid_x + HIP_LATERAL * offset, hip_y, hip_z])
             ankle = leg["ankle"]
             knee_y = ankle[1] + KNEE_FRACTION * (hip[1] - ankle[1])
@@ -226,9 +239,13 @@ class JointFinder:
             joints[name] = np.array([mid_x, y, np.interp(y, curve[:, 0], curve[:, 1])])
         self.joints_ = joints
         self.chains_ = chains
-        self.info_ = {"height_m": H, "crotch_m": crotch, "neck_width_m": neck_info["width"],
-                      "chest_half_width_m": float(chest_half), "bend_deg": {
-                          side: chains[f"{side}arm"]["bend_deg"] for side in "lr"}}
+        self.info_ = {
+            "height_m": H,
+            "crotch_m": crotch,
+            "neck_width_m": neck_info["width"],
+            "chest_half_width_m": float(chest_half),
+            "bend_deg": {side: chains[f"{side}arm"]["bend_deg"] for side in "lr"},
+        }
         return self
 
     # ----------------------------------------------------------------- legs
@@ -239,8 +256,10 @@ class JointFinder:
         q, labels, count = self._horizontal(points, start)
         parts = sorted((q[labels == k] for k in range(count)), key=len, reverse=True)
         if len(parts) < 2 or len(parts[1]) < 0.3 * len(parts[0]):
-            raise PipelineError("could not find two separate legs above the feet; the actor must "
-                                "stand with the feet apart, upright (see --up)")
+            raise PipelineError(
+                "could not find two separate legs above the feet; the actor must "
+                "stand with the feet apart, upright (see --up)"
+            )
         a, b = parts[0].mean(axis=0), parts[1].mean(axis=0)
         tracks = {"l": [], "r": []}
         first = {"l": a if a[0] > b[0] else b, "r": b if a[0] > b[0] else a}
@@ -257,8 +276,10 @@ class JointFinder:
             chosen = {}
             for s in "lr":
                 # a sparse scan breaks a section into fragments: only sizeable parts count
-                dists = [np.hypot(c[0] - prev[s][0], c[2] - prev[s][1]) if sizes[k] >= 0.3 * size[s]
-                         else np.inf for k, c in enumerate(cents)]
+                dists = [
+                    np.hypot(c[0] - prev[s][0], c[2] - prev[s][1]) if sizes[k] >= 0.3 * size[s] else np.inf
+                    for k, c in enumerate(cents)
+                ]
                 k = int(np.argmin(dists)) if dists else -1
                 if k >= 0 and dists[k] <= reach:
                     chosen[s] = k
@@ -266,8 +287,10 @@ class JointFinder:
                 misses += 1
                 if misses > 4:
                     side = "left" if "l" not in chosen else "right"
-                    raise PipelineError(f"lost the {side} leg at {h * H:.2f} m while tracing it "
-                                        "upwards (is the actor upright, see --up?)")
+                    raise PipelineError(
+                        f"lost the {side} leg at {h * H:.2f} m while tracing it "
+                        "upwards (is the actor upright, see --up?)"
+                    )
                 h = round(h + step, 4)
                 continue
             misses = 0
@@ -282,8 +305,7 @@ class JointFinder:
                 size[s] = len(part)
             h = round(h + step, 4)
         if crotch is None or len(tracks["l"]) < 5:
-            raise PipelineError("the legs never join into a trunk (no crotch found); "
-                                "is the actor upright (see --up)?")
+            raise PipelineError("the legs never join into a trunk (no crotch found); is the actor upright (see --up)?")
         down = {}
         for s in "lr":
             rows = []
@@ -302,9 +324,12 @@ class JointFinder:
         mid_x = np.mean([tracks[s][-1][1] for s in "lr"])
         # The slices merge where the inner thighs come within a raster cell of each other,
         # a little below the crotch itself: the lowest surface point on the midline is it.
-        column = points[(np.abs(points[:, 0] - mid_x) < 0.01 * H)
-                        & (np.abs(points[:, 2] - mid_z) < 0.08 * H)
-                        & (points[:, 1] > crotch - 0.05 * H) & (points[:, 1] < crotch + 0.1 * H)]
+        column = points[
+            (np.abs(points[:, 0] - mid_x) < 0.01 * H)
+            & (np.abs(points[:, 2] - mid_z) < 0.08 * H)
+            & (points[:, 1] > crotch - 0.05 * H)
+            & (points[:, 1] < crotch + 0.1 * H)
+        ]
         if len(column) >= 5:
             crotch = float(np.percentile(column[:, 1], 1))
         out = {"crotch": crotch, "mid_z": mid_z}
@@ -338,8 +363,9 @@ class JointFinder:
         ankle_y = float(np.clip(ankle_y, 0.02 * H, 0.08 * H))
         axz = centre_at(ankle_y + 0.03 * H)
         ankle = np.array([axz[0], ankle_y, axz[1]])
-        near = points[(points[:, 1] < ankle_y + 0.01 * H)
-                      & (np.hypot(points[:, 0] - axz[0], points[:, 2] - axz[1]) < 0.2 * H)]
+        near = points[
+            (points[:, 1] < ankle_y + 0.01 * H) & (np.hypot(points[:, 0] - axz[0], points[:, 2] - axz[1]) < 0.2 * H)
+        ]
         near = near[np.abs(near[:, 0] - axz[0]) < 0.06 * H]
         if len(near) < 10:
             raise PipelineError(f"no foot found under the {'left' if side == 'l' else 'right'} ankle")
@@ -396,8 +422,10 @@ class JointFinder:
         upper = points[points[:, 1] > crotch]
         tip = upper[np.argmax(sign * upper[:, 0])]
         if sign * (tip[0] - shoulder_guess[0]) < 0.1 * H:
-            raise PipelineError(f"the {'left' if sign > 0 else 'right'} arm does not reach out from "
-                                "the body; the fitter needs a T- or A-pose with the arms away from it")
+            raise PipelineError(
+                f"the {'left' if sign > 0 else 'right'} arm does not reach out from "
+                "the body; the fitter needs a T- or A-pose with the arms away from it"
+            )
         direction = shoulder_guess - tip
         direction /= np.linalg.norm(direction)
         step = 0.008 * H
@@ -426,8 +454,9 @@ class JointFinder:
                 direction /= np.linalg.norm(direction)
             position = sec.centre
         if len(sections) < 30:
-            raise PipelineError(f"could not trace the {'left' if sign > 0 else 'right'} arm from the "
-                                "hand to the shoulder")
+            raise PipelineError(
+                f"could not trace the {'left' if sign > 0 else 'right'} arm from the hand to the shoulder"
+            )
         centres = np.array([s.centre for s in sections])
         radii = np.array([s.radius for s in sections])
         arc = np.array(arc)
@@ -441,12 +470,12 @@ class JointFinder:
         # Elbow: breakpoint of a two-line fit of the centre line from the wrist to the armpit.
         best = (np.inf, None)
         for k in range(k_wrist + 5, end - 5):
-            r1 = self._line_residual(centres[k_wrist:k + 1])
+            r1 = self._line_residual(centres[k_wrist : k + 1])
             r2 = self._line_residual(centres[k:end])
             if r1 + r2 < best[0]:
                 best = (r1 + r2, k)
         k_elbow = best[1]
-        o1, d1 = _fit_line(centres[k_wrist:k_elbow + 1])
+        o1, d1 = _fit_line(centres[k_wrist : k_elbow + 1])
         o2, d2 = _fit_line(centres[k_elbow:end])
         if d2 @ (centres[end - 1] - centres[k_elbow]) < 0:
             d2 = -d2
@@ -465,8 +494,15 @@ class JointFinder:
                 d = -d
             shoulder = _closest_on_line(shoulder_guess, o, d)
             elbow = wrist + 0.5 * (shoulder - wrist)
-        return {"tip": tip, "wrist": wrist, "elbow": elbow, "shoulder": shoulder,
-                "bend_deg": bend, "centres": centres, "radii": radii}
+        return {
+            "tip": tip,
+            "wrist": wrist,
+            "elbow": elbow,
+            "shoulder": shoulder,
+            "bend_deg": bend,
+            "centres": centres,
+            "radii": radii,
+        }
 
     @staticmethod
     def _line_residual(points):
@@ -475,5 +511,3 @@ class JointFinder:
         c = points - points.mean(axis=0)
         s = np.linalg.svd(c, compute_uv=False)
         return float(np.sum(s[1:] ** 2))
-
-

@@ -86,12 +86,12 @@ def validate_points(points) -> np.ndarray:
     if points.ndim != 2 or points.shape[1] != 3:
         raise PipelineError(f"expected points of shape (n, 3), got {points.shape}")
     if len(points) < MIN_POINTS:
-        raise PipelineError(f"only {len(points)} points: too few to fit a skeleton "
-                            f"(at least {MIN_POINTS} are needed)")
+        raise PipelineError(f"only {len(points)} points: too few to fit a skeleton (at least {MIN_POINTS} are needed)")
     bad = ~np.all(np.isfinite(points), axis=1)
     if np.any(bad):
-        raise PipelineError(f"{int(bad.sum())} points have NaN or infinite coordinates "
-                            f"(first: point {int(np.argmax(bad))})")
+        raise PipelineError(
+            f"{int(bad.sum())} points have NaN or infinite coordinates (first: point {int(np.argmax(bad))})"
+        )
     extent = np.ptp(points, axis=0)
     if np.sort(extent)[0] < 1e-3 * max(extent.max(), 1e-12):
         raise PipelineError("the points lie on a line or a plane: a body has volume")

@@ -81,9 +81,18 @@ def limit_influences(weights, max_influences: int = MAX_INFLUENCES, min_weight: 
     return weights / weights.sum(axis=1, keepdims=True)
 
 
-def envelope_weights(vertices, starts, ends, names, parents, inner: float = 1.0,
-                     outer: float = 1.7, deforming=None, max_influences: int = MAX_INFLUENCES,
-                     chunk: int = 20000) -> np.ndarray:
+def envelope_weights(
+    vertices,
+    starts,
+    ends,
+    names,
+    parents,
+    inner: float = 1.0,
+    outer: float = 1.7,
+    deforming=None,
+    max_influences: int = MAX_INFLUENCES,
+    chunk: int = 20000,
+) -> np.ndarray:
     """Envelope weights (V, J) for bones given by segment ``starts``/``ends`` (J, 3) in the
     mesh's pose. ``inner``/``outer`` scale each bone's cross-section radius to its inner and
     outer capsule. ``deforming`` (J,) masks the bones that may take weight (default: every
@@ -104,7 +113,7 @@ def envelope_weights(vertices, starts, ends, names, parents, inner: float = 1.0,
     n = len(vertices)
     dist = np.empty((n, len(cols)))
     for a in range(0, n, chunk):
-        dist[a:a + chunk] = segment_distances(vertices[a:a + chunk], starts[cols], ends[cols])
+        dist[a : a + chunk] = segment_distances(vertices[a : a + chunk], starts[cols], ends[cols])
     nearest = np.argmin(dist, axis=1)
     # Cross-section radius: the spread of the vertices this bone is nearest to.
     radius = np.empty(len(cols))
@@ -137,8 +146,7 @@ def merge_heat_with_envelope(heat, envelope, names, deforming):
     """Bone-heat weights with the envelope's where heat failed; (weights, report)."""
     heat = np.asarray(heat, dtype=float)
     unweighted, empty = heat_failures(heat, names, deforming)
-    report = {"unweighted_vertices": int(unweighted.sum()), "empty_groups": empty,
-              "fallback": "none"}
+    report = {"unweighted_vertices": int(unweighted.sum()), "empty_groups": empty, "fallback": "none"}
     if empty and len(empty) > 0.25 * int(np.sum(deforming)):
         report["fallback"] = "envelope (bone heat left most vertex groups empty)"
         return limit_influences(envelope), report

@@ -81,8 +81,7 @@ class LinearBlendSkin:
     and (F, J, 3) in ``bone_names`` order.
     """
 
-    def __init__(self, rest_vertices, weights, bone_names, rest_rotations, rest_origins,
-                 batch_frames: int = 64):
+    def __init__(self, rest_vertices, weights, bone_names, rest_rotations, rest_origins, batch_frames: int = 64):
         self.rest_vertices = np.asarray(rest_vertices, dtype=float)
         self.bone_names = list(bone_names)
         self.weights = check_weights(weights, len(self.rest_vertices), len(self.bone_names))
@@ -95,7 +94,7 @@ class LinearBlendSkin:
         self._bones = np.nonzero(self.weights.any(axis=0))[0]
         rest = np.concatenate([self.rest_vertices, np.ones((len(self.rest_vertices), 1))], axis=1)
         w = self.weights[:, self._bones]
-        self._factors = np.concatenate([w * rest[:, c:c + 1] for c in range(4)], axis=1)
+        self._factors = np.concatenate([w * rest[:, c : c + 1] for c in range(4)], axis=1)
 
     def deform(self, rotations, origins, transform=None, offsets=None) -> np.ndarray:
         """Vertices (F, V, 3); ``transform`` (3, 3) and ``offsets`` (F, 3) map the result
@@ -109,8 +108,9 @@ class LinearBlendSkin:
         out = np.empty((n, len(self.rest_vertices), 3))
         for start in range(0, n, self.batch_frames):
             sl = slice(start, min(start + self.batch_frames, n))
-            m = skinning_matrices(rotations[sl], origins[sl], self.rest_rotations,
-                                  self.rest_origins)[:, self._bones]  # (f, J', 3, 4)
+            m = skinning_matrices(rotations[sl], origins[sl], self.rest_rotations, self.rest_origins)[
+                :, self._bones
+            ]  # (f, J', 3, 4)
             if transform is not None:
                 m = np.einsum("ab,fjbc->fjac", np.asarray(transform, dtype=float), m)
             if offsets is not None:
@@ -129,8 +129,9 @@ def unpose(bind_vertices, weights, bind_rotations, bind_origins, rest_rotations,
     and used their main bone instead)."""
     bind_vertices = np.asarray(bind_vertices, dtype=float)
     index, values = sparse_influences(weights)
-    f = skinning_matrices(np.asarray(bind_rotations)[None], np.asarray(bind_origins)[None],
-                          rest_rotations, rest_origins)
+    f = skinning_matrices(
+        np.asarray(bind_rotations)[None], np.asarray(bind_origins)[None], rest_rotations, rest_origins
+    )
     m = blend(f, index, values)[0]  # (V, 3, 4)
     linear, shift = m[:, :, :3], m[:, :, 3]
     det = np.linalg.det(linear)

@@ -63,16 +63,19 @@ def _split_chain(skeleton, chain, start, end, targets):
 def check_template(template: Skeleton) -> None:
     missing = [b for b in REQUIRED_BONES if b not in template.bones]
     if missing:
-        raise PipelineError(f"template ASF {template.source or template.name}: missing bone(s) "
-                            f"{', '.join(missing)} that the fitter places (CMU names are expected)")
+        raise PipelineError(
+            f"template ASF {template.source or template.name}: missing bone(s) "
+            f"{', '.join(missing)} that the fitter places (CMU names are expected)"
+        )
     parents = template.parents
     for femur in ("lfemur", "rfemur"):
         if parents[femur] == "root":
-            raise PipelineError(f"template ASF: {femur} hangs from the root directly; the fitter "
-                                "needs a hip bone between them (like CMU's lhipjoint)")
+            raise PipelineError(
+                f"template ASF: {femur} hangs from the root directly; the fitter "
+                "needs a hip bone between them (like CMU's lhipjoint)"
+            )
     if parents["lfemur"] == parents["rfemur"]:
-        raise PipelineError("template ASF: both femurs hang from the same bone; the fitter needs "
-                            "one hip bone per side")
+        raise PipelineError("template ASF: both femurs hang from the same bone; the fitter needs one hip bone per side")
     for humerus in ("lhumerus", "rhumerus"):
         if parents[humerus] == "root":
             raise PipelineError(f"template ASF: {humerus} hangs from the root directly")
@@ -80,8 +83,12 @@ def check_template(template: Skeleton) -> None:
     chest_r = parents[parents["rhumerus"]]
     if chest_l != chest_r or chest_l == "root":
         raise PipelineError("template ASF: the two clavicles must hang from one chest bone")
-    if parents["ltibia"] != "lfemur" or parents["rtibia"] != "rfemur" \
-            or parents["lradius"] != "lhumerus" or parents["rradius"] != "rhumerus":
+    if (
+        parents["ltibia"] != "lfemur"
+        or parents["rtibia"] != "rfemur"
+        or parents["lradius"] != "lhumerus"
+        or parents["rradius"] != "rhumerus"
+    ):
         raise PipelineError("template ASF: tibia must hang from femur and radius from humerus")
 
 
@@ -136,8 +143,7 @@ def skeleton_targets(template: Skeleton, joints: dict, spine_curve=None) -> tupl
             p[2] = np.interp(p[1], curve[:, 0], curve[:, 1])
         targets[b] = p
     targets[spine[-1]] = neck
-    neck_kids = [k for k in template.children.get(chest, [])
-                 if k not in (parents["lhumerus"], parents["rhumerus"])]
+    neck_kids = [k for k in template.children.get(chest, []) if k not in (parents["lhumerus"], parents["rhumerus"])]
     if neck_kids:
         chain = [neck_kids[0]] + _longest_chain(template, neck_kids[0])
         if len(chain) >= 2:
@@ -229,8 +235,10 @@ def fit_skeleton(template: Skeleton, joints: dict, spine_curve=None) -> FitResul
     scale = skel.scale
     order = skel.topological_order()
     parents = skel.parents
-    body_scale = float(np.linalg.norm(joints["crown"] - 0.5 * (joints["lankle"] + joints["rankle"]))
-                       / max(template_height(template), 1e-9))
+    body_scale = float(
+        np.linalg.norm(joints["crown"] - 0.5 * (joints["lankle"] + joints["rankle"]))
+        / max(template_height(template), 1e-9)
+    )
     world = {"root": np.eye(3)}
     ends = {"root": root_pos}
     channels = {}
@@ -274,8 +282,7 @@ def fit_skeleton(template: Skeleton, joints: dict, spine_curve=None) -> FitResul
             bone.direction = new_dir / np.linalg.norm(new_dir)
             reached = direction_world
         elif miss > 0.01 and length > 0:
-            residuals[name] = {"deg": round(miss, 3),
-                               "mm": round(1000 * length * 2 * np.sin(np.radians(miss) / 2), 2)}
+            residuals[name] = {"deg": round(miss, 3), "mm": round(1000 * length * 2 * np.sin(np.radians(miss) / 2), 2)}
         bone.length = length / scale
         values = np.zeros(len(bone.dofs))
         values[rot_idx] = angles
@@ -298,8 +305,11 @@ def _twisted_local(skel, name, g_p, direction_world, targets, ends, start):
     bone = skel.bones[name]
     target_local = g_p.T @ direction_world
     swing = _swing(bone.direction, target_local)
-    kids = [k for k in skel.children.get(name, []) if k in targets
-            and len([d for d in skel.bones[k].dofs if d in ROTATION_DOFS]) < 3]
+    kids = [
+        k
+        for k in skel.children.get(name, [])
+        if k in targets and len([d for d in skel.bones[k].dofs if d in ROTATION_DOFS]) < 3
+    ]
     end = start + direction_world * np.linalg.norm(targets[name] - start)
     if not kids:
         return swing
@@ -327,16 +337,12 @@ def _twisted_local(skel, name, g_p, direction_world, targets, ends, start):
     grid = np.linspace(-np.pi, np.pi, 37)
     values = [cost(t) for t in grid]
     t0 = grid[int(np.argmin(values))]
-    res = minimize_scalar(cost, bounds=(t0 - 0.2, t0 + 0.2), method="bounded",
-                          options={"xatol": 1e-4})
+    res = minimize_scalar(cost, bounds=(t0 - 0.2, t0 + 0.2), method="bounded", options={"xatol": 1e-4})
     theta = res.x if res.fun <= min(values) else t0
     # Within the basin the penalty chose, reach the child exactly if a little more twist can.
-    exact = minimize_scalar(residual, bounds=(theta - 0.3, theta + 0.3), method="bounded",
-                            options={"xatol": 1e-6})
+    exact = minimize_scalar(residual, bounds=(theta - 0.3, theta + 0.3), method="bounded", options={"xatol": 1e-6})
     if exact.fun < residual(theta):
         theta = exact.x
     if residual(0.0) <= residual(theta) + 1e-6:
         theta = 0.0  # no twist needed: keep the swing
     return _twist(target_local, theta) @ swing
-
-

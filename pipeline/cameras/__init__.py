@@ -7,4 +7,11 @@ Takes calibration files; gives :class:`Camera` objects in the calibration world.
 from .calibration import load_calibration, write_json
 from .camera import Camera, blender_camera_parameters, blender_matrix_world, radial_validity_limit
 
-__all__ = ["Camera", "blender_camera_parameters", "blender_matrix_world", "load_calibration", "radial_validity_limit", "write_json"]
+__all__ = [
+    "Camera",
+    "blender_camera_parameters",
+    "blender_matrix_world",
+    "load_calibration",
+    "radial_validity_limit",
+    "write_json",
+]

@@ -37,6 +37,7 @@ FORMATS = ("toml", "easymocap", "json")
 
 # --- entry points ---------------------------------------------------------------------------
 
+
 def detect_format(path) -> str:
     """Which format ``path`` holds: "toml", "easymocap" or "json"."""
     path = Path(path)
@@ -50,8 +51,11 @@ def detect_format(path) -> str:
         return "json"
     if suffix in (".yml", ".yaml"):
         return "easymocap"
-    raise FileFormatError(path, "unknown calibration format: expected a .toml (Pose2Sim/"
-                          "Anipose), .json, or an EasyMocap intri.yml or its directory")
+    raise FileFormatError(
+        path,
+        "unknown calibration format: expected a .toml (Pose2Sim/"
+        "Anipose), .json, or an EasyMocap intri.yml or its directory",
+    )
 
 
 def load_calibration(path, image_size=None) -> list[Camera]:
@@ -92,24 +96,26 @@ def save_calibration(path, cameras, kind: str | None = None) -> None:
 
 # --- shared validation ----------------------------------------------------------------------
 
+
 def _array(path, camera, key, value, shape):
     """``value`` as a float array of ``shape`` (None = any 1-D length), or a clear error."""
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise FileFormatError(path, f"camera {camera!r}: {key} must be numbers, got {value!r}")
+        raise FileFormatError(path, f"camera {camera!r}: {key} must be numbers, got {value!r}") from None
     if shape is None:
         if arr.ndim == 2 and 1 in arr.shape:
             arr = arr.ravel()  # OpenCV stores vectors as 1xN or Nx1 matrices
         if arr.ndim != 1:
-            raise FileFormatError(path, f"camera {camera!r}: {key} must be a list of numbers, "
-                                  f"got shape {arr.shape}")
-    elif arr.size == math.prod(shape) and arr.shape != shape and (
-            arr.ndim == 1 or 1 in arr.shape):
+            raise FileFormatError(path, f"camera {camera!r}: {key} must be a list of numbers, got shape {arr.shape}")
+    elif arr.size == math.prod(shape) and arr.shape != shape and (arr.ndim == 1 or 1 in arr.shape):
         arr = arr.reshape(shape)  # column or row vectors of the right length
     if shape is not None and arr.shape != shape:
-        raise FileFormatError(path, f"camera {camera!r}: {key} must have shape "
-                              f"{'x'.join(map(str, shape))}, got {'x'.join(map(str, arr.shape))}")
+        raise FileFormatError(
+            path,
+            f"camera {camera!r}: {key} must have shape "
+            f"{'x'.join(map(str, shape))}, got {'x'.join(map(str, arr.shape))}",
+        )
     if not np.all(np.isfinite(arr)):
         raise FileFormatError(path, f"camera {camera!r}: {key} has a non-finite value")
     return arr
@@ -118,20 +124,22 @@ def _array(path, camera, key, value, shape):
 def _make_camera(path, name, size, K, dist, R, t) -> Camera:
     size = _array(path, name, "size", size, (2,))
     if np.any(size <= 0) or np.any(size != np.round(size)):
-        raise FileFormatError(path, f"camera {name!r}: image size must be two positive "
-                              f"integers (W, H), got {size.tolist()}")
+        raise FileFormatError(
+            path, f"camera {name!r}: image size must be two positive integers (W, H), got {size.tolist()}"
+        )
     K = _array(path, name, "K", K, (3, 3))
     if not (K[0, 0] > 0 and K[1, 1] > 0):
-        raise FileFormatError(path, f"camera {name!r}: focal length must be positive, got "
-                              f"fx={K[0, 0]:g}, fy={K[1, 1]:g}")
+        raise FileFormatError(
+            path, f"camera {name!r}: focal length must be positive, got fx={K[0, 0]:g}, fy={K[1, 1]:g}"
+        )
     dist = _array(path, name, "distortion", dist, None)
     if dist.size not in DISTORTION_LENGTHS:
-        raise FileFormatError(path, f"camera {name!r}: distortion must have 4, 5, 8, 12 or "
-                              f"14 coefficients (OpenCV), got {dist.size}")
+        raise FileFormatError(
+            path, f"camera {name!r}: distortion must have 4, 5, 8, 12 or 14 coefficients (OpenCV), got {dist.size}"
+        )
     R = _array(path, name, "rotation", R, (3, 3))
     if not is_rotation(R):
-        raise FileFormatError(path, f"camera {name!r}: rotation is not a rotation matrix "
-                              f"(RᵀR ≠ I or det ≤ 0)")
+        raise FileFormatError(path, f"camera {name!r}: rotation is not a rotation matrix (RᵀR ≠ I or det ≤ 0)")
     t = _array(path, name, "translation", t, (3,))
     try:
         return Camera(name, (int(size[0]), int(size[1])), K, dist, R, t)
@@ -163,8 +171,7 @@ def read_toml(path) -> list[Camera]:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         line = re.search(r"line (\d+)", str(exc))
-        raise FileFormatError(path, f"not valid TOML: {exc}",
-                              line=int(line.group(1)) if line else None) from None
+        raise FileFormatError(path, f"not valid TOML: {exc}", line=int(line.group(1)) if line else None) from None
     except UnicodeDecodeError:
         raise FileFormatError(path, "not a text file") from None
     cameras = []
@@ -174,17 +181,20 @@ def read_toml(path) -> list[Camera]:
         name = str(table.get("name", section))
         missing = [k for k in _TOML_KEYS if k not in table]
         if missing:
-            raise FileFormatError(path, f"camera [{section}]: missing key(s) "
-                                  f"{', '.join(missing)}")
+            raise FileFormatError(path, f"camera [{section}]: missing key(s) {', '.join(missing)}")
         if table.get("fisheye", False):
-            raise FileFormatError(path, f"camera {name!r}: fisheye calibrations are not "
-                                  "supported (only the OpenCV pinhole + distortion model)")
+            raise FileFormatError(
+                path,
+                f"camera {name!r}: fisheye calibrations are not supported (only the OpenCV pinhole + distortion model)",
+            )
         R = _rodrigues(path, name, "rotation", table["rotation"])
-        cameras.append(_make_camera(path, name, table["size"], table["matrix"],
-                                    table["distortions"], R, table["translation"]))
+        cameras.append(
+            _make_camera(path, name, table["size"], table["matrix"], table["distortions"], R, table["translation"])
+        )
     if not cameras:
-        raise FileFormatError(path, "no camera tables (expected [name] tables with size, "
-                              "matrix, distortions, rotation, translation)")
+        raise FileFormatError(
+            path, "no camera tables (expected [name] tables with size, matrix, distortions, rotation, translation)"
+        )
     _unique_names(path, [c.name for c in cameras])
     return cameras
 
@@ -225,6 +235,7 @@ def format_toml(cameras) -> str:
 
 # --- EasyMocap intri.yml / extri.yml --------------------------------------------------------
 
+
 def _easymocap_paths(path):
     path = Path(path)
     folder = path if path.is_dir() else path.parent
@@ -232,8 +243,9 @@ def _easymocap_paths(path):
     intri, extri = folder / f"intri{suffix}", folder / f"extri{suffix}"
     for p in (intri, extri):
         if not p.is_file():
-            raise FileFormatError(p, "EasyMocap calibration needs both intri.yml and "
-                                  "extri.yml in the same directory; this one is missing")
+            raise FileFormatError(
+                p, "EasyMocap calibration needs both intri.yml and extri.yml in the same directory; this one is missing"
+            )
     return intri, extri
 
 
@@ -269,8 +281,9 @@ def _storage_matrix(fs, path, name, key, required=True):
     mat = node.mat()
     if mat is None:
         if node.isSeq() or node.isReal() or node.isInt():
-            return np.array([node.at(i).real() for i in range(node.size())]) if node.isSeq() \
-                else np.array([node.real()])
+            return (
+                np.array([node.at(i).real() for i in range(node.size())]) if node.isSeq() else np.array([node.real()])
+            )
         raise FileFormatError(path, f"camera {name!r}: {key} is not a matrix")
     return np.asarray(mat, dtype=float)
 
@@ -298,8 +311,9 @@ def read_easymocap(path, image_size=None) -> list[Camera]:
             h, w = _storage_int(intri, f"H_{name}"), _storage_int(intri, f"W_{name}")
             if h is None or w is None or h <= 0 or w <= 0:
                 if image_size is None:
-                    raise FileFormatError(intri_path, f"camera {name!r}: no image size "
-                                          f"(H_{name}/W_{name}); pass image_size=(W, H)")
+                    raise FileFormatError(
+                        intri_path, f"camera {name!r}: no image size (H_{name}/W_{name}); pass image_size=(W, H)"
+                    )
                 w, h = image_size
             rvec = _storage_matrix(extri, extri_path, name, f"R_{name}", required=False)
             if rvec is not None:
@@ -307,14 +321,16 @@ def read_easymocap(path, image_size=None) -> list[Camera]:
             else:
                 R = _storage_matrix(extri, extri_path, name, f"Rot_{name}", required=False)
                 if R is None:
-                    raise FileFormatError(extri_path, f"camera {name!r}: missing R_{name} "
-                                          f"(Rodrigues) or Rot_{name} (matrix)")
+                    raise FileFormatError(
+                        extri_path, f"camera {name!r}: missing R_{name} (Rodrigues) or Rot_{name} (matrix)"
+                    )
             t = _storage_matrix(extri, extri_path, name, f"T_{name}")
             # Extrinsic problems must name extri.yml, the rest intri.yml.
             R = _array(extri_path, name, "rotation", R, (3, 3))
             if not is_rotation(R):
-                raise FileFormatError(extri_path, f"camera {name!r}: rotation is not a "
-                                      "rotation matrix (RᵀR ≠ I or det ≤ 0)")
+                raise FileFormatError(
+                    extri_path, f"camera {name!r}: rotation is not a rotation matrix (RᵀR ≠ I or det ≤ 0)"
+                )
             t = _array(extri_path, name, f"T_{name}", t, (3,))
             cameras.append(_make_camera(intri_path, name, (w, h), K, dist, R, t))
         return cameras
@@ -342,8 +358,7 @@ def write_easymocap(path, cameras) -> None:
     folder = path.parent if path.suffix.lower() in (".yml", ".yaml") else path
     for cam in cameras:
         if not re.match(r"^[A-Za-z0-9_]+$", cam.name):
-            raise PipelineError(f"camera name {cam.name!r} cannot be an EasyMocap key "
-                                "(letters, digits and _ only)")
+            raise PipelineError(f"camera name {cam.name!r} cannot be an EasyMocap key (letters, digits and _ only)")
 
     def intri(fs):
         _write_names(fs, cameras)
@@ -369,15 +384,25 @@ def write_easymocap(path, cameras) -> None:
 
 # --- our JSON -------------------------------------------------------------------------------
 
+
 def camera_to_dict(cam: Camera) -> dict:
-    return {"name": cam.name, "size": list(cam.size), "K": cam.K.tolist(),
-            "dist": cam.dist.tolist(), "R": cam.R.tolist(), "t": cam.t.tolist()}
+    return {
+        "name": cam.name,
+        "size": list(cam.size),
+        "K": cam.K.tolist(),
+        "dist": cam.dist.tolist(),
+        "R": cam.R.tolist(),
+        "t": cam.t.tolist(),
+    }
 
 
 def write_json(path, cameras) -> None:
-    doc = {"format": JSON_FORMAT, "version": JSON_VERSION,
-           "world": "Z-up metres, floor z = 0; x_cam = R X + t; pixel centres at integers",
-           "cameras": [camera_to_dict(c) for c in cameras]}
+    doc = {
+        "format": JSON_FORMAT,
+        "version": JSON_VERSION,
+        "world": "Z-up metres, floor z = 0; x_cam = R X + t; pixel centres at integers",
+        "cameras": [camera_to_dict(c) for c in cameras],
+    }
     write_text_atomic(path, json.dumps(doc, indent=1) + "\n")
 
 
@@ -388,15 +413,15 @@ def read_json(path) -> list[Camera]:
     except json.JSONDecodeError as exc:
         raise FileFormatError(path, f"not valid JSON: {exc.msg}", line=exc.lineno) from None
     if not isinstance(doc, dict) or doc.get("format") != JSON_FORMAT:
-        raise FileFormatError(path, f"not a calibration JSON (expected \"format\": "
-                              f"\"{JSON_FORMAT}\")")
+        raise FileFormatError(path, f'not a calibration JSON (expected "format": "{JSON_FORMAT}")')
     version = doc.get("version")
     if version != JSON_VERSION:
-        raise FileFormatError(path, f"unsupported calibration JSON version {version!r} "
-                              f"(this program reads version {JSON_VERSION})")
+        raise FileFormatError(
+            path, f"unsupported calibration JSON version {version!r} (this program reads version {JSON_VERSION})"
+        )
     entries = doc.get("cameras")
     if not isinstance(entries, list) or not entries:
-        raise FileFormatError(path, "missing or empty \"cameras\" list")
+        raise FileFormatError(path, 'missing or empty "cameras" list')
     cameras = []
     for i, entry in enumerate(entries):
         if not isinstance(entry, dict):
@@ -405,7 +430,6 @@ def read_json(path) -> list[Camera]:
         missing = [k for k in ("name", "size", "K", "dist", "R", "t") if k not in entry]
         if missing:
             raise FileFormatError(path, f"camera {name!r}: missing key(s) {', '.join(missing)}")
-        cameras.append(_make_camera(path, name, entry["size"], entry["K"], entry["dist"],
-                                    entry["R"], entry["t"]))
+        cameras.append(_make_camera(path, name, entry["size"], entry["K"], entry["dist"], entry["R"], entry["t"]))
     _unique_names(path, [c.name for c in cameras])
     return cameras

@@ -31,8 +31,12 @@ BLENDER_SENSOR_MM = 36.0
 
 def is_rotation(matrix, tol: float = 1e-6) -> bool:
     m = np.asarray(matrix, dtype=float)
-    return (m.shape == (3, 3) and np.all(np.isfinite(m))
-            and np.allclose(m.T @ m, np.eye(3), atol=tol) and np.linalg.det(m) > 0)
+    return (
+        m.shape == (3, 3)
+        and np.all(np.isfinite(m))
+        and np.allclose(m.T @ m, np.eye(3), atol=tol)
+        and np.linalg.det(m) > 0
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,8 +70,7 @@ class Camera:
         if abs(K[0, 1]) > 1e-9 * abs(K[0, 0]) or np.any(K[2] != (0.0, 0.0, 1.0)) or K[1, 0]:
             problems.append("K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew)")
         if dist.size not in DISTORTION_LENGTHS:
-            problems.append(f"distortion must have 4, 5, 8, 12 or 14 coefficients, "
-                            f"got {dist.size}")
+            problems.append(f"distortion must have 4, 5, 8, 12 or 14 coefficients, got {dist.size}")
         if not is_rotation(R):
             problems.append("R is not a rotation matrix")
         if t.size != 3:
@@ -125,8 +128,7 @@ class Camera:
         p = cam_points.reshape(-1, 3)
         if self.dist.size == 14:
             # The tilted-sensor model is rare; let OpenCV handle it rather than duplicate it.
-            out, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
-                                       self.K, self.dist)
+            out, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.dist)
             return out.reshape(shape + (2,))
         z = p[:, 2]
         inv_z = np.divide(1.0, z, out=np.ones_like(z), where=z != 0)
@@ -164,15 +166,18 @@ class Camera:
 
     def pixel_grid(self) -> np.ndarray:
         """Centres of all pixels, shape (H, W, 2) as (u, v)."""
-        u, v = np.meshgrid(np.arange(self.width, dtype=float),
-                           np.arange(self.height, dtype=float))
+        u, v = np.meshgrid(np.arange(self.width, dtype=float), np.arange(self.height, dtype=float))
         return np.stack([u, v], axis=-1)
 
     def in_image(self, pixels) -> np.ndarray:
         """Whether pixel coordinates fall inside the image (pixel edges at ±0.5)."""
         pixels = np.asarray(pixels, dtype=float)
-        return ((pixels[..., 0] >= -0.5) & (pixels[..., 0] < self.width - 0.5)
-                & (pixels[..., 1] >= -0.5) & (pixels[..., 1] < self.height - 0.5))
+        return (
+            (pixels[..., 0] >= -0.5)
+            & (pixels[..., 0] < self.width - 0.5)
+            & (pixels[..., 1] >= -0.5)
+            & (pixels[..., 1] < self.height - 0.5)
+        )
 
     # --- derived cameras ----------------------------------------------------------------
 
@@ -203,8 +208,7 @@ class Camera:
         return Camera(self.name, self.size, self.K, np.zeros(0), self.R, self.t)
 
     def replace(self, **changes) -> Camera:
-        values = dict(name=self.name, size=self.size, K=self.K, dist=self.dist, R=self.R,
-                      t=self.t)
+        values = dict(name=self.name, size=self.size, K=self.K, dist=self.dist, R=self.R, t=self.t)
         values.update(changes)
         return Camera(**values)
 
@@ -212,16 +216,21 @@ class Camera:
         """Same name, size and parameters (distortion compared after zero padding)."""
         n = max(self.dist.size, other.dist.size)
         pad = lambda d: np.pad(d, (0, n - d.size))  # noqa: E731
-        return (self.name == other.name and self.size == other.size
-                and np.allclose(self.K, other.K, atol=atol, rtol=0)
-                and np.allclose(pad(self.dist), pad(other.dist), atol=atol, rtol=0)
-                and np.allclose(self.R, other.R, atol=atol, rtol=0)
-                and np.allclose(self.t, other.t, atol=atol, rtol=0))
+        return (
+            self.name == other.name
+            and self.size == other.size
+            and np.allclose(self.K, other.K, atol=atol, rtol=0)
+            and np.allclose(pad(self.dist), pad(other.dist), atol=atol, rtol=0)
+            and np.allclose(self.R, other.R, atol=atol, rtol=0)
+            and np.allclose(self.t, other.t, atol=atol, rtol=0)
+        )
 
     def __repr__(self):
-        return (f"Camera({self.name!r}, {self.width}x{self.height}, "
-                f"f=({self.K[0, 0]:.1f}, {self.K[1, 1]:.1f}), "
-                f"c=({self.K[0, 2]:.1f}, {self.K[1, 2]:.1f}), {self.dist.size} dist)")
+        return (
+            f"Camera({self.name!r}, {self.width}x{self.height}, "
+            f"f=({self.K[0, 0]:.1f}, {self.K[1, 1]:.1f}), "
+            f"c=({self.K[0, 2]:.1f}, {self.K[1, 2]:.1f}), {self.dist.size} dist)"
+        )
 
 
 def _distort(x, y, dist):
@@ -233,7 +242,7 @@ def _distort(x, y, dist):
     if dist.size == 0:
         return x, y
     k = np.zeros(12)
-    k[:dist.size] = dist
+    k[: dist.size] = dist
     r2 = x * x + y * y
     r4 = r2 * r2
     r6 = r4 * r2
@@ -255,16 +264,16 @@ def radial_validity_limit(dist, r_max: float = 10.0) -> float:
     """
     k = np.zeros(8)
     dist = np.asarray(dist, dtype=float).ravel()
-    k[:min(dist.size, 8)] = dist[:8]
+    k[: min(dist.size, 8)] = dist[:8]
     r = np.linspace(0.0, r_max, 20001)
     r2 = r * r
-    radial = r * (1 + k[0] * r2 + k[1] * r2**2 + k[4] * r2**3) / (
-        1 + k[5] * r2 + k[6] * r2**2 + k[7] * r2**3)
+    radial = r * (1 + k[0] * r2 + k[1] * r2**2 + k[4] * r2**3) / (1 + k[5] * r2 + k[6] * r2**2 + k[7] * r2**3)
     bad = np.nonzero(np.diff(radial) <= 0)[0]
     return float(r[bad[0]]) if bad.size else float(r_max)
 
 
 # --- the Blender camera that projects like a calibrated pinhole ------------------------------
+
 
 @dataclass(frozen=True)
 class BlenderCameraParameters:
@@ -312,8 +321,7 @@ def blender_camera_parameters(K, size) -> BlenderCameraParameters:
         sensor_w, sensor_h = BLENDER_SENSOR_MM, BLENDER_SENSOR_MM * height * ycor / width
     else:
         sensor_w, sensor_h = BLENDER_SENSOR_MM * width / (height * ycor), BLENDER_SENSOR_MM
-    return BlenderCameraParameters(width, height, aspect_x, aspect_y, fit, sensor_w,
-                                   sensor_h, lens, shift_x, shift_y)
+    return BlenderCameraParameters(width, height, aspect_x, aspect_y, fit, sensor_w, sensor_h, lens, shift_x, shift_y)
 
 
 def intrinsics_from_blender(params: BlenderCameraParameters) -> np.ndarray:
@@ -322,8 +330,7 @@ def intrinsics_from_blender(params: BlenderCameraParameters) -> np.ndarray:
     ycor = params.pixel_aspect_y / params.pixel_aspect_x
     fit = params.sensor_fit
     if fit == "AUTO":
-        fit = ("HORIZONTAL" if params.pixel_aspect_x * width >= params.pixel_aspect_y * height
-               else "VERTICAL")
+        fit = "HORIZONTAL" if params.pixel_aspect_x * width >= params.pixel_aspect_y * height else "VERTICAL"
     if fit == "HORIZONTAL":
         viewfac, sensor = float(width), params.sensor_width
     else:

@@ -29,8 +29,9 @@ def training_pose_starts(model, dataset_path, k: int, estimate: Motion, rows) ->
     root = root_translation(model.skeleton, estimate)
     out = []
     for f in range(len(neigh)):
-        motion = rotations_to_motion(model, neigh[f], np.repeat(root[f:f + 1], len(neigh[f]), 0),
-                                     np.arange(len(neigh[f])))
+        motion = rotations_to_motion(
+            model, neigh[f], np.repeat(root[f : f + 1], len(neigh[f]), 0), np.arange(len(neigh[f]))
+        )
         out.append([motion.select([j]) for j in range(len(neigh[f]))])
     return out
 
@@ -50,8 +51,10 @@ def refiner_for_model(model, search: bool = True, **params) -> SilhouetteRefiner
     ``search=False`` turns the limb search, the reversed-heading track (and an orientation
     search asked for in ``params``) off."""
     if model.actor_dir is None:
-        raise PipelineError(f"{model.path}: the model keeps no actor, so its poses cannot be "
-                            "refined against silhouettes (train it from datasets with an actor)")
+        raise PipelineError(
+            f"{model.path}: the model keeps no actor, so its poses cannot be "
+            "refined against silhouettes (train it from datasets with an actor)"
+        )
     pool = training_pose_pool(model.estimator) if model.estimator is not None else None
     return fit_refiner(model, load_actor(model.actor_dir), pool, search, **params)
 
@@ -95,9 +98,15 @@ class BodyPoints:
         return [asf_to_world(v[::step]) for v in verts]
 
 
-def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
-                    refine: bool = False, refine_starts: int = 0,
-                    refine_passes: int = 3, refine_search: bool = True) -> tuple[Motion, dict]:
+def predict_dataset(
+    model: TrainedModel,
+    dataset_path,
+    mode: str = "fast",
+    refine: bool = False,
+    refine_starts: int = 0,
+    refine_passes: int = 3,
+    refine_search: bool = True,
+) -> tuple[Motion, dict]:
     """Poses of every frame of a dataset, with the root placed from the silhouettes;
     ``refine`` then fits each pose to the silhouettes (:mod:`pipeline.capture.refine_frame`,
     ``refine_passes`` tracking passes, the limb search and the reversed-heading track unless
@@ -113,12 +122,19 @@ def predict_dataset(model: TrainedModel, dataset_path, mode: str = "fast",
     cams, rows = dataset_views(model, dataset)
     world = locate_roots(model, cams, rows, rotations)
     if refine:
-        starts = (model.estimator.candidates(features, refine_starts)
-                  if refine_starts > 0 else None)
+        starts = model.estimator.candidates(features, refine_starts) if refine_starts > 0 else None
         with Progress(dataset.n_frames * refine_passes, label="refine", unit="frames") as progress:
             rotations, world, _ = refine_sequence(
-                refiner_for_model(model, search=refine_search), model, rotations, world, cams, rows,
-                refine_passes, progress, starts)
+                refiner_for_model(model, search=refine_search),
+                model,
+                rotations,
+                world,
+                cams,
+                rows,
+                refine_passes,
+                progress,
+                starts,
+            )
     root = world_to_asf_root(fill_position_gaps(world), model.skeleton.scale)
     return rotations_to_motion(model, rotations, root, dataset.frame_ids), quality
 
@@ -144,8 +160,9 @@ def locate_roots(model: TrainedModel, cameras, masks_rows, rotations, batch: int
         points = body(rotations[rows])
         for i, row in enumerate(rows):
             views = masks_rows[row]
-            position = tracker.locate(cameras, {name: views[c] for c, name in enumerate(model.camera_names)},
-                                      points[i])[0]
+            position = tracker.locate(
+                cameras, {name: views[c] for c, name in enumerate(model.camera_names)}, points[i]
+            )[0]
             if position is not None:
                 world[row] = position
     return world

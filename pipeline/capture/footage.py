@@ -53,6 +53,7 @@ _DIGITS = re.compile(r"(\d+)")
 
 # --- the per-frame quality record ------------------------------------------------------------
 
+
 @dataclass
 class QualityRecord:
     """Problems found per frame and camera by every capture stage.
@@ -84,8 +85,9 @@ class QualityRecord:
         return any(f in found for f in flags) if flags else bool(found)
 
     def frames_with(self, flag: str) -> list[int]:
-        return sorted(f for f, cams in self.flags.items()
-                      if any(flag == name for entries in cams.values() for name, _ in entries))
+        return sorted(
+            f for f, cams in self.flags.items() if any(flag == name for entries in cams.values() for name, _ in entries)
+        )
 
     def counts(self) -> dict:
         """How many (frame, camera) pairs carry each flag."""
@@ -97,10 +99,13 @@ class QualityRecord:
         return dict(sorted(out.items()))
 
     def to_dict(self) -> dict:
-        frames = {str(f): {cam: [{"flag": n, "detail": d} if d else {"flag": n}
-                                 for n, d in entries]
-                           for cam, entries in sorted(cams.items())}
-                  for f, cams in sorted(self.flags.items())}
+        frames = {
+            str(f): {
+                cam: [{"flag": n, "detail": d} if d else {"flag": n} for n, d in entries]
+                for cam, entries in sorted(cams.items())
+            }
+            for f, cams in sorted(self.flags.items())
+        }
         return {"counts": self.counts(), "notes": list(self.notes), "frames": frames}
 
     def to_json(self) -> str:
@@ -108,6 +113,7 @@ class QualityRecord:
 
 
 # --- per-camera streams -----------------------------------------------------------------------
+
 
 def frame_number_of(path) -> int | None:
     """The frame number in a file name: the last run of digits in its stem."""
@@ -151,12 +157,12 @@ class _FolderStream:
                 self.ignored.append(path.name)
                 continue
             if number in by_frame:
-                raise FileFormatError(path, f"camera {camera!r}: frame {number} appears twice "
-                                      f"(also {by_frame[number].name})")
+                raise FileFormatError(
+                    path, f"camera {camera!r}: frame {number} appears twice (also {by_frame[number].name})"
+                )
             by_frame[number] = path
         if not by_frame:
-            raise PipelineError(f"camera {camera!r}: no numbered images "
-                                f"({', '.join(IMAGE_SUFFIXES)}) in {folder}")
+            raise PipelineError(f"camera {camera!r}: no numbered images ({', '.join(IMAGE_SUFFIXES)}) in {folder}")
         self.frames = sorted(by_frame)
         self._paths = by_frame
 
@@ -207,13 +213,16 @@ class _VideoStream:
                 yield self.first_frame + index, self.path, image
                 index += 1
             if self.declared_frames is not None and index < self.declared_frames:
-                quality.note(f"camera {self.camera!r}: {self.path} decoded {index} frames, "
-                             f"its header says {self.declared_frames}")
+                quality.note(
+                    f"camera {self.camera!r}: {self.path} decoded {index} frames, "
+                    f"its header says {self.declared_frames}"
+                )
         finally:
             capture.release()
 
 
 # --- the take --------------------------------------------------------------------------------
+
 
 def _same_aspect(a, b) -> bool:
     return abs((a[0] / a[1]) / (b[0] / b[1]) - 1.0) <= ASPECT_TOLERANCE
@@ -234,8 +243,7 @@ class Footage:
         self.calibrated = list(cameras)
         self.kind = kind
         self.scale = float(scale)
-        self.cameras: list[Camera] = [c.scaled(scale) if scale != 1.0 else c
-                                      for c in self.calibrated]
+        self.cameras: list[Camera] = [c.scaled(scale) if scale != 1.0 else c for c in self.calibrated]
         self.names = [c.name for c in self.cameras]
         self._streams = streams
         self.quality = QualityRecord()
@@ -269,8 +277,11 @@ class Footage:
         readers = {}
         for name in self.names:
             stream = self._streams[name]
-            readers[name] = (stream.open(self.is_mask, self.quality)
-                             if isinstance(stream, _VideoStream) else stream.open(self.is_mask))
+            readers[name] = (
+                stream.open(self.is_mask, self.quality)
+                if isinstance(stream, _VideoStream)
+                else stream.open(self.is_mask)
+            )
         heads = {name: next(reader, None) for name, reader in readers.items()}
         ranges = {name: self._range(name) for name in self.names}
         yielded = 0
@@ -310,14 +321,21 @@ class Footage:
         full = next(c for c in self.calibrated if c.name == cam.name)
         if (width, height) != full.size:
             if not _same_aspect((width, height), full.size):
-                hint = " (rotated by 90°?)" if (height, width) == full.size or _same_aspect(
-                    (height, width), full.size) else ""
-                raise FileFormatError(path, f"camera {cam.name!r}: image is {width}x{height} "
-                                      f"but the calibration says {full.width}x{full.height}, a "
-                                      f"different aspect ratio{hint}; re-export the footage or "
-                                      "recalibrate at this size")
-            self.quality.add(frame, cam.name, "rescaled",
-                             f"{width}x{height} resized to the calibrated {full.width}x{full.height}")
+                hint = (
+                    " (rotated by 90°?)"
+                    if (height, width) == full.size or _same_aspect((height, width), full.size)
+                    else ""
+                )
+                raise FileFormatError(
+                    path,
+                    f"camera {cam.name!r}: image is {width}x{height} "
+                    f"but the calibration says {full.width}x{full.height}, a "
+                    f"different aspect ratio{hint}; re-export the footage or "
+                    "recalibrate at this size",
+                )
+            self.quality.add(
+                frame, cam.name, "rescaled", f"{width}x{height} resized to the calibrated {full.width}x{full.height}"
+            )
         if (width, height) != cam.size:
             shrink = cam.width < width
             interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
@@ -331,21 +349,23 @@ def _check_names(cameras, given, what):
     names = [c.name for c in cameras]
     unknown = [n for n in given if n not in names]
     if unknown:
-        raise PipelineError(f"{what} for camera {unknown[0]!r}, which is not in the calibration "
-                            f"(cameras: {', '.join(names)})")
+        raise PipelineError(
+            f"{what} for camera {unknown[0]!r}, which is not in the calibration (cameras: {', '.join(names)})"
+        )
     return names
 
 
-def open_videos(cameras, videos: dict, kind: str = "videos", scale: float = 1.0,
-                first_frame: int = 0) -> Footage:
+def open_videos(cameras, videos: dict, kind: str = "videos", scale: float = 1.0, first_frame: int = 0) -> Footage:
     """Footage from one video per camera; ``videos`` maps camera name → file."""
     cameras = list(cameras)
     names = _check_names(cameras, videos, "a video is given")
     missing = [n for n in names if n not in videos]
     if missing:
-        raise PipelineError(f"no video for camera {missing[0]!r} "
-                            f"({len(missing)} of {len(names)} cameras have none); pass "
-                            f"--videos {missing[0]}=FILE for each calibrated camera")
+        raise PipelineError(
+            f"no video for camera {missing[0]!r} "
+            f"({len(missing)} of {len(names)} cameras have none); pass "
+            f"--videos {missing[0]}=FILE for each calibrated camera"
+        )
     streams = {n: _VideoStream(n, Path(videos[n]), first_frame) for n in names}
     return Footage(cameras, streams, "masks" if kind == "masks" else "videos", scale)
 
@@ -363,9 +383,11 @@ def open_image_folders(cameras, root, kind: str = "images", scale: float = 1.0) 
         folder = root / cam.name
         if not folder.is_dir():
             present = sorted(p.name for p in root.iterdir() if p.is_dir())
-            raise PipelineError(f"camera {cam.name!r}: no folder {folder} (expected one "
-                                f"sub-folder per calibrated camera; found: "
-                                f"{', '.join(present) or 'none'})")
+            raise PipelineError(
+                f"camera {cam.name!r}: no folder {folder} (expected one "
+                f"sub-folder per calibrated camera; found: "
+                f"{', '.join(present) or 'none'})"
+            )
         streams[cam.name] = _FolderStream(cam.name, folder)
     return Footage(cameras, streams, kind, scale)
 
@@ -391,20 +413,20 @@ def read_background_plates(cameras, folder, scale: float = 1.0) -> dict:
         candidates = [folder / f"{cam.name}{s}" for s in IMAGE_SUFFIXES]
         path = next((p for p in candidates if p.is_file()), None)
         if path is None:
-            raise PipelineError(f"camera {cam.name!r}: no background plate "
-                                f"{folder / cam.name}.png (or .jpg)")
+            raise PipelineError(f"camera {cam.name!r}: no background plate {folder / cam.name}.png (or .jpg)")
         image = _read_image_file(path, as_mask=False)
         if image is None:
-            raise FileFormatError(path, f"camera {cam.name!r}: background plate is not a "
-                                  "readable image")
+            raise FileFormatError(path, f"camera {cam.name!r}: background plate is not a readable image")
         size = (image.shape[1], image.shape[0])
         if not _same_aspect(size, cam.size):
-            raise FileFormatError(path, f"camera {cam.name!r}: plate is {size[0]}x{size[1]}, "
-                                  f"the calibration {cam.width}x{cam.height} (another aspect "
-                                  "ratio)")
+            raise FileFormatError(
+                path,
+                f"camera {cam.name!r}: plate is {size[0]}x{size[1]}, "
+                f"the calibration {cam.width}x{cam.height} (another aspect "
+                "ratio)",
+            )
         target = cam.scaled(scale).size if scale != 1.0 else cam.size
         if size != target:
-            image = cv2.resize(image, target, interpolation=cv2.INTER_AREA
-                               if target[0] < size[0] else cv2.INTER_LINEAR)
+            image = cv2.resize(image, target, interpolation=cv2.INTER_AREA if target[0] < size[0] else cv2.INTER_LINEAR)
         plates[cam.name] = image
     return plates

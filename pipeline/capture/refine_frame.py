@@ -76,8 +76,10 @@ class _View:
     def __init__(self, camera, mask, n_contour: int):
         mask = np.asarray(mask) > 0
         if mask.shape != (camera.height, camera.width):
-            raise PipelineError(f"camera {camera.name}: mask {mask.shape[::-1]} does not match "
-                                f"the camera's image size {camera.width}x{camera.height}")
+            raise PipelineError(
+                f"camera {camera.name}: mask {mask.shape[::-1]} does not match "
+                f"the camera's image size {camera.width}x{camera.height}"
+            )
         self.camera = camera
         self.empty = not mask.any()
         if self.empty:
@@ -196,14 +198,30 @@ class SilhouetteRefiner:
         Default True.
     """
 
-    def __init__(self, bones=MAJOR_BONES, n_points: int = 1500, n_contour: int = 200,
-                 rotation_sigma_deg: float = 30.0, translation_sigma: float = 0.1,
-                 coverage_weight: float = 1.0, max_nfev: int = 15, step_deg: float = 0.5,
-                 saturation: float = 10.0, limit_margin_deg: float = 20.0, part_candidates: int = 200,
-                 search_orientation: bool = False, hold_spread_deg: float = 0.5, ball_joints: bool = True,
-                 heading_window: int = 5, heading_ratio: float = 0.8, tumble_deg=(20.0, 40.0),
-                 tumble_ratio: float = 2.0, place_starts: bool = True, tumble_cost: float = np.inf,
-                 tumble_typical: float = 2.0):
+    def __init__(
+        self,
+        bones=MAJOR_BONES,
+        n_points: int = 1500,
+        n_contour: int = 200,
+        rotation_sigma_deg: float = 30.0,
+        translation_sigma: float = 0.1,
+        coverage_weight: float = 1.0,
+        max_nfev: int = 15,
+        step_deg: float = 0.5,
+        saturation: float = 10.0,
+        limit_margin_deg: float = 20.0,
+        part_candidates: int = 200,
+        search_orientation: bool = False,
+        hold_spread_deg: float = 0.5,
+        ball_joints: bool = True,
+        heading_window: int = 5,
+        heading_ratio: float = 0.8,
+        tumble_deg=(20.0, 40.0),
+        tumble_ratio: float = 2.0,
+        place_starts: bool = True,
+        tumble_cost: float = np.inf,
+        tumble_typical: float = 2.0,
+    ):
         self.bones = tuple(bones)
         self.n_points = n_points
         self.n_contour = n_contour
@@ -235,15 +253,23 @@ class SilhouetteRefiner:
         keep = np.arange(0, len(skin.rest_vertices), step)
         self.actor_ = actor
         self.skeleton_ = actor.skeleton
-        self.skin_ = LinearBlendSkin(skin.rest_vertices[keep], skin.weights[keep], skin.bone_names,
-                                     skin.rest_rotations, skin.rest_origins, batch_frames=256)
+        self.skin_ = LinearBlendSkin(
+            skin.rest_vertices[keep],
+            skin.weights[keep],
+            skin.bone_names,
+            skin.rest_rotations,
+            skin.rest_origins,
+            batch_frames=256,
+        )
         self.layout_ = self._layout(actor.skeleton)
         self.held_ = {}
         if poses is not None and poses.n_frames >= _HOLD_MIN_POSES and self.hold_spread_deg > 0:
             values = self._params(poses)
             spread = np.ptp(_wrap(values - values[:1]), axis=0)
-            held = [s != "root" and kind == "r" and spread[k] <= np.radians(self.hold_spread_deg)
-                    for k, (s, _, kind, _) in enumerate(self.layout_)]
+            held = [
+                s != "root" and kind == "r" and spread[k] <= np.radians(self.hold_spread_deg)
+                for k, (s, _, kind, _) in enumerate(self.layout_)
+            ]
             self.held_ = {(s, i): float(values[0, k]) for k, (s, i, _, _) in enumerate(self.layout_) if held[k]}
             self.layout_ = [entry for entry, h in zip(self.layout_, held) if not h]
         self.balls_ = self._balls() if self.ball_joints else []
@@ -265,8 +291,14 @@ class SilhouetteRefiner:
             chosen = _farthest_points(values[:, cols], int(self.part_candidates))
             moving = self.skin_.weights[:, [bone_index[b] for b in bones if b in bone_index]].sum(axis=1) > 0
             skin = self.skin_
-            sub = LinearBlendSkin(skin.rest_vertices[moving], skin.weights[moving], skin.bone_names,
-                                  skin.rest_rotations, skin.rest_origins, batch_frames=256)
+            sub = LinearBlendSkin(
+                skin.rest_vertices[moving],
+                skin.weights[moving],
+                skin.bone_names,
+                skin.rest_rotations,
+                skin.rest_origins,
+                batch_frames=256,
+            )
             out.append((cols, values[chosen][:, cols], moving, sub))
         return out
 
@@ -335,8 +367,9 @@ class SilhouetteRefiner:
     def _params(self, motion: Motion) -> np.ndarray:
         """(F, n) optimised parameters of every frame."""
         zero = np.zeros(motion.n_frames)
-        return np.stack([motion.channels[s][:, i] if s in motion.channels else zero
-                         for s, i, _, _ in self.layout_], axis=1)
+        return np.stack(
+            [motion.channels[s][:, i] if s in motion.channels else zero for s, i, _, _ in self.layout_], axis=1
+        )
 
     def _motion(self, base: Motion, params: np.ndarray) -> Motion:
         """``base`` (one frame) repeated for every row of params (n, P)."""
@@ -353,8 +386,7 @@ class SilhouetteRefiner:
     def _points(self, base, params, offset) -> np.ndarray:
         pose = forward_kinematics(self.skeleton_, self._motion(base, params))
         offsets = np.broadcast_to(offset, (len(params), 3))
-        return self.skin_.deform(pose.rotations, pose.starts, transform=ASF_TO_WORLD,
-                                 offsets=offsets)
+        return self.skin_.deform(pose.rotations, pose.starts, transform=ASF_TO_WORLD, offsets=offsets)
 
     def _data_terms(self, views, points, derivatives=None):
         """Data residuals (R,) of world points (P, 3) and, given the points' derivatives
@@ -368,8 +400,9 @@ class SilhouetteRefiner:
             pix = view.camera.project(points)
             if derivatives is not None:
                 eps = 1e-5
-                dproj = np.stack([(view.camera.project(points + eps * np.eye(3)[k]) - pix) / eps
-                                  for k in range(3)], axis=2)  # (P, 2, 3)
+                dproj = np.stack(
+                    [(view.camera.project(points + eps * np.eye(3)[k]) - pix) / eps for k in range(3)], axis=2
+                )  # (P, 2, 3)
             value, grad = view.inside(pix)
             value, slope = _saturate(value, s)
             res.append(value / np.sqrt(p))
@@ -388,13 +421,16 @@ class SilhouetteRefiner:
 
     def _sigmas(self):
         scale = self.skeleton_.scale
-        return np.array([self.translation_sigma / scale if k == "t" else
-                         np.radians(self.rotation_sigma_deg) for _, _, k, _ in self.layout_])
+        return np.array(
+            [
+                self.translation_sigma / scale if k == "t" else np.radians(self.rotation_sigma_deg)
+                for _, _, k, _ in self.layout_
+            ]
+        )
 
     def _steps(self):
         scale = self.skeleton_.scale
-        return np.array([0.005 / scale if k == "t" else np.radians(self.step_deg)
-                         for _, _, k, _ in self.layout_])
+        return np.array([0.005 / scale if k == "t" else np.radians(self.step_deg) for _, _, k, _ in self.layout_])
 
     def _turned(self, x, turns):
         """``x`` with the root orientation pre-multiplied by each rotation in ``turns``
@@ -431,16 +467,20 @@ class SilhouetteRefiner:
             xs = np.repeat(x[None], len(values) + 1, axis=0)
             xs[1:, cols] = np.clip(x[cols] + _wrap(values - x[cols]), lo[cols], hi[cols])
             pose = forward_kinematics(self.skeleton_, self._motion(base, xs))
-            pts = skin.deform(pose.rotations, pose.starts, transform=ASF_TO_WORLD,
-                              offsets=np.broadcast_to(offset, (len(xs), 3)))  # (K, m, 3)
+            pts = skin.deform(
+                pose.rotations, pose.starts, transform=ASF_TO_WORLD, offsets=np.broadcast_to(offset, (len(xs), 3))
+            )  # (K, m, 3)
             fixed = self._points(base, x[None], offset)[0][~moving]
             cost = np.zeros(len(xs))
             for view in views:
                 pix = view.camera.project(pts.reshape(-1, 3))
                 inside = _saturate(view.inside(pix, gradient=False), s)[0].reshape(len(xs), -1)
-                cost += np.sum(inside ** 2, axis=1) / p
-                rest = (cKDTree(view.camera.project(fixed)).query(view.contour, k=1)[0] if len(fixed)
-                        else np.full(len(view.contour), np.inf))
+                cost += np.sum(inside**2, axis=1) / p
+                rest = (
+                    cKDTree(view.camera.project(fixed)).query(view.contour, k=1)[0]
+                    if len(fixed)
+                    else np.full(len(view.contour), np.inf)
+                )
                 c = self.coverage_weight / max(len(view.contour), 1)
                 for k, limb in enumerate(pix.reshape(len(xs), -1, 2)):
                     d = np.minimum(rest, cKDTree(limb).query(view.contour, k=1)[0]) / view.unit
@@ -454,8 +494,11 @@ class SilhouetteRefiner:
         estimate's pose; another pose carries its body elsewhere about the root (upside
         down, the body hangs on the other side of the pelvis)."""
         root = self.skeleton_.root.order
-        cols = {k: TRANSLATION_DOFS.index(root[i]) for k, (seg, i, kind, _) in enumerate(self.layout_)
-                if seg == "root" and kind == "t"}
+        cols = {
+            k: TRANSLATION_DOFS.index(root[i])
+            for k, (seg, i, kind, _) in enumerate(self.layout_)
+            if seg == "root" and kind == "t"
+        }
         if len(cols) != 3:
             return x_starts
         xs = np.array(x_starts, dtype=float)
@@ -472,8 +515,17 @@ class SilhouetteRefiner:
         return list(xs)
 
     # ------------------------------------------------------------------ solving
-    def refine(self, motion: Motion, cameras, masks, skeleton: Skeleton | None = None,
-               starts=(), offset=None, previous: Motion | None = None, search: bool = True):
+    def refine(
+        self,
+        motion: Motion,
+        cameras,
+        masks,
+        skeleton: Skeleton | None = None,
+        starts=(),
+        offset=None,
+        previous: Motion | None = None,
+        search: bool = True,
+    ):
         """Refined one-frame motion (on ``skeleton``) and an info dict.
 
         ``motion``: the estimate (one frame; its root placed); ``masks``: one per camera;
@@ -498,8 +550,14 @@ class SilhouetteRefiner:
         views = [v for v in (_View(c, m, self.n_contour) for c, m in zip(cameras, masks)) if not v.empty]
         offset = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
         if not views:
-            return motion, {"cost_before": np.nan, "cost_after": np.nan, "seconds": 0.0,
-                            "start": -1, "turned": False, "nfev": 0}
+            return motion, {
+                "cost_before": np.nan,
+                "cost_after": np.nan,
+                "seconds": 0.0,
+                "start": -1,
+                "turned": False,
+                "nfev": 0,
+            }
         lo = np.array([b[0] for *_, b in self.layout_])
         hi = np.array([b[1] for *_, b in self.layout_])
         rotation = np.array([k == "r" for _, _, k, _ in self.layout_])
@@ -552,13 +610,22 @@ class SilhouetteRefiner:
                 return np.vstack([data_jac, np.diag(1.0 / sigma)])
 
             with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
-                res = least_squares(fun, z0, jac=jac, bounds=(z_lo, z_hi), x_scale=sigma,
-                                    max_nfev=self.max_nfev, method="trf", tr_solver="exact")
+                res = least_squares(
+                    fun,
+                    z0,
+                    jac=jac,
+                    bounds=(z_lo, z_hi),
+                    x_scale=sigma,
+                    max_nfev=self.max_nfev,
+                    method="trf",
+                    tr_solver="exact",
+                )
             return float(res.cost), to_channels(res.x[None])[0], int(res.nfev)
 
         results = []
-        x_starts = [np.clip(near_prior(start) if s else x_prior, lo_start, hi_start)
-                    for s, start in enumerate(candidates)]
+        x_starts = [
+            np.clip(near_prior(start) if s else x_prior, lo_start, hi_start) for s, start in enumerate(candidates)
+        ]
         turned = None
         if search and self.search_orientation:
             x_turned, cost_turned, cost_own = self._search_orientation(base, x_starts[0], views, offset)
@@ -579,21 +646,35 @@ class SilhouetteRefiner:
         refined.frame_ids = motion.frame_ids.copy()
         if not own:
             refined = retarget(self.skeleton_, refined, skeleton)
-        info = {"cost_before": data_cost(x_prior), "cost_after": cost,
-                "start": s, "turned": s == turned, "nfev": int(sum(r[3] for r in results)),
-                "seconds": time.perf_counter() - t0}
+        info = {
+            "cost_before": data_cost(x_prior),
+            "cost_after": cost,
+            "start": s,
+            "turned": s == turned,
+            "nfev": int(sum(r[3] for r in results)),
+            "seconds": time.perf_counter() - t0,
+        }
         return refined, info
 
-    def refine_motion(self, motion: Motion, cameras, masks_per_camera, skeleton=None,
-                      starts_per_frame=None, offsets=None, progress=None):
+    def refine_motion(
+        self,
+        motion: Motion,
+        cameras,
+        masks_per_camera,
+        skeleton=None,
+        starts_per_frame=None,
+        offsets=None,
+        progress=None,
+    ):
         """Refine every frame of ``motion``; ``masks_per_camera[c][f]`` is frame f's mask in
         camera c. Returns the refined motion and per-frame info lists."""
         frames, infos = [], []
         for f in range(motion.n_frames):
             starts = starts_per_frame[f] if starts_per_frame is not None else ()
             off = None if offsets is None else offsets[f]
-            m, info = self.refine(motion.select([f]), cameras,
-                                  [masks[f] for masks in masks_per_camera], skeleton, starts, off)
+            m, info = self.refine(
+                motion.select([f]), cameras, [masks[f] for masks in masks_per_camera], skeleton, starts, off
+            )
             frames.append(m)
             infos.append(info)
             if progress is not None:
@@ -657,6 +738,6 @@ def _wrap(angles):
 
 def concatenate_motions(frames, frame_ids) -> Motion:
     keys = frames[0].channels.keys()
-    return Motion(np.asarray(frame_ids).copy(),
-                  {k: np.concatenate([m.channels[k] for m in frames], axis=0) for k in keys})
-
+    return Motion(
+        np.asarray(frame_ids).copy(), {k: np.concatenate([m.channels[k] for m in frames], axis=0) for k in keys}
+    )

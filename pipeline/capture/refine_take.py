@@ -33,10 +33,11 @@ def _tumble_due(refiner: SilhouetteRefiner, cost: float, costs) -> bool:
     :class:`SilhouetteRefiner`'s ``tumble_ratio``, ``tumble_typical`` and ``tumble_cost``."""
     if not costs or not np.all(np.asarray(refiner.tumble_deg) > 0):
         return False
-    return bool((refiner.tumble_ratio > 0 and cost > refiner.tumble_ratio * max(costs[-1], _TUMBLE_FLOOR))
-                or (refiner.tumble_typical > 0
-                    and cost > refiner.tumble_typical * max(float(np.median(costs)), _TUMBLE_FLOOR))
-                or cost > refiner.tumble_cost)
+    return bool(
+        (refiner.tumble_ratio > 0 and cost > refiner.tumble_ratio * max(costs[-1], _TUMBLE_FLOOR))
+        or (refiner.tumble_typical > 0 and cost > refiner.tumble_typical * max(float(np.median(costs)), _TUMBLE_FLOOR))
+        or cost > refiner.tumble_cost
+    )
 
 
 def _tumbled(rotations, angle) -> np.ndarray:
@@ -78,8 +79,14 @@ class _OtherHeading:
             self.other = _turned_round(answer_rotations)
             starts = (rotations_to_motion(model, _turned_round(estimate)[None], root, [0]),)
             self.run = []
-        alt, alt_info = refiner.refine(rotations_to_motion(model, self.other[None], root, [0]), cameras, masks,
-                                       model.skeleton, starts, search=bool(starts))
+        alt, alt_info = refiner.refine(
+            rotations_to_motion(model, self.other[None], root, [0]),
+            cameras,
+            masks,
+            model.skeleton,
+            starts,
+            search=bool(starts),
+        )
         self.other, world = answer(alt)
         if np.degrees(rotation_angle(answer_rotations[0].T @ self.other[0])) < 90.0:
             self.other = None  # it turned back to this heading: start afresh next frame
@@ -88,17 +95,29 @@ class _OtherHeading:
             self.run = []
             return []
         self.run.append((f, self.other.copy(), world, alt_info, info))
-        window = self.run[-refiner.heading_window:]
-        if (len(window) < refiner.heading_window or sum(r[3]["cost_after"] for r in window)
-                >= refiner.heading_ratio * sum(r[4]["cost_after"] for r in window)):
+        window = self.run[-refiner.heading_window :]
+        if len(window) < refiner.heading_window or sum(
+            r[3]["cost_after"] for r in window
+        ) >= refiner.heading_ratio * sum(r[4]["cost_after"] for r in window):
             return []
         self.other, self.run = None, []
         return window
 
 
-def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
-                     progress=None, start_rotations=None, track: bool = False, previous=None,
-                     search: bool = True, extrapolate: bool = True):
+def refine_rotations(
+    refiner: SilhouetteRefiner,
+    model,
+    rotations,
+    world,
+    cameras,
+    masks_rows,
+    progress=None,
+    start_rotations=None,
+    track: bool = False,
+    previous=None,
+    search: bool = True,
+    extrapolate: bool = True,
+):
     """Refine per-frame local rotations (N, B, 3, 3) in ``model.bone_names`` order and world
     root positions (N, 3) against ``masks_rows[f][c]`` (camera c's mask, or None when the view
     is missing). Frames with no root position or no view are left as they are.
@@ -126,36 +145,50 @@ def refine_rotations(refiner: SilhouetteRefiner, model, rotations, world, camera
     def answer(refined):
         names, local = local_rotations(model.skeleton, refined)
         index = {n: j for j, n in enumerate(names)}
-        return (local[0, [index[n] for n in model.bone_names]],
-                asf_to_world(root_translation(model.skeleton, refined)[0] * model.skeleton.scale))
+        return (
+            local[0, [index[n] for n in model.bone_names]],
+            asf_to_world(root_translation(model.skeleton, refined)[0] * model.skeleton.scale),
+        )
 
     for f in range(len(rotations)):
         views = [(c, m) for c, m in zip(cameras, masks_rows[f]) if m is not None]
-        info = {"cost_before": np.nan, "cost_after": np.nan, "seconds": 0.0, "start": -1, "turned": False,
-                "reversed": False, "tumbled": False, "nfev": 0}
+        info = {
+            "cost_before": np.nan,
+            "cost_after": np.nan,
+            "seconds": 0.0,
+            "start": -1,
+            "turned": False,
+            "reversed": False,
+            "tumbled": False,
+            "nfev": 0,
+        }
         if views and np.all(np.isfinite(world[f])):
             cams, masks = [c for c, _ in views], [m for _, m in views]
-            root = world_to_asf_root(world[f:f + 1], model.skeleton.scale)
-            motion = rotations_to_motion(model, rotations[f:f + 1], root, [0])
+            root = world_to_asf_root(world[f : f + 1], model.skeleton.scale)
+            motion = rotations_to_motion(model, rotations[f : f + 1], root, [0])
             starts = []
             if start_rotations is not None:
                 k = len(start_rotations[f])
-                many = rotations_to_motion(model, np.asarray(start_rotations[f]), np.repeat(root, k, 0),
-                                           np.arange(k))
+                many = rotations_to_motion(model, np.asarray(start_rotations[f]), np.repeat(root, k, 0), np.arange(k))
                 starts = [many.select([j]) for j in range(k)]
             before = None
             if track and last is not None:
                 before = rotations_to_motion(model, last[None], root, [0])
                 if extrapolate and ahead is not None and f - 1 in done:
                     starts.append(rotations_to_motion(model, ahead[None], root, [0]))
-            refined, info = refiner.refine(motion, cams, masks, model.skeleton, starts, previous=before,
-                                           search=search)
+            refined, info = refiner.refine(motion, cams, masks, model.skeleton, starts, previous=before, search=search)
             info["reversed"] = info["tumbled"] = False
             if before is not None and f - 1 in done and _tumble_due(refiner, info["cost_after"], costs):
                 turned = _tumbled(last, np.radians(refiner.tumble_deg))
                 many = rotations_to_motion(model, turned, np.repeat(root, len(turned), 0), np.arange(len(turned)))
-                alt, alt_info = refiner.refine(many.select([0]), cams, masks, model.skeleton,
-                                               [many.select([j]) for j in range(1, len(turned))], search=False)
+                alt, alt_info = refiner.refine(
+                    many.select([0]),
+                    cams,
+                    masks,
+                    model.skeleton,
+                    [many.select([j]) for j in range(1, len(turned))],
+                    search=False,
+                )
                 if alt_info["cost_after"] < info["cost_after"]:
                     alt_info["nfev"] += info["nfev"]
                     refined, info = alt, {**alt_info, "reversed": False, "tumbled": True}
@@ -200,9 +233,20 @@ class _InOrder:
         return self.rows[self.order[i]]
 
 
-def refine_sequence(refiner: SilhouetteRefiner, model, rotations, world, cameras, masks_rows,
-                    passes: int = 3, progress=None, start_rotations=None, previous=None,
-                    search_passes: int = 1, extrapolate: bool = True):
+def refine_sequence(
+    refiner: SilhouetteRefiner,
+    model,
+    rotations,
+    world,
+    cameras,
+    masks_rows,
+    passes: int = 3,
+    progress=None,
+    start_rotations=None,
+    previous=None,
+    search_passes: int = 1,
+    extrapolate: bool = True,
+):
     """Refine consecutive frames of a take with tracking, ``passes`` times, alternating
     forwards and backwards. A frame that converged hands its pose to its neighbours in both
     directions, so one well-fitted frame repairs the frames before it as well as after it;
@@ -220,9 +264,19 @@ def refine_sequence(refiner: SilhouetteRefiner, model, rotations, world, cameras
         order = np.arange(n) if p % 2 == 0 else np.arange(n)[::-1]
         starts = start_rotations if p == 0 else None
         out, out_world, infos = refine_rotations(
-            refiner, model, rotations[order], world[order], cameras, _InOrder(masks_rows, order),
-            None, starts, track=True, previous=previous if p == 0 else None, search=p < search_passes,
-            extrapolate=extrapolate)
+            refiner,
+            model,
+            rotations[order],
+            world[order],
+            cameras,
+            _InOrder(masks_rows, order),
+            None,
+            starts,
+            track=True,
+            previous=previous if p == 0 else None,
+            search=p < search_passes,
+            extrapolate=extrapolate,
+        )
         rotations[order], world[order] = out, out_world
         infos = [infos[i] for i in np.argsort(order)]
         if progress is not None:

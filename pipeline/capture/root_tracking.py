@@ -43,6 +43,7 @@ BOX_SIDES = ("left", "top", "right", "bottom")
 
 # --- what a silhouette tells -------------------------------------------------------------------
 
+
 @dataclass
 class SilhouetteObservation:
     """Centroid (u, v) and box (left, top, right, bottom) in pixel-edge coordinates, and
@@ -84,13 +85,13 @@ def observations_from_points(cameras, points) -> dict:
     for cam in cameras:
         uv = cam.project(points)
         box = np.concatenate([uv.min(axis=0), uv.max(axis=0)])
-        valid = np.array([box[0] > -0.5, box[1] > -0.5, box[2] < cam.width - 0.5,
-                          box[3] < cam.height - 0.5])
+        valid = np.array([box[0] > -0.5, box[1] > -0.5, box[2] < cam.width - 0.5, box[3] < cam.height - 0.5])
         out[cam.name] = SilhouetteObservation(uv.mean(axis=0), box, valid, len(uv))
     return out
 
 
 # --- step 1: rays through the centroids ------------------------------------------------------
+
 
 def closest_point_to_rays(origins, directions, weights=None) -> np.ndarray:
     """The point minimising Σ w_i · dist(point, ray_i)², rays given by origin and direction."""
@@ -121,8 +122,11 @@ class Triangulation:
     distances: dict  # camera → distance of the point from its centroid ray (m)
 
 
-def triangulate_centroids(cameras, centroids: dict, inlier_distance: float = 0.15,
-                          ) -> Triangulation | None:
+def triangulate_centroids(
+    cameras,
+    centroids: dict,
+    inlier_distance: float = 0.15,
+) -> Triangulation | None:
     """Least-squares point of the centroid rays of the views in ``centroids`` ({name: (u, v)}).
 
     With ≥ 3 views every pair proposes a point; the proposal within ``inlier_distance``
@@ -158,11 +162,11 @@ def triangulate_centroids(cameras, centroids: dict, inlier_distance: float = 0.1
     except PipelineError:
         return None
     dist = ray_distances(point, origins, dirs)
-    return Triangulation(point, [names[k] for k in chosen],
-                         {n: float(dist[k]) for k, n in enumerate(names)})
+    return Triangulation(point, [names[k] for k in chosen], {n: float(dist[k]) for k, n in enumerate(names)})
 
 
 # --- step 2: the root translation that explains the silhouettes -----------------------------
+
 
 @dataclass
 class RootFit:
@@ -192,8 +196,14 @@ class RootRefiner:
     when the observations are themselves centroids of projected points) or "both".
     """
 
-    def __init__(self, use: str = "box", outlier_residual: float = 0.05,
-                 max_iterations: int = 30, tolerance: float = 1e-7, step: float = 1e-4):
+    def __init__(
+        self,
+        use: str = "box",
+        outlier_residual: float = 0.05,
+        max_iterations: int = 30,
+        tolerance: float = 1e-7,
+        step: float = 1e-4,
+    ):
         if use not in ("box", "centroid", "both"):
             raise PipelineError(f"unknown refinement target {use!r}: box, centroid or both")
         self.use = use
@@ -202,8 +212,7 @@ class RootRefiner:
         self.tolerance = tolerance
         self.step = step
 
-    def _residuals(self, cam: Camera, obs: SilhouetteObservation, pts: np.ndarray, t,
-                   centre_of_body):
+    def _residuals(self, cam: Camera, obs: SilhouetteObservation, pts: np.ndarray, t, centre_of_body):
         """Residual vector (metres) and its Jacobian (k, 3) for one view."""
         depth = float(cam.to_camera(centre_of_body + t)[2])
         if depth <= 0:
@@ -215,8 +224,7 @@ class RootRefiner:
         h = self.step
         offsets = np.concatenate([np.eye(3) * h, -np.eye(3) * h])
         if self.use in ("box", "both"):
-            idx = [np.argmin(uv[:, 0]), np.argmin(uv[:, 1]), np.argmax(uv[:, 0]),
-                   np.argmax(uv[:, 1])]
+            idx = [np.argmin(uv[:, 0]), np.argmin(uv[:, 1]), np.argmax(uv[:, 0]), np.argmax(uv[:, 1])]
             for side, (k, comp) in enumerate(zip(idx, (0, 1, 0, 1))):
                 if not obs.valid_sides[side]:
                     continue
@@ -249,8 +257,9 @@ class RootRefiner:
             r = np.concatenate([p[0] for p in parts])
             J = np.concatenate([p[1] for p in parts])
             if len(r) < 3 or np.linalg.matrix_rank(J, tol=1e-9) < 3:
-                raise PipelineError("too few silhouette constraints to place the body "
-                                    f"({len(r)} usable box sides/centroid coordinates)")
+                raise PipelineError(
+                    f"too few silhouette constraints to place the body ({len(r)} usable box sides/centroid coordinates)"
+                )
             delta = np.linalg.lstsq(J, -r, rcond=None)[0]
             t += delta
             if np.linalg.norm(delta) < self.tolerance:
@@ -258,7 +267,7 @@ class RootRefiner:
         residuals = {}
         for c in cams:
             r, _ = self._residuals(c, obs[c.name], pts, t, centre)
-            residuals[c.name] = float(np.sqrt(np.mean(r ** 2))) if r.size else 0.0
+            residuals[c.name] = float(np.sqrt(np.mean(r**2))) if r.size else 0.0
         return t, residuals, iterations
 
     def fit(self, cameras, observations: dict, body_points, initial) -> RootFit:
@@ -294,11 +303,12 @@ class RootRefiner:
         for name in dropped:
             cam = next(c for c in cameras if c.name == name)
             r, _ = self._residuals(cam, observations[name], pts, t, pts.mean(axis=0))
-            all_residuals[name] = float(np.sqrt(np.mean(r ** 2))) if r.size else 0.0
+            all_residuals[name] = float(np.sqrt(np.mean(r**2))) if r.size else 0.0
         return RootFit(t, all_residuals, [c.name for c in cams], dropped, iterations)
 
 
 # --- the whole take --------------------------------------------------------------------------
+
 
 @dataclass
 class RootTrack:
@@ -321,22 +331,25 @@ class RootTracker:
     pose-free fallback.
     """
 
-    def __init__(self, use: str = "box", inlier_distance: float = 0.15,
-                 outlier_residual: float = 0.05, centre_offset=(0.0, 0.0, 0.0)):
+    def __init__(
+        self,
+        use: str = "box",
+        inlier_distance: float = 0.15,
+        outlier_residual: float = 0.05,
+        centre_offset=(0.0, 0.0, 0.0),
+    ):
         self.use = use
         self.inlier_distance = inlier_distance
         self.outlier_residual = outlier_residual
         self.centre_offset = centre_offset
 
-    def locate(self, cameras, masks: dict, body_points=None, frame: int = 0, quality=None,
-               previous=None):
+    def locate(self, cameras, masks: dict, body_points=None, frame: int = 0, quality=None, previous=None):
         """One frame: (position or None, centre or None, RootFit or None, method)."""
         cameras = list(cameras)
         obs = {}
         for cam in cameras:
             mask = masks.get(cam.name)
-            if mask is None or (quality is not None
-                                and quality.has(frame, cam.name, *UNUSABLE_FLAGS)):
+            if mask is None or (quality is not None and quality.has(frame, cam.name, *UNUSABLE_FLAGS)):
                 continue
             o = observe_mask(mask)
             if o is not None:
@@ -353,8 +366,9 @@ class RootTracker:
             if quality is not None:
                 for name, d in tri.distances.items():
                     if name not in tri.inliers:
-                        quality.add(frame, name, "outlier_view",
-                                    f"silhouette centroid ray misses the others by {d:.2f} m")
+                        quality.add(
+                            frame, name, "outlier_view", f"silhouette centroid ray misses the others by {d:.2f} m"
+                        )
             return centre + np.asarray(self.centre_offset, float), centre, None, "triangulated"
         pts = np.asarray(body_points, dtype=float).reshape(-1, 3)
         if centre is not None:
@@ -374,9 +388,12 @@ class RootTracker:
             return initial, centre, None, "triangulated"
         if quality is not None:
             for name in fit.dropped:
-                quality.add(frame, name, "outlier_view",
-                            f"silhouette box disagrees with the other views by "
-                            f"{fit.residuals[name]:.3f} m")
+                quality.add(
+                    frame,
+                    name,
+                    "outlier_view",
+                    f"silhouette box disagrees with the other views by {fit.residuals[name]:.3f} m",
+                )
         return fit.position, centre, fit, "refined"
 
     def track(self, cameras, frames, body_points=None, quality=None) -> RootTrack:
@@ -398,11 +415,18 @@ class RootTracker:
             methods.append(how)
             if pos is not None:
                 previous = pos
-        return RootTrack(np.asarray(numbers, dtype=int), np.array(positions).reshape(-1, 3),
-                         np.array(centres).reshape(-1, 3), residuals, used, methods)
+        return RootTrack(
+            np.asarray(numbers, dtype=int),
+            np.array(positions).reshape(-1, 3),
+            np.array(centres).reshape(-1, 3),
+            residuals,
+            used,
+            methods,
+        )
 
 
 # --- world ↔ ASF ------------------------------------------------------------------------------
+
 
 def world_to_asf_root(world_positions, skeleton_scale: float) -> np.ndarray:
     """World metres (Z-up) → AMC root translation in ASF length units (Y-up).

@@ -128,14 +128,24 @@ class BackgroundSegmenter:
     for a whole synchronised frame.
     """
 
-    def __init__(self, method: str = "median", threshold: float = 5.0,
-                 shadow_suppression: bool = True, shadow_darkest: float = 0.35,
-                 shadow_chroma: float = 0.06, compensate_illumination: bool = True,
-                 noise_floor: float = 2.0, edge_shake: float = 0.3,
-                 open_size: float = 0.004, close_size: float = 0.006,
-                 keep_fraction: float = 0.1, hole_fraction: float | None = 0.02,
-                 min_area_fraction: float = 0.0005, max_area_fraction: float = 0.6,
-                 max_samples: int = 30):
+    def __init__(
+        self,
+        method: str = "median",
+        threshold: float = 5.0,
+        shadow_suppression: bool = True,
+        shadow_darkest: float = 0.35,
+        shadow_chroma: float = 0.06,
+        compensate_illumination: bool = True,
+        noise_floor: float = 2.0,
+        edge_shake: float = 0.3,
+        open_size: float = 0.004,
+        close_size: float = 0.006,
+        keep_fraction: float = 0.1,
+        hole_fraction: float | None = 0.02,
+        min_area_fraction: float = 0.0005,
+        max_area_fraction: float = 0.6,
+        max_samples: int = 30,
+    ):
         self.method = method
         self.threshold = threshold
         self.shadow_suppression = shadow_suppression
@@ -165,8 +175,7 @@ class BackgroundSegmenter:
         """Learn each camera's background from the first ``n_frames`` of ``frames``, an
         iterable of ``(frame_number, {camera: image or None})`` such as a Footage."""
         if self.method not in METHODS:
-            raise PipelineError(f"unknown background method {self.method!r}; "
-                                f"choose one of {', '.join(METHODS)}")
+            raise PipelineError(f"unknown background method {self.method!r}; choose one of {', '.join(METHODS)}")
         if n_frames < 1:
             raise PipelineError(f"need at least one frame to learn the background, got {n_frames}")
         step = max(1, math.ceil(n_frames / self.max_samples))
@@ -182,8 +191,10 @@ class BackgroundSegmenter:
                     model = mog2.get(cam)
                     if model is None:
                         model = mog2[cam] = cv2.createBackgroundSubtractorMOG2(
-                            history=max(2, n_frames), varThreshold=self.threshold ** 2,
-                            detectShadows=self.shadow_suppression)
+                            history=max(2, n_frames),
+                            varThreshold=self.threshold**2,
+                            detectShadows=self.shadow_suppression,
+                        )
                         model.setShadowThreshold(self.shadow_darkest)
                     model.apply(np.ascontiguousarray(image[..., :3]), learningRate=-1)
                 elif count % step == 0:
@@ -191,8 +202,7 @@ class BackgroundSegmenter:
         if self.method == "mog2":
             if not mog2:
                 raise PipelineError("no readable frame to learn the background from")
-            self.backgrounds_ = {cam: _CameraBackground(m.getBackgroundImage(), None, m)
-                                 for cam, m in mog2.items()}
+            self.backgrounds_ = {cam: _CameraBackground(m.getBackgroundImage(), None, m) for cam, m in mog2.items()}
             return self
         if not samples:
             raise PipelineError("no readable frame to learn the background from")
@@ -215,8 +225,7 @@ class BackgroundSegmenter:
             raise PipelineError("the segmenter has no background yet: fit it first")
         bg = self.backgrounds_.get(camera)
         if bg is None:
-            raise PipelineError(f"camera {camera!r}: no background (no plate, or no readable "
-                                "frame while learning)")
+            raise PipelineError(f"camera {camera!r}: no background (no plate, or no readable frame while learning)")
         return bg
 
     def foreground(self, camera: str, image) -> np.ndarray:
@@ -224,8 +233,9 @@ class BackgroundSegmenter:
         bg = self._background(camera)
         img = _as_float(image)
         if img.shape[:2] != bg.shape:
-            raise PipelineError(f"camera {camera!r}: image is {img.shape[1]}x{img.shape[0]}, "
-                                f"its background {bg.shape[1]}x{bg.shape[0]}")
+            raise PipelineError(
+                f"camera {camera!r}: image is {img.shape[1]}x{img.shape[0]}, its background {bg.shape[1]}x{bg.shape[0]}"
+            )
         if self.compensate_illumination:
             img = img / illumination_gain(img, bg.image)
         if bg.mog2 is not None:
@@ -239,8 +249,7 @@ class BackgroundSegmenter:
             alpha = np.einsum("hwc,hwc->hw", img, bg.image) / bg.norm2
             # |I − αB|² = |I|² − α²|B|² for the projection αB of I onto B.
             chroma2 = np.einsum("hwc,hwc->hw", img, img) - np.square(alpha) * bg.norm2
-            same_chroma = ((chroma2 < limit2)
-                           | (chroma2 < np.square(self.shadow_chroma * alpha) * bg.norm2))
+            same_chroma = (chroma2 < limit2) | (chroma2 < np.square(self.shadow_chroma * alpha) * bg.norm2)
             shadow = same_chroma & (alpha >= self.shadow_darkest) & (alpha < 1.0)
             fg &= ~shadow
         return fg
@@ -269,8 +278,7 @@ class BackgroundSegmenter:
         count, labels, stats, _ = cv2.connectedComponentsWithStats(1 - mask, connectivity=4)
         border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
         limit = np.inf if self.hole_fraction is None else self.hole_fraction * mask.sum()
-        holes = [k for k in range(1, count)
-                 if k not in border and stats[k, cv2.CC_STAT_AREA] <= limit]
+        holes = [k for k in range(1, count) if k not in border and stats[k, cv2.CC_STAT_AREA] <= limit]
         if holes:
             mask = mask | np.isin(labels, holes).astype(np.uint8)
         return mask
@@ -315,8 +323,7 @@ class BackgroundSegmenter:
 
 def mask_flags(mask, min_area_fraction: float = 0.0005, max_area_fraction: float = 0.6):
     """The flags of :meth:`BackgroundSegmenter.flags` for ready-made masks."""
-    checker = BackgroundSegmenter(min_area_fraction=min_area_fraction,
-                                  max_area_fraction=max_area_fraction)
+    checker = BackgroundSegmenter(min_area_fraction=min_area_fraction, max_area_fraction=max_area_fraction)
     return checker.flags(mask)
 
 
@@ -328,8 +335,12 @@ def iou(a, b) -> float:
     return 1.0 if union == 0 else np.count_nonzero(a & b) / union
 
 
-def silhouette_stream(footage, plates: dict | None = None, background_frames: int | None = None,
-                      segmenter: BackgroundSegmenter | None = None):
+def silhouette_stream(
+    footage,
+    plates: dict | None = None,
+    background_frames: int | None = None,
+    segmenter: BackgroundSegmenter | None = None,
+):
     """(frame_number, {camera: mask or None}) for a whole take, whatever the input kind.
 
     ``footage`` is a :class:`pipeline.capture.footage.Footage`. Ready-made masks pass through
@@ -353,11 +364,14 @@ def silhouette_stream(footage, plates: dict | None = None, background_frames: in
     elif background_frames:
         segmenter.fit_frames(footage.frames(limit=background_frames), background_frames)
     else:
-        raise PipelineError("colour footage needs a background: clean plates (--background "
-                            "DIR) or a number of frames to learn it from (--background-frames N)")
+        raise PipelineError(
+            "colour footage needs a background: clean plates (--background "
+            "DIR) or a number of frames to learn it from (--background-frames N)"
+        )
     missing = [n for n in footage.names if n not in segmenter.backgrounds_]
     if missing:
-        raise PipelineError(f"camera {missing[0]!r}: no background (no readable frame among "
-                            "the frames it was to be learned from)")
+        raise PipelineError(
+            f"camera {missing[0]!r}: no background (no readable frame among the frames it was to be learned from)"
+        )
     for frame, images in footage:
         yield frame, segmenter.segment_frame(frame, images, footage.quality)

@@ -32,15 +32,19 @@ def _model_cameras(model: TrainedModel, calibration):
     by_name = {c.name: c for c in calibration}
     missing = [n for n in model.camera_names if n not in by_name]
     if missing:
-        raise PipelineError(f"the calibration has no camera {missing[0]!r}; the model was trained "
-                            f"on {', '.join(model.camera_names)} (calibration: {', '.join(by_name)})")
+        raise PipelineError(
+            f"the calibration has no camera {missing[0]!r}; the model was trained "
+            f"on {', '.join(model.camera_names)} (calibration: {', '.join(by_name)})"
+        )
     cams = [by_name[n] for n in model.camera_names]
     scales = []
     for cam, (w, h) in zip(cams, model.info["image_sizes"]):
         scales.append(w / cam.width)
         if abs(h / cam.height - w / cam.width) > 0.02:
-            raise PipelineError(f"camera {cam.name!r}: the model's images ({w}x{h}) do not have the "
-                                f"calibration's aspect ratio ({cam.width}x{cam.height})")
+            raise PipelineError(
+                f"camera {cam.name!r}: the model's images ({w}x{h}) do not have the "
+                f"calibration's aspect ratio ({cam.width}x{cam.height})"
+            )
     return cams, float(np.median(scales))
 
 
@@ -69,11 +73,26 @@ def _fill_rotations(rotations, valid):
     return out
 
 
-def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_dir=None,
-            background=None, background_frames=None, blend=None, smooth: float = 1.0,
-            fps: float = 120.0, mode: str = "fast", batch: int = 128, first_frame: int = 0,
-            refine: bool = False, refine_starts: int = 0, refine_passes: int = 3,
-            refine_search: bool = True) -> dict:
+def capture(
+    model_path,
+    cameras_path,
+    out,
+    videos=None,
+    frames_dir=None,
+    masks_dir=None,
+    background=None,
+    background_frames=None,
+    blend=None,
+    smooth: float = 1.0,
+    fps: float = 120.0,
+    mode: str = "fast",
+    batch: int = 128,
+    first_frame: int = 0,
+    refine: bool = False,
+    refine_starts: int = 0,
+    refine_passes: int = 3,
+    refine_search: bool = True,
+) -> dict:
     """Run a whole capture; returns a summary dict. ``smooth`` is in seconds-free units:
     the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off)."""
     sources = [s is not None for s in (videos, frames_dir, masks_dir)]
@@ -89,8 +108,12 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
     cams, model_scale = _model_cameras(model, load_calibration(cameras_path))
     work_scale = min(1.0, max(model_scale, SEGMENT_SCALE_MIN))
     if videos is not None:
-        footage = open_videos(cams, parse_camera_files(videos) if not isinstance(videos, dict) else videos,
-                              scale=work_scale, first_frame=first_frame)
+        footage = open_videos(
+            cams,
+            parse_camera_files(videos) if not isinstance(videos, dict) else videos,
+            scale=work_scale,
+            first_frame=first_frame,
+        )
     elif frames_dir is not None:
         footage = open_image_folders(cams, frames_dir, "images", scale=work_scale)
     else:
@@ -101,8 +124,10 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
         if background is not None:
             plates = read_background_plates(cams, background, scale=work_scale)
         elif not background_frames:
-            raise PipelineError("colour footage needs a background: --background DIR with "
-                                "<camera>.png clean plates, or --background-frames N")
+            raise PipelineError(
+                "colour footage needs a background: --background DIR with "
+                "<camera>.png clean plates, or --background-frames N"
+            )
     model_sizes = [tuple(s) for s in model.info["image_sizes"]]
     names = model.camera_names
     estimator = model.estimator
@@ -119,31 +144,45 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
         mask_dir = tmp / "masks"
         for name in names:
             (mask_dir / name).mkdir(parents=True)
-        stream = silhouette_stream(footage, plates=plates,
-                                   background_frames=None if plates is not None else background_frames)
+        stream = silhouette_stream(
+            footage, plates=plates, background_frames=None if plates is not None else background_frames
+        )
 
         def flush(frames, masks_work):
             small = [[_resize_mask(m[c], model_sizes[c]) for m in masks_work] for c in range(len(names))]
             present = np.array([[s is not None and s.any() for s in small[c]] for c in range(len(names))]).T
-            views = [np.stack([s if s is not None else np.zeros(model_sizes[c][::-1], np.uint8)
-                               for s in small[c]]) for c in range(len(names))]
+            views = [
+                np.stack([s if s is not None else np.zeros(model_sizes[c][::-1], np.uint8) for s in small[c]])
+                for c in range(len(names))
+            ]
             rotations, quality = estimator.predict_with_quality(views, mode=mode)
             points = body(rotations)
             world = []
             for i, frame in enumerate(frames):
-                pos = tracker.locate(footage.cameras, {n: masks_work[i][c] for c, n in enumerate(names)},
-                                     points[i], frame, footage.quality)[0]
+                pos = tracker.locate(
+                    footage.cameras,
+                    {n: masks_work[i][c] for c, n in enumerate(names)},
+                    points[i],
+                    frame,
+                    footage.quality,
+                )[0]
                 world.append(np.full(3, np.nan) if pos is None else np.asarray(pos))
             if refiner is not None:
                 by_name = {c.name: c for c in footage.cameras}
                 # the track goes on from the last frame of the batch before
                 previous = results["rotations"][-1][-1] if results["rotations"] else None
-                starts = (estimator.candidates(views, refine_starts)
-                          if refine_starts > 0 else None)
-                rotations, world, _ = refine_sequence(refiner, model, rotations, np.array(world),
-                                                      [by_name[n] for n in names], masks_work,
-                                                      refine_passes, start_rotations=starts,
-                                                      previous=previous)
+                starts = estimator.candidates(views, refine_starts) if refine_starts > 0 else None
+                rotations, world, _ = refine_sequence(
+                    refiner,
+                    model,
+                    rotations,
+                    np.array(world),
+                    [by_name[n] for n in names],
+                    masks_work,
+                    refine_passes,
+                    start_rotations=starts,
+                    previous=previous,
+                )
             results["world"].extend(list(world))
             results["frames"].extend(frames)
             results["rotations"].append(rotations)
@@ -184,12 +223,15 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
         off = qual.get("off_manifold", np.zeros(len(frame_ids), bool))
         weights = np.where(off, weights * 0.25, weights)
         if strength > 0 and len(frame_ids) > 2:
-            smoothed_rot = smooth_rotations(np.where(valid[:, None, None, None], rotations, np.nan),
-                                            strength, weights)
+            smoothed_rot = smooth_rotations(np.where(valid[:, None, None, None], rotations, np.nan), strength, weights)
             smoothed_world = smooth_translations(np.where(lost[:, None], np.nan, world), strength, weights)
             smoothed_world = fill_position_gaps(smoothed_world)
-            final = rotations_to_motion(model, _fill_rotations(smoothed_rot, np.all(np.isfinite(smoothed_rot), axis=(1, 2, 3))),
-                                        world_to_asf_root(smoothed_world, model.skeleton.scale), frame_ids)
+            final = rotations_to_motion(
+                model,
+                _fill_rotations(smoothed_rot, np.all(np.isfinite(smoothed_rot), axis=(1, 2, 3))),
+                world_to_asf_root(smoothed_world, model.skeleton.scale),
+                frame_ids,
+            )
         else:
             final = raw
         write_asf(model.skeleton, tmp / "actor.asf")
@@ -199,9 +241,14 @@ def capture(model_path, cameras_path, out, videos=None, frames_dir=None, masks_d
         report = _quality_report(frame_ids, names, present, qual, lost, weights, footage.quality)
         (tmp / "quality.json").write_text(json.dumps(report, indent=1) + "\n")
     if blend:
-        run_blender_job("scene_jobs:apply_take_to_blend", blend=str(blend), take=str(out),
-                        cameras=str(cameras_path), actor=str(model.actor_dir) if model.actor_dir else None,
-                        fps=fps)
+        run_blender_job(
+            "scene_jobs:apply_take_to_blend",
+            blend=str(blend),
+            take=str(out),
+            cameras=str(cameras_path),
+            actor=str(model.actor_dir) if model.actor_dir else None,
+            fps=fps,
+        )
     return report["summary"]
 
 
@@ -218,10 +265,16 @@ def _quality_report(frame_ids, names, present, qual, lost, weights, record) -> d
             flags.append("off_manifold")
         if lost[i]:
             flags.append("root_interpolated")
-        frames.append({"frame": int(frame), "cameras": cams,
-                       "distance_ratio": float(qual["distance_ratio"][i]),
-                       "residual_ratio": float(qual["residual_ratio"][i]),
-                       "confidence": float(weights[i]), "flags": flags})
+        frames.append(
+            {
+                "frame": int(frame),
+                "cameras": cams,
+                "distance_ratio": float(qual["distance_ratio"][i]),
+                "residual_ratio": float(qual["residual_ratio"][i]),
+                "confidence": float(weights[i]),
+                "flags": flags,
+            }
+        )
     summary = {
         "frames": int(len(frame_ids)),
         "frames_without_silhouette": int((~present.any(axis=1)).sum()),

@@ -43,11 +43,11 @@ def _model(model: str, strength: float):
     """Transition A, process noise Q (for r = 1) of the chosen motion model."""
     omega = 2.0 * math.pi / strength
     if model == "velocity":
-        q = omega ** 4
+        q = omega**4
         A = np.array([[1.0, 1.0], [0.0, 1.0]])
         Q = q * np.array([[1 / 3, 1 / 2], [1 / 2, 1.0]])
     elif model == "acceleration":
-        q = omega ** 6
+        q = omega**6
         A = np.array([[1.0, 1.0, 0.5], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])
         Q = q * np.array([[1 / 20, 1 / 8, 1 / 6], [1 / 8, 1 / 3, 1 / 2], [1 / 6, 1 / 2, 1.0]])
     else:
@@ -72,8 +72,7 @@ def _weights(weights, shape) -> np.ndarray:
     try:
         w = np.broadcast_to(w, shape)
     except ValueError:
-        raise PipelineError(f"confidence weights of shape {np.shape(weights)} do not match "
-                            f"{shape[0]} frames") from None
+        raise PipelineError(f"confidence weights of shape {np.shape(weights)} do not match {shape[0]} frames") from None
     return np.clip(np.nan_to_num(w, nan=0.0), 0.0, 1.0)
 
 
@@ -102,7 +101,7 @@ def kalman_smooth(measurements, strength: float, weights=None, model: str = "vel
     x[:, 0] = np.where(valid.any(axis=0), z[first, np.arange(k)], 0.0)
     count = np.maximum(valid.sum(axis=0), 1)
     zero = np.where(valid, z, 0.0)
-    spread2 = (zero ** 2).sum(axis=0) / count - (zero.sum(axis=0) / count) ** 2
+    spread2 = (zero**2).sum(axis=0) / count - (zero.sum(axis=0) / count) ** 2
     P = np.eye(n) * (1e4 * (1.0 + np.maximum(spread2, 0.0)))[:, None, None]
     xs_pred = np.empty((n_frames, k, n))
     Ps_pred = np.empty((n_frames, k, n, n))
@@ -136,6 +135,7 @@ def kalman_smooth(measurements, strength: float, weights=None, model: str = "vel
 
 
 # --- rotations ---------------------------------------------------------------------------------
+
 
 def continuous_quaternions(rotations) -> np.ndarray:
     """Quaternions (F, J, 4) of rotations (F, J, 3, 3), signs chosen so each bone's path is
@@ -185,8 +185,9 @@ def smooth_translations(positions, strength: float, weights=None, model: str = "
     return kalman_smooth(p, strength, weights, model)
 
 
-def smooth_motion(skeleton: Skeleton, motion: Motion, strength: float, weights=None,
-                  model: str = "velocity", smooth_root: bool = True) -> Motion:
+def smooth_motion(
+    skeleton: Skeleton, motion: Motion, strength: float, weights=None, model: str = "velocity", smooth_root: bool = True
+) -> Motion:
     """A Motion with every bone's rotation (and the root translation) smoothed.
 
     Each bone's rotation is smoothed as a rotation and converted back to its own DOFs at
@@ -201,14 +202,14 @@ def smooth_motion(skeleton: Skeleton, motion: Motion, strength: float, weights=N
         raise PipelineError("a bone has no valid frame at all: nothing to smooth it from")
     root = root_translation(skeleton, motion)
     if smooth_root:
-        w_root = None if weights is None else np.asarray(weights, float).reshape(
-            motion.n_frames, -1)[:, 0]
+        w_root = None if weights is None else np.asarray(weights, float).reshape(motion.n_frames, -1)[:, 0]
         root = smooth_translations(root, strength, w_root, model)
     extra = {name: np.asarray(v, float) for name, v in motion.channels.items() if name != "root"}
     return motion_from_local_rotations(skeleton, names, local, root, motion.frame_ids, extra)
 
 
 # --- how smooth -------------------------------------------------------------------------------
+
 
 def angular_velocity(rotations) -> np.ndarray:
     """Rotation vectors of R_{t+1} R_tᵀ (F − 1, ..., 3), radians per frame."""
@@ -243,10 +244,13 @@ def rotation_error(estimate, truth) -> np.ndarray:
     return np.degrees(rotation_angle(rel))
 
 
-def confidence_from_quality(quality, frame_numbers, camera_names,
-                            bad_flags=("missing", "unreadable", "empty", "too_large",
-                                       "outlier_view"),
-                            doubtful_flags=("touches_border",)) -> np.ndarray:
+def confidence_from_quality(
+    quality,
+    frame_numbers,
+    camera_names,
+    bad_flags=("missing", "unreadable", "empty", "too_large", "outlier_view"),
+    doubtful_flags=("touches_border",),
+) -> np.ndarray:
     """Per-frame confidence weights for the smoother from a capture's quality record.
 
     A view with a ``bad_flags`` flag counts 0, one with only ``doubtful_flags`` counts ½,

@@ -36,31 +36,49 @@ def _non_negative(text):
 
 # --------------------------------------------------------------------------- simulate-scan
 
+
 def _register_simulate_scan(actions):
     p = actions.add_parser(
-        "simulate-scan", help="simulate a laser scan (front + back range images) of a mesh",
+        "simulate-scan",
+        help="simulate a laser scan (front + back range images) of a mesh",
         description="Cast the rays of a terrestrial laser scanner (one range image per scanner "
         "position, first hit only) at a mesh in metres, add Gaussian range noise and outliers, "
-        "and write the merged point cloud without normals.")
+        "and write the merged point cloud without normals.",
+    )
     p.add_argument("mesh", type=Path, help="actor mesh (.obj or .ply, metres)")
     p.add_argument("--out", type=Path, required=True, help="point cloud to write (.ply or .xyz)")
-    p.add_argument("--views", default="front,back",
-                   help="scanner positions: front, back, left, right or azimuths in degrees "
-                   "about the up axis, comma-separated (default: front,back)")
-    p.add_argument("--noise-mm", type=_non_negative, default=2.0,
-                   help="standard deviation of the range noise along each ray, mm (default 2)")
-    p.add_argument("--outliers", type=_fraction, default=0.001,
-                   help="fraction of points that are outliers (default 0.001)")
-    p.add_argument("--points", type=int, default=100_000,
-                   help="about how many surface points over all views; sets the scanner's "
-                   "angular step (default 100000)")
+    p.add_argument(
+        "--views",
+        default="front,back",
+        help="scanner positions: front, back, left, right or azimuths in degrees "
+        "about the up axis, comma-separated (default: front,back)",
+    )
+    p.add_argument(
+        "--noise-mm",
+        type=_non_negative,
+        default=2.0,
+        help="standard deviation of the range noise along each ray, mm (default 2)",
+    )
+    p.add_argument(
+        "--outliers", type=_fraction, default=0.001, help="fraction of points that are outliers (default 0.001)"
+    )
+    p.add_argument(
+        "--points",
+        type=int,
+        default=100_000,
+        help="about how many surface points over all views; sets the scanner's angular step (default 100000)",
+    )
     p.add_argument("--up", default="auto", help="up axis of the mesh, e.g. +Y or +Z (default: detect)")
-    p.add_argument("--front", default="auto",
-                   help="axis the actor faces, e.g. +Z or -Y (default: detect)")
-    p.add_argument("--distance", type=_positive_float, default=None,
-                   help="scanner distance from the actor, metres (default 1.5 x actor height)")
-    p.add_argument("--height", type=float, default=0.9,
-                   help="scanner height as a fraction of the actor's height (default 0.9)")
+    p.add_argument("--front", default="auto", help="axis the actor faces, e.g. +Z or -Y (default: detect)")
+    p.add_argument(
+        "--distance",
+        type=_positive_float,
+        default=None,
+        help="scanner distance from the actor, metres (default 1.5 x actor height)",
+    )
+    p.add_argument(
+        "--height", type=float, default=0.9, help="scanner height as a fraction of the actor's height (default 0.9)"
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--ascii", action="store_true", help="write ASCII instead of binary PLY")
     p.set_defaults(func=_simulate_scan)
@@ -76,36 +94,60 @@ def _simulate_scan(args):
     vertices, faces = pointcloud.read_mesh(args.mesh)
     up = None if args.up == "auto" else sim.parse_axis(args.up)
     front = None if args.front == "auto" else sim.parse_axis(args.front)
-    scan = sim.simulate_scan(vertices, faces, views=args.views, up=up, front=front,
-                             n_points=args.points, noise_mm=args.noise_mm, outliers=args.outliers,
-                             distance=args.distance, height=args.height, seed=args.seed)
-    comments = [f"simulated laser scan of {args.mesh.name}: views {args.views}, "
-                f"noise {args.noise_mm:g} mm, outliers {args.outliers:g}, seed {args.seed}",
-                f"up {sim.axis_name(scan.up)} front {sim.axis_name(scan.front)}"]
+    scan = sim.simulate_scan(
+        vertices,
+        faces,
+        views=args.views,
+        up=up,
+        front=front,
+        n_points=args.points,
+        noise_mm=args.noise_mm,
+        outliers=args.outliers,
+        distance=args.distance,
+        height=args.height,
+        seed=args.seed,
+    )
+    comments = [
+        f"simulated laser scan of {args.mesh.name}: views {args.views}, "
+        f"noise {args.noise_mm:g} mm, outliers {args.outliers:g}, seed {args.seed}",
+        f"up {sim.axis_name(scan.up)} front {sim.axis_name(scan.front)}",
+    ]
     comments += [f"scanner {i} at {x:.4f} {y:.4f} {z:.4f}" for i, (x, y, z) in enumerate(scan.scanners)]
     pointcloud.write_point_cloud(args.out, scan.points, binary=not args.ascii, comments=comments)
     counts = [int((scan.view == i).sum()) for i in range(len(scan.scanners))]
-    print(f"scan: {len(scan.points)} points ({', '.join(map(str, counts))} per view, "
-          f"{scan.n_outliers} outliers), up {sim.axis_name(scan.up)}, front "
-          f"{sim.axis_name(scan.front)}, step {scan.pitch * 1e3:.3g} mrad -> {args.out}")
+    print(
+        f"scan: {len(scan.points)} points ({', '.join(map(str, counts))} per view, "
+        f"{scan.n_outliers} outliers), up {sim.axis_name(scan.up)}, front "
+        f"{sim.axis_name(scan.front)}, step {scan.pitch * 1e3:.3g} mrad -> {args.out}"
+    )
     return 0
 
 
 # --------------------------------------------------------------------------- reconstruct
 
+
 def _register_reconstruct(actions):
     p = actions.add_parser(
-        "reconstruct", help="scan point cloud -> watertight mesh (RBF implicit surface)",
+        "reconstruct",
+        help="scan point cloud -> watertight mesh (RBF implicit surface)",
         description="Fit an RBF implicit surface to a scanned point cloud (report §4.2: scan "
         "points at f = 0, off-surface points at f = ±d along estimated normals, system (6)-(7), "
         "solved fast by centre reduction, a greedy global fit and a partition of unity of local "
-        "fits), then extract its zero level set as a closed, outward-oriented triangle mesh.")
+        "fits), then extract its zero level set as a closed, outward-oriented triangle mesh.",
+    )
     p.add_argument("scan", type=Path, help="point cloud (.ply, .xyz/.txt/.pts, .obj vertices)")
     p.add_argument("--out", type=Path, required=True, help="mesh to write (.obj or .ply)")
-    p.add_argument("--grid-spacing", type=_positive_float, default=None,
-                   help="marching-cubes step in the scan's units (default: from the point spacing)")
-    p.add_argument("--use-normals", action="store_true",
-                   help="trust the file's normals as oriented outwards instead of estimating them")
+    p.add_argument(
+        "--grid-spacing",
+        type=_positive_float,
+        default=None,
+        help="marching-cubes step in the scan's units (default: from the point spacing)",
+    )
+    p.add_argument(
+        "--use-normals",
+        action="store_true",
+        help="trust the file's normals as oriented outwards instead of estimating them",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_reconstruct)
 
@@ -123,45 +165,63 @@ def _reconstruct(args):
         raise PipelineError(f"{args.scan}: --use-normals given but the file has no normals")
     surface = RBFSurface(verbose=not args.quiet).fit(cloud.points, normals)
     vertices, faces = surface.mesh(args.grid_spacing)
-    comments = [f"RBF implicit surface of {args.scan.name} ({len(cloud)} points)",
-                f"fitting error max {surface.fit_error_max_:.6g} rms {surface.fit_error_rms_:.6g}; "
-                f"evaluation error max {surface.evaluation_error_max_:.6g}"]
+    comments = [
+        f"RBF implicit surface of {args.scan.name} ({len(cloud)} points)",
+        f"fitting error max {surface.fit_error_max_:.6g} rms {surface.fit_error_rms_:.6g}; "
+        f"evaluation error max {surface.evaluation_error_max_:.6g}",
+    ]
     pointcloud.write_mesh(args.out, vertices, faces, comments=comments)
-    print(f"mesh: {len(vertices)} vertices, {len(faces)} triangles, "
-          f"{'watertight' if surface.watertight_ else 'NOT watertight'}; fitting error (eq. 9) "
-          f"max {surface.fit_error_max_:.4g} rms {surface.fit_error_rms_:.4g}; evaluation error "
-          f"(eq. 10) max {surface.evaluation_error_max_:.4g} -> {args.out}")
+    print(
+        f"mesh: {len(vertices)} vertices, {len(faces)} triangles, "
+        f"{'watertight' if surface.watertight_ else 'NOT watertight'}; fitting error (eq. 9) "
+        f"max {surface.fit_error_max_:.4g} rms {surface.fit_error_rms_:.4g}; evaluation error "
+        f"(eq. 10) max {surface.evaluation_error_max_:.4g} -> {args.out}"
+    )
     return 0
 
 
 # --------------------------------------------------------------------------- build
 
+
 def _register_build(actions):
     p = actions.add_parser(
-        "build", help="mesh or scan + template ASF -> rigged, skinned actor directory",
+        "build",
+        help="mesh or scan + template ASF -> rigged, skinned actor directory",
         description="Fit a CMU-style template skeleton inside an actor's mesh (or a scan, "
         "reconstructed first) from the geometry alone, compute skin weights and write "
         "ACTOR_DIR: actor.asf (template hierarchy and DOFs, fitted lengths), bind.amc (the "
         "mesh's pose), mesh.obj (metres, +Y up), weights.npz, actor.blend (armature + skinned "
-        "mesh, Z-up) and fit_report.json. Nothing is left behind on error.")
+        "mesh, Z-up) and fit_report.json. Nothing is left behind on error.",
+    )
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--mesh", type=Path, help="actor mesh (.obj or .ply, metres)")
-    source.add_argument("--points", type=Path, help="scan point cloud (.ply, .xyz, ...): "
-                        "reconstructed into a mesh first (RBF implicit surface)")
-    p.add_argument("--asf", type=Path, required=True,
-                   help="template skeleton (CMU-style ASF) whose hierarchy and DOFs to keep")
+    source.add_argument(
+        "--points",
+        type=Path,
+        help="scan point cloud (.ply, .xyz, ...): reconstructed into a mesh first (RBF implicit surface)",
+    )
+    p.add_argument(
+        "--asf", type=Path, required=True, help="template skeleton (CMU-style ASF) whose hierarchy and DOFs to keep"
+    )
     p.add_argument("--out", type=Path, required=True, help="actor directory to write")
     p.add_argument("--up", default=None, help="up axis of the input, e.g. +Y or +Z (default: detect)")
-    p.add_argument("--front", default=None,
-                   help="axis the actor faces, e.g. +Z or -Y (default: detect)")
-    p.add_argument("--weights", choices=("envelope", "heat"), default="heat",
-                   help="skin weights: Blender's bone heat, falling back to envelopes where heat "
-                   "fails (default; fewer shoulder artefacts on raised arms), or the capsule "
-                   "envelopes of the report's §3.4")
+    p.add_argument("--front", default=None, help="axis the actor faces, e.g. +Z or -Y (default: detect)")
+    p.add_argument(
+        "--weights",
+        choices=("envelope", "heat"),
+        default="heat",
+        help="skin weights: Blender's bone heat, falling back to envelopes where heat "
+        "fails (default; fewer shoulder artefacts on raised arms), or the capsule "
+        "envelopes of the report's §3.4",
+    )
     p.add_argument("--no-blend", action="store_true", help="skip actor.blend (no Blender needed)")
-    p.add_argument("--max-faces", type=int, default=40000,
-                   help="simplify denser meshes (a reconstructed scan) to about this many triangles; "
-                   "rendering and skinning cost grows with the count (default 40000)")
+    p.add_argument(
+        "--max-faces",
+        type=int,
+        default=40000,
+        help="simplify denser meshes (a reconstructed scan) to about this many triangles; "
+        "rendering and skinning cost grows with the count (default 40000)",
+    )
     p.set_defaults(func=_build)
 
 
@@ -169,9 +229,18 @@ def _build(args):
     # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
     from ..actor import build_actor, summary_lines
 
-    report = build_actor(args.out, args.asf, mesh=args.mesh, points=args.points, up=args.up,
-                         front=args.front, weights=args.weights, blend=not args.no_blend,
-                         max_faces=args.max_faces, progress=lambda message: print(message, flush=True))
+    report = build_actor(
+        args.out,
+        args.asf,
+        mesh=args.mesh,
+        points=args.points,
+        up=args.up,
+        front=args.front,
+        weights=args.weights,
+        blend=not args.no_blend,
+        max_faces=args.max_faces,
+        progress=lambda message: print(message, flush=True),
+    )
     for line in summary_lines(report):
         print(line)
     print(f"actor -> {args.out} ({report['seconds']:.1f} s)")
@@ -183,9 +252,11 @@ SUBVERBS = (_register_simulate_scan, _register_reconstruct, _register_build)
 
 def register(subparsers):
     parser = subparsers.add_parser(
-        "actor", help="actor meshes: simulate a scan, reconstruct a mesh from a scan, build a rigged actor",
+        "actor",
+        help="actor meshes: simulate a scan, reconstruct a mesh from a scan, build a rigged actor",
         description="Actor meshes: simulate-scan (mesh -> laser scan point cloud) and "
-        "reconstruct (scan -> watertight RBF mesh).")
+        "reconstruct (scan -> watertight RBF mesh).",
+    )
     actions = parser.add_subparsers(dest="actor_verb", metavar="SUBVERB")
     actions.required = True
     for add in SUBVERBS:

@@ -23,13 +23,22 @@ def register(subparsers):
     source.add_argument("--masks", metavar="DIR", help="silhouettes DIR/<camera>/<frame>.png, white = person")
     background = p.add_mutually_exclusive_group()
     background.add_argument("--background", metavar="DIR", help="clean plates DIR/<camera>.png")
-    background.add_argument("--background-frames", type=int, metavar="N",
-                            help="learn the background from the first N frames")
+    background.add_argument(
+        "--background-frames", type=int, metavar="N", help="learn the background from the first N frames"
+    )
     p.add_argument("--out", required=True, metavar="TAKE_DIR")
-    p.add_argument("--blend", metavar="SCENE.blend",
-                   help="also put the take as an Action on the actor in this .blend (created or updated)")
-    p.add_argument("--smooth", type=float, default=1.0, metavar="STRENGTH",
-                   help="temporal smoothing: 1 removes wiggles faster than 1/12 s; 0 turns it off")
+    p.add_argument(
+        "--blend",
+        metavar="SCENE.blend",
+        help="also put the take as an Action on the actor in this .blend (created or updated)",
+    )
+    p.add_argument(
+        "--smooth",
+        type=float,
+        default=1.0,
+        metavar="STRENGTH",
+        help="temporal smoothing: 1 removes wiggles faster than 1/12 s; 0 turns it off",
+    )
     p.add_argument("--fps", type=float, default=120.0, help="frame rate of the footage (default 120)")
     p.add_argument("--mode", choices=("fast", "exact"), default="fast", help="placement of new frames")
     add_refine_arguments(p)
@@ -41,11 +50,24 @@ def _capture(args) -> int:
     # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
     from ..capture import capture
 
-    summary = capture(args.model, args.cameras, args.out, videos=args.videos, frames_dir=args.frames,
-                      masks_dir=args.masks, background=args.background,
-                      background_frames=args.background_frames, blend=args.blend, smooth=args.smooth,
-                      fps=args.fps, mode=args.mode, first_frame=args.first_frame,
-                      refine=args.refine, refine_starts=args.refine_starts,
-                      refine_passes=args.refine_passes, refine_search=args.refine_search)
+    summary = capture(
+        args.model,
+        args.cameras,
+        args.out,
+        videos=args.videos,
+        frames_dir=args.frames,
+        masks_dir=args.masks,
+        background=args.background,
+        background_frames=args.background_frames,
+        blend=args.blend,
+        smooth=args.smooth,
+        fps=args.fps,
+        mode=args.mode,
+        first_frame=args.first_frame,
+        refine=args.refine,
+        refine_starts=args.refine_starts,
+        refine_passes=args.refine_passes,
+        refine_search=args.refine_search,
+    )
     print(json.dumps(summary, indent=2))
     return 0

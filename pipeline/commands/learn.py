@@ -22,14 +22,27 @@ def register(subparsers):
     p.add_argument("--out", required=True, metavar="MODEL", help="model directory to write")
     p.add_argument("--method", choices=METHOD_NAMES, default="aligned")
     extra = p.add_mutually_exclusive_group()
-    extra.add_argument("--extra-poses", nargs="+", metavar="AMC", default=(),
-                       help="poses without images for the pose manifold (E_syn), from motion files")
-    extra.add_argument("--synthetic", type=int, default=0, metavar="N",
-                       help="N poses sampled within the ASF limits as extra pose points")
+    extra.add_argument(
+        "--extra-poses",
+        nargs="+",
+        metavar="AMC",
+        default=(),
+        help="poses without images for the pose manifold (E_syn), from motion files",
+    )
+    extra.add_argument(
+        "--synthetic",
+        type=int,
+        default=0,
+        metavar="N",
+        help="N poses sampled within the ASF limits as extra pose points",
+    )
     p.add_argument("--k-lle", type=int, help="neighbours of the LLE graphs")
     p.add_argument("--k-gen", type=int, help="neighbours whose poses make an estimate")
-    p.add_argument("--weights", choices=("lle", "uniform"),
-                   help="how the neighbours' poses are combined: LLE reconstruction weights or a plain mean")
+    p.add_argument(
+        "--weights",
+        choices=("lle", "uniform"),
+        help="how the neighbours' poses are combined: LLE reconstruction weights or a plain mean",
+    )
     p.add_argument("--ratio", type=float, help="R: fraction of the pose points that have images")
     p.add_argument("--size", type=int, help="side of the square crop each view is resized to (default 60)")
     p.add_argument("--n-components", type=int, help="dimension d of the embedding")
@@ -47,8 +60,12 @@ def register(subparsers):
     q.add_argument("model", metavar="MODEL")
     q.add_argument("dataset", metavar="DATASET")
     q.add_argument("--out", required=True, metavar="ESTIMATE.amc")
-    q.add_argument("--mode", choices=("fast", "exact"), default="fast",
-                   help="fast: out-of-sample placement; exact: the report's enlarged eigenproblem")
+    q.add_argument(
+        "--mode",
+        choices=("fast", "exact"),
+        default="fast",
+        help="fast: out-of-sample placement; exact: the report's enlarged eigenproblem",
+    )
     q.add_argument("--quality", metavar="JSON", help="also write per-frame quality measures")
     add_refine_arguments(q)
     q.set_defaults(func=_predict)
@@ -57,24 +74,49 @@ def register(subparsers):
 def add_refine_arguments(parser) -> None:
     """--refine, --no-refine-search, --refine-starts and --refine-passes, shared by
     ``predict`` and ``capture``."""
-    parser.add_argument("--refine", action="store_true",
-                        help="fit each estimated pose to the silhouettes by posing the model's actor "
-                        "(analysis by synthesis; 5–8 s per frame for 3 passes on a 2-core machine)")
-    parser.add_argument("--no-refine-search", dest="refine_search", action="store_false",
-                        help="with --refine, skip the first pass's searches (each limb tried in the "
-                        "configurations of the training poses; a second track facing the other way): "
-                        "faster, but a limb on the wrong side or a body facing the wrong way stays so")
-    parser.add_argument("--refine-starts", type=int, default=0, metavar="K",
-                        help="with --refine, the first pass also starts from the method's K candidate "
-                        "poses (the training poses nearest where it searches: the common manifold "
-                        "for 'aligned'; not for 'ridge') and keeps the best fit (costs more)")
-    parser.add_argument("--refine-passes", type=int, default=3, metavar="N",
-                        help="with --refine, passes over the take, alternately forwards and backwards, "
-                        "each frame also starting from its neighbour's answer (default 3; N times the cost)")
+    parser.add_argument(
+        "--refine",
+        action="store_true",
+        help="fit each estimated pose to the silhouettes by posing the model's actor "
+        "(analysis by synthesis; 5–8 s per frame for 3 passes on a 2-core machine)",
+    )
+    parser.add_argument(
+        "--no-refine-search",
+        dest="refine_search",
+        action="store_false",
+        help="with --refine, skip the first pass's searches (each limb tried in the "
+        "configurations of the training poses; a second track facing the other way): "
+        "faster, but a limb on the wrong side or a body facing the wrong way stays so",
+    )
+    parser.add_argument(
+        "--refine-starts",
+        type=int,
+        default=0,
+        metavar="K",
+        help="with --refine, the first pass also starts from the method's K candidate "
+        "poses (the training poses nearest where it searches: the common manifold "
+        "for 'aligned'; not for 'ridge') and keeps the best fit (costs more)",
+    )
+    parser.add_argument(
+        "--refine-passes",
+        type=int,
+        default=3,
+        metavar="N",
+        help="with --refine, passes over the take, alternately forwards and backwards, "
+        "each frame also starting from its neighbour's answer (default 3; N times the cost)",
+    )
 
 
-_PARAMS = {"k_lle": "k_lle", "k_gen": "k_gen", "weights": "weights", "ratio": "ratio", "size": "size",
-           "n_components": "n_components", "mu": "mu", "mode": "mode"}
+_PARAMS = {
+    "k_lle": "k_lle",
+    "k_gen": "k_gen",
+    "weights": "weights",
+    "ratio": "ratio",
+    "size": "size",
+    "n_components": "n_components",
+    "mu": "mu",
+    "mode": "mode",
+}
 
 
 def _train(args) -> int:
@@ -91,10 +133,18 @@ def _train(args) -> int:
         if name not in valid:
             raise PipelineError(f"--{attr.replace('_', '-')} does not apply to method {args.method!r}")
         params[name] = value
-    model = train_model(args.datasets, args.out, method=args.method, extra_motions=args.extra_poses,
-                        synthetic=args.synthetic, seed=args.seed, **params)
-    print(f"model {model.path}: {args.method} on {model.info['n_frames']} frames, "
-          f"cameras {', '.join(model.camera_names)}")
+    model = train_model(
+        args.datasets,
+        args.out,
+        method=args.method,
+        extra_motions=args.extra_poses,
+        synthetic=args.synthetic,
+        seed=args.seed,
+        **params,
+    )
+    print(
+        f"model {model.path}: {args.method} on {model.info['n_frames']} frames, cameras {', '.join(model.camera_names)}"
+    )
     return 0
 
 
@@ -106,9 +156,15 @@ def _predict(args) -> int:
     from ..motion import write_amc
 
     model = open_model(args.model)
-    motion, quality = predict_dataset(model, args.dataset, mode=args.mode, refine=args.refine,
-                                      refine_starts=args.refine_starts, refine_passes=args.refine_passes,
-                                      refine_search=args.refine_search)
+    motion, quality = predict_dataset(
+        model,
+        args.dataset,
+        mode=args.mode,
+        refine=args.refine,
+        refine_starts=args.refine_starts,
+        refine_passes=args.refine_passes,
+        refine_search=args.refine_search,
+    )
     write_amc(motion, model.skeleton, args.out)
     if args.quality:
         table = {k: np.asarray(v).tolist() for k, v in quality.items()}

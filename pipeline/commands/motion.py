@@ -17,8 +17,12 @@ def register(subparsers):
     convert.add_argument("amc", help="motion file (MOTION.amc)")
     convert.add_argument("out", help="BVH file to write")
     convert.add_argument("--fps", type=float, default=120.0, help="frame rate (default 120, CMU's)")
-    convert.add_argument("--scale", choices=("metres", "inches", "asf"), default="metres",
-                         help="length unit of the BVH (default metres; asf keeps ASF units)")
+    convert.add_argument(
+        "--scale",
+        choices=("metres", "inches", "asf"),
+        default="metres",
+        help="length unit of the BVH (default metres; asf keeps ASF units)",
+    )
     convert.set_defaults(func=_convert)
 
     evaluate = subparsers.add_parser(
@@ -32,12 +36,17 @@ def register(subparsers):
     evaluate.add_argument("truth", help="true motion (AMC)")
     evaluate.add_argument("estimate", help="estimated motion (AMC)")
     evaluate.add_argument("--estimate-asf", help="skeleton of the estimate, if not --asf")
-    evaluate.add_argument("--bones", nargs="+", metavar="BONE",
-                          help="bones to score (default: the major bones of docs/conventions.md)")
-    evaluate.add_argument("--align", choices=("none", "intersect", "index"), default="none",
-                          help="how to pair frames when the two files' frame numbers differ: "
-                          "'intersect' scores the shared frame numbers, 'index' pairs by "
-                          "position; default: a mismatch is an error")
+    evaluate.add_argument(
+        "--bones", nargs="+", metavar="BONE", help="bones to score (default: the major bones of docs/conventions.md)"
+    )
+    evaluate.add_argument(
+        "--align",
+        choices=("none", "intersect", "index"),
+        default="none",
+        help="how to pair frames when the two files' frame numbers differ: "
+        "'intersect' scores the shared frame numbers, 'index' pairs by "
+        "position; default: a mismatch is an error",
+    )
     evaluate.set_defaults(func=_evaluate)
 
 
@@ -51,8 +60,9 @@ def _convert(args) -> int:
     skeleton = read_asf(args.asf)
     motion = read_amc(args.amc, skeleton)
     write_bvh(skeleton, motion, args.out, fps=args.fps, scale=args.scale)
-    print(f"wrote {args.out}: {motion.n_frames} frames, {len(skeleton.bones) + 1} joints, "
-          f"{args.scale}", file=sys.stderr)
+    print(
+        f"wrote {args.out}: {motion.n_frames} frames, {len(skeleton.bones) + 1} joints, {args.scale}", file=sys.stderr
+    )
     return 0
 
 
@@ -64,8 +74,9 @@ def _evaluate(args) -> int:
     est_skeleton = read_asf(args.estimate_asf) if args.estimate_asf else skeleton
     truth = read_amc(args.truth, skeleton)
     estimate = read_amc(args.estimate, est_skeleton)
-    report = evaluate_motions(skeleton, truth, estimate, bones=args.bones, align=args.align,
-                              estimate_skeleton=est_skeleton)
+    report = evaluate_motions(
+        skeleton, truth, estimate, bones=args.bones, align=args.align, estimate_skeleton=est_skeleton
+    )
     json.dump(report, sys.stdout, indent=2)
     sys.stdout.write("\n")
     return 0

@@ -22,4 +22,24 @@ from .rotations import (
     weighted_rotation_mean,
 )
 
-__all__ = ["ASF_TO_WORLD", "FileFormatError", "PipelineError", "Progress", "angle_between", "asf_to_world", "atomic_directory", "atomic_write", "axis_rotation", "euler_to_matrix", "matrix_to_euler", "matrix_to_quaternion", "project_to_rotation", "quaternion_to_matrix", "read_versioned_json", "rotation_angle", "run_blender_job", "weighted_rotation_mean", "write_text_atomic"]
+__all__ = [
+    "ASF_TO_WORLD",
+    "FileFormatError",
+    "PipelineError",
+    "Progress",
+    "angle_between",
+    "asf_to_world",
+    "atomic_directory",
+    "atomic_write",
+    "axis_rotation",
+    "euler_to_matrix",
+    "matrix_to_euler",
+    "matrix_to_quaternion",
+    "project_to_rotation",
+    "quaternion_to_matrix",
+    "read_versioned_json",
+    "rotation_angle",
+    "run_blender_job",
+    "weighted_rotation_mean",
+    "write_text_atomic",
+]

@@ -4,9 +4,7 @@ calibration world (metres, +Z up) that cameras, renders and Blender scenes share
 import numpy as np
 
 # ASF metres (x, y, z) -> world (x, -z, y): Blender's own mapping for Y-up files.
-ASF_TO_WORLD = np.array([[1.0, 0.0, 0.0],
-                         [0.0, 0.0, -1.0],
-                         [0.0, 1.0, 0.0]])
+ASF_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
 def asf_to_world(points) -> np.ndarray:

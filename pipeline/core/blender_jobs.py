@@ -28,7 +28,11 @@ def run_blender_job(target: str, timeout: float | None = None, echo: bool = True
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH")]))
     proc = subprocess.Popen(
         [sys.executable, "-m", "blender_addon.batch", target, json.dumps(kwargs)],
-        cwd=REPO_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=REPO_ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         out, err = proc.communicate(timeout=timeout)
@@ -39,13 +43,13 @@ def run_blender_job(target: str, timeout: float | None = None, echo: bool = True
     result = None
     for line in out.splitlines():
         if line.startswith(RESULT_MARK):
-            result = json.loads(line[len(RESULT_MARK):])
+            result = json.loads(line[len(RESULT_MARK) :])
         elif echo and line.strip() and not line.startswith(("Warning: ", "EGL")):
             print(line, file=sys.stderr)
     if proc.returncode != 0:
         messages = [ln for ln in err.splitlines() if ln.startswith("error: ")]
         if messages:
-            raise PipelineError(messages[-1][len("error: "):])
+            raise PipelineError(messages[-1][len("error: ") :])
         tail = "\n".join(err.strip().splitlines()[-8:])
         raise PipelineError(f"Blender job {target} failed (exit code {proc.returncode}):\n{tail}")
     return result

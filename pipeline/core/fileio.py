@@ -76,12 +76,15 @@ def read_versioned_json(path, format_name: str, version: int, made_by: str) -> d
     except FileNotFoundError:
         raise FileFormatError(path, f"missing; not made by {made_by}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FileFormatError(path, f"not valid JSON ({getattr(exc, 'msg', exc)})",
-                              getattr(exc, "lineno", None)) from None
+        raise FileFormatError(
+            path, f"not valid JSON ({getattr(exc, 'msg', exc)})", getattr(exc, "lineno", None)
+        ) from None
     if not isinstance(data, dict) or data.get("format") != format_name:
         found = data.get("format") if isinstance(data, dict) else type(data).__name__
         raise FileFormatError(path, f"format is {found!r}, expected {format_name!r}")
     if data.get("format_version") != version:
-        raise FileFormatError(path, f"format version {data.get('format_version')} is not supported "
-                              f"(this pipeline reads version {version})")
+        raise FileFormatError(
+            path,
+            f"format version {data.get('format_version')} is not supported (this pipeline reads version {version})",
+        )
     return data

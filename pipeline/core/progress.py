@@ -20,8 +20,15 @@ def _clock(seconds: float) -> str:
 
 
 class Progress:
-    def __init__(self, total: int, label: str = "", unit: str = "it", stream=None,
-                 initial: int = 0, min_interval: float | None = None):
+    def __init__(
+        self,
+        total: int,
+        label: str = "",
+        unit: str = "it",
+        stream=None,
+        initial: int = 0,
+        min_interval: float | None = None,
+    ):
         self.total = max(int(total), 0)
         self.label = label
         self.unit = unit
@@ -47,8 +54,10 @@ class Progress:
         rate = (self.done - self._start_done) / elapsed
         remaining = (self.total - self.done) / rate if rate > 0 else float("inf")
         pct = 100.0 * self.done / self.total if self.total else 100.0
-        text = (f"{self.label} {self.done}/{self.total} {self.unit} ({pct:5.1f}%) "
-                f"{rate:,.1f} {self.unit}/s, elapsed {_clock(elapsed)}, ETA {_clock(remaining)}")
+        text = (
+            f"{self.label} {self.done}/{self.total} {self.unit} ({pct:5.1f}%) "
+            f"{rate:,.1f} {self.unit}/s, elapsed {_clock(elapsed)}, ETA {_clock(remaining)}"
+        )
         if self._tty:
             self.stream.write("\r" + text + ("\n" if final else ""))
         else:

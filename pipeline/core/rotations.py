@@ -130,8 +130,10 @@ def matrix_to_quaternion(matrix) -> np.ndarray:
         r = m[sel]
         if k == 0:
             s = np.sqrt(1.0 + trace[sel]) * 2
-            q[sel] = np.stack([0.25 * s, (r[:, 2, 1] - r[:, 1, 2]) / s,
-                               (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s], 1)
+            q[sel] = np.stack(
+                [0.25 * s, (r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s],
+                1,
+            )
         else:
             i = k - 1
             j, l = (i + 1) % 3, (i + 2) % 3

@@ -35,6 +35,7 @@ _CHUNK = 2048
 
 # --------------------------------------------------------------------------- PCA
 
+
 class LinearPCA:
     """PCA (eq. 11–12) keeping the components with non-negligible variance.
 
@@ -46,8 +47,7 @@ class LinearPCA:
     eigendecomposition at N = 5000, P = 14400.
     """
 
-    def __init__(self, max_components: int = 200, rel_tol: float = 1e-6, n_iter: int = 4,
-                 random_state: int = 0):
+    def __init__(self, max_components: int = 200, rel_tol: float = 1e-6, n_iter: int = 4, random_state: int = 0):
         self.max_components = max_components
         self.rel_tol = rel_tol
         self.n_iter = n_iter
@@ -111,6 +111,7 @@ def _top_eigenpairs(sym, m, n_iter, seed):
 
 # --------------------------------------------------------------------------- LLE weights
 
+
 def nearest_neighbors(reference, queries, k: int, exclude_self: bool = False):
     """Indices (Q, k) and distances of the k nearest reference points of each query.
 
@@ -146,14 +147,17 @@ def _brute_knn(reference, queries, k):
     dist = np.empty((queries.shape[0], k))
     rows = max(1, (1 << 24) // max(reference.shape[0], 1))
     for start in range(0, queries.shape[0], rows):
-        q = queries[start:start + rows]
+        q = queries[start : start + rows]
         d2 = ref_sq[None, :] - 2.0 * (q @ reference.T)
-        part = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < reference.shape[0] else \
-            np.broadcast_to(np.arange(reference.shape[0]), (q.shape[0], k))
+        part = (
+            np.argpartition(d2, k - 1, axis=1)[:, :k]
+            if k < reference.shape[0]
+            else np.broadcast_to(np.arange(reference.shape[0]), (q.shape[0], k))
+        )
         exact = np.linalg.norm(reference[part] - q[:, None, :], axis=2)
         order = np.argsort(exact, axis=1, kind="stable")
-        idx[start:start + rows] = np.take_along_axis(part, order, axis=1)
-        dist[start:start + rows] = np.take_along_axis(exact, order, axis=1)
+        idx[start : start + rows] = np.take_along_axis(part, order, axis=1)
+        dist[start : start + rows] = np.take_along_axis(exact, order, axis=1)
     return idx, dist
 
 
@@ -193,8 +197,7 @@ def reconstruction_weights(points, reference, neighbors, reg: float = 1e-3):
 
 def weight_matrix(neighbors, weights, n_columns: int) -> sp.csr_matrix:
     rows = np.repeat(np.arange(neighbors.shape[0]), neighbors.shape[1])
-    return sp.csr_matrix((weights.ravel(), (rows, neighbors.ravel())),
-                         shape=(neighbors.shape[0], n_columns))
+    return sp.csr_matrix((weights.ravel(), (rows, neighbors.ravel())), shape=(neighbors.shape[0], n_columns))
 
 
 def lle_matrix(points, k: int, reg: float = 1e-3):
@@ -209,6 +212,7 @@ def lle_matrix(points, k: int, reg: float = 1e-3):
 
 
 # --------------------------------------------------------------------------- embedding
+
 
 def bottom_eigenvectors(m, d: int, random_state: int = 0):
     """The d + 1 smallest eigenpairs of a symmetric PSD sparse matrix, ascending.
@@ -231,12 +235,11 @@ def bottom_eigenvectors(m, d: int, random_state: int = 0):
         # M − σI is symmetric positive definite: a symmetric fill-reducing ordering without
         # pivoting factors it ~25% faster than eigsh's default (COLAMD, partial pivoting).
         shifted = sp.csc_matrix(m - shift * sp.identity(n, format="csc"))
-        lu = splu(shifted, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                  options={"SymmetricMode": True})
+        lu = splu(shifted, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
         inverse = LinearOperator((n, n), matvec=lu.solve, dtype=float)
         values, vectors = eigsh(m, k=want, sigma=shift, which="LM", v0=v0, tol=1e-10, OPinv=inverse)
     except (RuntimeError, ValueError) as exc:  # singular factor or no convergence
-        warnings.warn(f"shift-invert eigensolver failed ({exc}); using LOBPCG")
+        warnings.warn(f"shift-invert eigensolver failed ({exc}); using LOBPCG", stacklevel=2)
         x0 = np.random.default_rng(random_state).standard_normal((n, want))
         values, vectors = lobpcg(m, x0, largest=False, tol=1e-8, maxiter=2000)
     order = np.argsort(values)
@@ -278,6 +281,7 @@ def lle_kernel(m, rtol: float = 1e-10) -> np.ndarray:
 
 # --------------------------------------------------------------------------- alignment
 
+
 def align_graphs(m_a, nodes_a, m_b, nodes_b, n_nodes: int, weight_b: float = 1.0) -> sp.csr_matrix:
     """M^Y = Pₐᵀ Mᵃ Pₐ + w · P_bᵀ M^b P_b: eq. 30/32 for any correspondence.
 
@@ -292,13 +296,21 @@ def align_graphs(m_a, nodes_a, m_b, nodes_b, n_nodes: int, weight_b: float = 1.0
         nodes = np.asarray(nodes)
         if nodes.shape != (mat.shape[0],):
             raise PipelineError(f"{mat.shape[0]} points but {nodes.shape} node indices")
-        blocks.append(sp.coo_matrix((scale * coo.data, (nodes[coo.row], nodes[coo.col])),
-                                    shape=(n_nodes, n_nodes)))
+        blocks.append(sp.coo_matrix((scale * coo.data, (nodes[coo.row], nodes[coo.col])), shape=(n_nodes, n_nodes)))
     return (blocks[0] + blocks[1]).tocsr()
 
 
-def common_embedding(m_a, nodes_a, m_b, nodes_b, n_nodes: int, d: int, weight_b: float = 1.0,
-                     scaling: str = "kpca", random_state: int = 0):
+def common_embedding(
+    m_a,
+    nodes_a,
+    m_b,
+    nodes_b,
+    n_nodes: int,
+    d: int,
+    weight_b: float = 1.0,
+    scaling: str = "kpca",
+    random_state: int = 0,
+):
     """Coordinates (n_nodes, d) of the common manifold and the eigenvalues λ_M used."""
     m_y = align_graphs(m_a, nodes_a, m_b, nodes_b, n_nodes, weight_b)
     values, vectors = bottom_eigenvectors(m_y, d, random_state)

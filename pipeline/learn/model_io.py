@@ -44,8 +44,14 @@ def save_model(estimator: PoseEstimatorBase, directory) -> Path:
         raise PipelineError(f"cannot save {type(estimator).__name__}: not a pose estimator")
     state = estimator.get_state()
     params = {k: _jsonable(v) for k, v in estimator.get_params(deep=False).items()}
-    meta = {"format": MODEL_FORMAT, "format_version": MODEL_FORMAT_VERSION, "method": estimator.method,
-            "params": params, "arrays": sorted(state), "summary": _jsonable(estimator.summary())}
+    meta = {
+        "format": MODEL_FORMAT,
+        "format_version": MODEL_FORMAT_VERSION,
+        "method": estimator.method,
+        "params": params,
+        "arrays": sorted(state),
+        "summary": _jsonable(estimator.summary()),
+    }
     directory = Path(directory)
     with atomic_directory(directory) as tmp:
         np.savez(tmp / MODEL_ARRAYS, **{k: np.asarray(v) for k, v in state.items()})
@@ -71,11 +77,16 @@ def read_model_info(directory) -> dict:
     if not isinstance(version, int):
         raise FileFormatError(path, "format_version is missing or not an integer")
     if version > MODEL_FORMAT_VERSION:
-        raise FileFormatError(path, f"model format version {version} is newer than this program "
-                                    f"understands ({MODEL_FORMAT_VERSION}); update the program")
+        raise FileFormatError(
+            path,
+            f"model format version {version} is newer than this program "
+            f"understands ({MODEL_FORMAT_VERSION}); update the program",
+        )
     if version < MODEL_FORMAT_VERSION:
-        raise FileFormatError(path, f"model format version {version} is older than this program's "
-                                    f"({MODEL_FORMAT_VERSION}); retrain the model")
+        raise FileFormatError(
+            path,
+            f"model format version {version} is older than this program's ({MODEL_FORMAT_VERSION}); retrain the model",
+        )
     if meta.get("method") not in METHODS:
         raise FileFormatError(path, f"unknown method {meta.get('method')!r}; known: {', '.join(METHODS)}")
     if not isinstance(meta.get("params"), dict) or not isinstance(meta.get("arrays"), list):

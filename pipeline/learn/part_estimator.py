@@ -34,20 +34,42 @@ _CHUNK = 2048
 
 
 class PartAlignedEstimator(PoseEstimatorBase):
-    """One common manifold per body part (see the module docstring).
+    (
+        """One common manifold per body part (see the module docstring).
 
     ``part_labels``: the body part of each bone (B integers, parts numbered from 0, the
     root's part first); None treats the whole body as one part, which is the aligned
     method's fast mode with this module's pose feature. ``k_lle``, ``k_gen``, ``mu``,
     ``n_components``, ``scaling`` as in the aligned estimator; ``k_lle_pose`` the
-    neighbours of the part pose graphs (default k_lle).""" + COMMON_DOC
+    neighbours of the part pose graphs (default k_lle)."""
+        + COMMON_DOC
+    )
 
     method = "parts"
 
-    def __init__(self, part_labels=None, k_lle=20, k_gen=5, n_components=12, mu=100.0, mode="fast",
-                 scaling="kpca", k_lle_pose=None, size=60, margin=0.05, aspect="pad", pca_components=200,
-                 pca_tol=1e-6, pose_feature="auto", parents=None, bone_weights=None, reg=1e-3, k_quality=10,
-                 off_manifold_threshold=2.0, random_state=0):
+    def __init__(
+        self,
+        part_labels=None,
+        k_lle=20,
+        k_gen=5,
+        n_components=12,
+        mu=100.0,
+        mode="fast",
+        scaling="kpca",
+        k_lle_pose=None,
+        size=60,
+        margin=0.05,
+        aspect="pad",
+        pca_components=200,
+        pca_tol=1e-6,
+        pose_feature="auto",
+        parents=None,
+        bone_weights=None,
+        reg=1e-3,
+        k_quality=10,
+        off_manifold_threshold=2.0,
+        random_state=0,
+    ):
         self.part_labels = part_labels
         self.k_lle = k_lle
         self.k_gen = k_gen
@@ -56,8 +78,21 @@ class PartAlignedEstimator(PoseEstimatorBase):
         self.mode = mode
         self.scaling = scaling
         self.k_lle_pose = k_lle_pose
-        init_common(self, size, margin, aspect, pca_components, pca_tol, pose_feature, parents,
-                     bone_weights, reg, k_quality, off_manifold_threshold, random_state)
+        init_common(
+            self,
+            size,
+            margin,
+            aspect,
+            pca_components,
+            pca_tol,
+            pose_feature,
+            parents,
+            bone_weights,
+            reg,
+            k_quality,
+            off_manifold_threshold,
+            random_state,
+        )
 
     # ---- parts
     def _parts(self, n_bones):
@@ -94,9 +129,17 @@ class PartAlignedEstimator(PoseEstimatorBase):
             # Mixed poses repeat their source frames' limbs exactly; zero-distance
             # neighbours get equal weights (reconstruction_weights), which is harmless.
             m_e, _, _ = mf.lle_matrix(feat, k_pose, self.reg)
-            y, lam = mf.common_embedding(m_x, np.arange(n_img), m_e, np.arange(n_nodes), n_nodes,
-                                         self.n_components, weight_b=self.mu, scaling=self.scaling,
-                                         random_state=self.random_state)
+            y, lam = mf.common_embedding(
+                m_x,
+                np.arange(n_img),
+                m_e,
+                np.arange(n_nodes),
+                n_nodes,
+                self.n_components,
+                weight_b=self.mu,
+                scaling=self.scaling,
+                random_state=self.random_state,
+            )
             embeddings.append(y)
             eigenvalues.append(lam)
         self.x_img_ = x
@@ -111,7 +154,7 @@ class PartAlignedEstimator(PoseEstimatorBase):
 
     def _candidate_space(self, x):
         # the parts have no embedding in common: whole-body candidates come from PCA space
-        return self.x_img_, x, self.node_rotations_[:self.x_img_.shape[0]]
+        return self.x_img_, x, self.node_rotations_[: self.x_img_.shape[0]]
 
     def _predict_method(self, x, mode, quality, neighbors):
         if mode not in ("fast", "exact"):
@@ -120,7 +163,7 @@ class PartAlignedEstimator(PoseEstimatorBase):
         n_img = self.x_img_.shape[0]
         for start in range(0, x.shape[0], _CHUNK):
             sl = slice(start, start + _CHUNK)
-            idx = neighbors[0][sl, :self.k_lle]
+            idx = neighbors[0][sl, : self.k_lle]
             w, _ = mf.reconstruction_weights(x[sl], self.x_img_, idx, self.reg)
             for p, bones in enumerate(self.part_bones_):
                 emb = self.embeddings_[p]
@@ -132,8 +175,12 @@ class PartAlignedEstimator(PoseEstimatorBase):
 
     # ---- persistence
     def _method_state(self):
-        return {"x_img": self.x_img_, "embeddings": self.embeddings_, "eigenvalues": self.eigenvalues_,
-                "node_rotations": self.node_rotations_}
+        return {
+            "x_img": self.x_img_,
+            "embeddings": self.embeddings_,
+            "eigenvalues": self.eigenvalues_,
+            "node_rotations": self.node_rotations_,
+        }
 
     def _load_method_state(self, a):
         self.x_img_ = np.asarray(a["x_img"])

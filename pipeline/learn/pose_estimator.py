@@ -53,6 +53,7 @@ _PREDICT_CHUNK = 2048
 
 # --------------------------------------------------------------------------- pose helpers
 
+
 def world_rotations(local, parents) -> np.ndarray:
     """G_b = G_parent(b) · L_b along the hierarchy; parents[b] < b, −1 for a root."""
     local = np.asarray(local, dtype=float)
@@ -135,6 +136,7 @@ def oracle_poses(test_poses, train_poses, pose_feature="auto", parents=None, bon
 
 # --------------------------------------------------------------------------- base class
 
+
 class PoseEstimatorBase(BaseEstimator):
     """Preprocessing, PCA, quality statistics and persistence shared by all methods.
 
@@ -215,8 +217,11 @@ class PoseEstimatorBase(BaseEstimator):
         idx, dist = idx[:, :k], dist[:, :k]
         _, residual = mf.reconstruction_weights(x, self.quality_x_, idx, self.reg)
         ratio = dist[:, 0] / self.quality_scale_[0]
-        return {"distance_ratio": ratio, "residual_ratio": residual / self.quality_scale_[1],
-                "off_manifold": ratio > self.off_manifold_threshold}
+        return {
+            "distance_ratio": ratio,
+            "residual_ratio": residual / self.quality_scale_[1],
+            "off_manifold": ratio > self.off_manifold_threshold,
+        }
 
     def predict(self, images, mode=None) -> np.ndarray:
         return self.predict_with_quality(images, mode)[0]
@@ -250,14 +255,17 @@ class PoseEstimatorBase(BaseEstimator):
         self._check_fitted()
         features, empty = self._features(images)
         if features.shape[1] != self.n_features_in_:
-            raise PipelineError(f"the model was trained on {self.n_features_in_} features per frame, "
-                                f"got {features.shape[1]} (different image size or number of views?)")
+            raise PipelineError(
+                f"the model was trained on {self.n_features_in_} features per frame, "
+                f"got {features.shape[1]} (different image size or number of views?)"
+            )
         return self.pca_.transform(features), empty
 
     def _candidate_space(self, x):
         """(points the method searches, the frames placed among them, their poses)."""
-        raise PipelineError(f"the {self.method} estimator keeps no training poses to offer as "
-                            "candidates (it regresses the pose)")
+        raise PipelineError(
+            f"the {self.method} estimator keeps no training poses to offer as candidates (it regresses the pose)"
+        )
 
     def _check_fitted(self):
         if not hasattr(self, "pca_"):
@@ -273,10 +281,14 @@ class PoseEstimatorBase(BaseEstimator):
     def get_state(self) -> dict:
         """All fitted arrays, for :func:`.model_io.save_model`."""
         self._check_fitted()
-        state = {"pca_mean": self.pca_.mean_, "pca_components": self.pca_.components_,
-                 "pca_explained_variance": self.pca_.explained_variance_,
-                 "quality_x": self.quality_x_, "quality_scale": self.quality_scale_,
-                 "shape": np.array([self.n_features_in_, self.n_bones_])}
+        state = {
+            "pca_mean": self.pca_.mean_,
+            "pca_components": self.pca_.components_,
+            "pca_explained_variance": self.pca_.explained_variance_,
+            "quality_x": self.quality_x_,
+            "quality_scale": self.quality_scale_,
+            "shape": np.array([self.n_features_in_, self.n_bones_]),
+        }
         state.update({f"m_{k}": v for k, v in self._method_state().items()})
         return state
 
@@ -297,10 +309,14 @@ class PoseEstimatorBase(BaseEstimator):
         """JSON-friendly facts about the fitted model (stored beside the arrays)."""
         self._check_fitted()
         pca = self.pca_
-        return {"n_features": self.n_features_in_, "n_bones": self.n_bones_,
-                "pca_components": pca.n_components_,
-                "pca_variance_kept": float(pca.explained_variance_.sum() / pca.total_variance_)
-                if hasattr(pca, "total_variance_") else None}
+        return {
+            "n_features": self.n_features_in_,
+            "n_bones": self.n_bones_,
+            "pca_components": pca.n_components_,
+            "pca_variance_kept": float(pca.explained_variance_.sum() / pca.total_variance_)
+            if hasattr(pca, "total_variance_")
+            else None,
+        }
 
 
 COMMON_DOC = """
@@ -312,8 +328,21 @@ COMMON_DOC = """
 """
 
 
-def init_common(est, size, margin, aspect, pca_components, pca_tol, pose_feature, parents,
-                 bone_weights, reg, k_quality, off_manifold_threshold, random_state):
+def init_common(
+    est,
+    size,
+    margin,
+    aspect,
+    pca_components,
+    pca_tol,
+    pose_feature,
+    parents,
+    bone_weights,
+    reg,
+    k_quality,
+    off_manifold_threshold,
+    random_state,
+):
     est.size = size
     est.margin = margin
     est.aspect = aspect
@@ -330,8 +359,10 @@ def init_common(est, size, margin, aspect, pca_components, pca_tol, pose_feature
 
 # --------------------------------------------------------------------------- aligned
 
+
 class AlignedManifoldEstimator(PoseEstimatorBase):
-    """The report's method: common manifold of images and poses (eq. 27–32).
+    (
+        """The report's method: common manifold of images and poses (eq. 27–32).
 
     Nodes of the common manifold: the n training frames that have both an image and a
     pose, then s pose-only points (``extra_poses``), then — in exact mode — the new
@@ -367,15 +398,39 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
     (another body, segmentation noise: fast). Small batches are more faithful to the
     report's one-frame-per-solve (N + 1) problem and collapse less; large ones are
     faster.
-    """ + COMMON_DOC
+    """
+        + COMMON_DOC
+    )
 
     method = "aligned"
 
-    def __init__(self, k_lle=20, k_gen=5, ratio=None, n_components=12, mu=100.0, mode="fast",
-                 scaling="kpca", k_lle_pose=None, exact_batch_size=50, exact_max_new_neighbors=0.5,
-                 exact_max_median_ratio=1.1, weights="lle", size=60, margin=0.05, aspect="pad",
-                 pca_components=200, pca_tol=1e-6, pose_feature="auto", parents=None, bone_weights=None,
-                 reg=1e-3, k_quality=10, off_manifold_threshold=2.0, random_state=0):
+    def __init__(
+        self,
+        k_lle=20,
+        k_gen=5,
+        ratio=None,
+        n_components=12,
+        mu=100.0,
+        mode="fast",
+        scaling="kpca",
+        k_lle_pose=None,
+        exact_batch_size=50,
+        exact_max_new_neighbors=0.5,
+        exact_max_median_ratio=1.1,
+        weights="lle",
+        size=60,
+        margin=0.05,
+        aspect="pad",
+        pca_components=200,
+        pca_tol=1e-6,
+        pose_feature="auto",
+        parents=None,
+        bone_weights=None,
+        reg=1e-3,
+        k_quality=10,
+        off_manifold_threshold=2.0,
+        random_state=0,
+    ):
         self.k_lle = k_lle
         self.k_gen = k_gen
         self.weights = weights
@@ -388,8 +443,21 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
         self.exact_batch_size = exact_batch_size
         self.exact_max_new_neighbors = exact_max_new_neighbors
         self.exact_max_median_ratio = exact_max_median_ratio
-        init_common(self, size, margin, aspect, pca_components, pca_tol, pose_feature, parents,
-                     bone_weights, reg, k_quality, off_manifold_threshold, random_state)
+        init_common(
+            self,
+            size,
+            margin,
+            aspect,
+            pca_components,
+            pca_tol,
+            pose_feature,
+            parents,
+            bone_weights,
+            reg,
+            k_quality,
+            off_manifold_threshold,
+            random_state,
+        )
 
     def _split_by_ratio(self, n, extra):
         """Which training frames keep their image, and which extra poses are used."""
@@ -429,8 +497,16 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
         self.m_pose_ = m_e.tocsr()
         self.image_nodes_ = np.arange(n_img)  # training images are the first n_img nodes
         self.embedding_, self.eigenvalues_ = mf.common_embedding(
-            m_x, self.image_nodes_, self.m_pose_, np.arange(n_nodes), n_nodes, self.n_components,
-            weight_b=self.mu, scaling=self.scaling, random_state=self.random_state)
+            m_x,
+            self.image_nodes_,
+            self.m_pose_,
+            np.arange(n_nodes),
+            n_nodes,
+            self.n_components,
+            weight_b=self.mu,
+            scaling=self.scaling,
+            random_state=self.random_state,
+        )
         self.node_rotations_ = node_rot
         self.ratio_ = n_img / n_nodes
 
@@ -441,7 +517,7 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
     def place_fast(self, x, neighbors=None) -> np.ndarray:
         """Out-of-sample common-manifold coordinates of PCA points (Q, d)."""
         if neighbors is not None and self._shared_k():
-            idx = neighbors[:, :self.k_lle]  # the training images are x_img_, in order
+            idx = neighbors[:, : self.k_lle]  # the training images are x_img_, in order
         else:
             idx, _ = mf.nearest_neighbors(self.x_img_, x, self.k_lle)
         w, _ = mf.reconstruction_weights(x, self.x_img_, idx, self.reg)
@@ -456,9 +532,17 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
         x_all = np.vstack([self.x_img_, x])
         m_x, _, _ = mf.lle_matrix(x_all, self.k_lle, self.reg)
         nodes_x = np.concatenate([self.image_nodes_, n_nodes + np.arange(x.shape[0])])
-        coords, _ = mf.common_embedding(m_x, nodes_x, self.m_pose_, np.arange(n_nodes),
-                                        n_nodes + x.shape[0], self.n_components, weight_b=self.mu,
-                                        scaling=self.scaling, random_state=self.random_state)
+        coords, _ = mf.common_embedding(
+            m_x,
+            nodes_x,
+            self.m_pose_,
+            np.arange(n_nodes),
+            n_nodes + x.shape[0],
+            self.n_components,
+            weight_b=self.mu,
+            scaling=self.scaling,
+            random_state=self.random_state,
+        )
         return coords[n_nodes:], coords[:n_nodes]
 
     def _new_neighbor_fraction(self, x):
@@ -488,7 +572,7 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
             exact = ~quality["off_manifold"]
         fast_idx = np.flatnonzero(~exact)
         for start in range(0, fast_idx.size, _PREDICT_CHUNK):
-            sel = fast_idx[start:start + _PREDICT_CHUNK]
+            sel = fast_idx[start : start + _PREDICT_CHUNK]
             out[sel] = self._poses_at(self.place_fast(x[sel], neighbors[0][sel]), self.embedding_)
         exact_idx = np.flatnonzero(exact)
         new_fraction = np.zeros(x.shape[0])
@@ -504,20 +588,31 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
                 exact[clustered] = False
                 sel = np.setdiff1d(sel, clustered)
                 if clustered.size:
-                    out[clustered] = self._poses_at(self.place_fast(x[clustered], neighbors[0][clustered]),
-                                                    self.embedding_)
+                    out[clustered] = self._poses_at(
+                        self.place_fast(x[clustered], neighbors[0][clustered]), self.embedding_
+                    )
                 if sel.size:
                     y, nodes = self.place_exact(x[sel])
                     out[sel] = self._poses_at(y, nodes)
-        return out, {"placed_exact": exact, "new_neighbor_fraction": new_fraction,
-                     "take_distance_ratio": np.full(x.shape[0], take_ratio)}
+        return out, {
+            "placed_exact": exact,
+            "new_neighbor_fraction": new_fraction,
+            "take_distance_ratio": np.full(x.shape[0], take_ratio),
+        }
 
     def _method_state(self):
         m = self.m_pose_
-        return {"x_img": self.x_img_, "embedding": self.embedding_, "eigenvalues": self.eigenvalues_,
-                "node_rotations": self.node_rotations_, "image_nodes": self.image_nodes_,
-                "m_pose_data": m.data, "m_pose_indices": m.indices, "m_pose_indptr": m.indptr,
-                "ratio": np.array([self.ratio_])}
+        return {
+            "x_img": self.x_img_,
+            "embedding": self.embedding_,
+            "eigenvalues": self.eigenvalues_,
+            "node_rotations": self.node_rotations_,
+            "image_nodes": self.image_nodes_,
+            "m_pose_data": m.data,
+            "m_pose_indices": m.indices,
+            "m_pose_indptr": m.indptr,
+            "ratio": np.array([self.ratio_]),
+        }
 
     def _load_method_state(self, a):
         self.x_img_ = np.asarray(a["x_img"])
@@ -532,20 +627,51 @@ class AlignedManifoldEstimator(PoseEstimatorBase):
 
 # --------------------------------------------------------------------------- baselines
 
+
 class PcaKnnEstimator(PoseEstimatorBase):
-    """Neighbours in PCA space; poses combined with LLE weights (``weights="lle"``) or
+    (
+        """Neighbours in PCA space; poses combined with LLE weights (``weights="lle"``) or
     uniformly. The report's §7 observation: this is already close to the manifold on one
-    joint.""" + COMMON_DOC
+    joint."""
+        + COMMON_DOC
+    )
 
     method = "pca-knn"
 
-    def __init__(self, k_gen=5, weights="lle", size=60, margin=0.05, aspect="pad", pca_components=200,
-                 pca_tol=1e-6, pose_feature="auto", parents=None, bone_weights=None, reg=1e-3, k_quality=10,
-                 off_manifold_threshold=2.0, random_state=0):
+    def __init__(
+        self,
+        k_gen=5,
+        weights="lle",
+        size=60,
+        margin=0.05,
+        aspect="pad",
+        pca_components=200,
+        pca_tol=1e-6,
+        pose_feature="auto",
+        parents=None,
+        bone_weights=None,
+        reg=1e-3,
+        k_quality=10,
+        off_manifold_threshold=2.0,
+        random_state=0,
+    ):
         self.k_gen = k_gen
         self.weights = weights
-        init_common(self, size, margin, aspect, pca_components, pca_tol, pose_feature, parents,
-                     bone_weights, reg, k_quality, off_manifold_threshold, random_state)
+        init_common(
+            self,
+            size,
+            margin,
+            aspect,
+            pca_components,
+            pca_tol,
+            pose_feature,
+            parents,
+            bone_weights,
+            reg,
+            k_quality,
+            off_manifold_threshold,
+            random_state,
+        )
 
     def _fit_method(self, x, rotations, extra):
         self.x_train_ = x
@@ -558,7 +684,7 @@ class PcaKnnEstimator(PoseEstimatorBase):
         return self.x_train_, x, self.rotations_
 
     def _predict_method(self, x, mode, quality, neighbors):
-        idx = neighbors[0][:, :self.k_gen]
+        idx = neighbors[0][:, : self.k_gen]
         w = neighbor_weights(x, self.x_train_, idx, self.weights, self.reg)
         return combine_poses(self.rotations_, idx, w), {}
 
@@ -571,27 +697,64 @@ class PcaKnnEstimator(PoseEstimatorBase):
 
 
 class LleKnnEstimator(PoseEstimatorBase):
-    """scikit-learn LocallyLinearEmbedding of the PCA points (no pose alignment), new
-    points by LLE's own out-of-sample transform, then k_gen neighbours there.""" + COMMON_DOC
+    (
+        """scikit-learn LocallyLinearEmbedding of the PCA points (no pose alignment), new
+    points by LLE's own out-of-sample transform, then k_gen neighbours there."""
+        + COMMON_DOC
+    )
 
     method = "lle-knn"
 
-    def __init__(self, k_lle=20, k_gen=5, n_components=12, weights="lle", size=60, margin=0.05, aspect="pad",
-                 pca_components=200, pca_tol=1e-6, pose_feature="auto", parents=None, bone_weights=None, reg=1e-3,
-                 k_quality=10, off_manifold_threshold=2.0, random_state=0):
+    def __init__(
+        self,
+        k_lle=20,
+        k_gen=5,
+        n_components=12,
+        weights="lle",
+        size=60,
+        margin=0.05,
+        aspect="pad",
+        pca_components=200,
+        pca_tol=1e-6,
+        pose_feature="auto",
+        parents=None,
+        bone_weights=None,
+        reg=1e-3,
+        k_quality=10,
+        off_manifold_threshold=2.0,
+        random_state=0,
+    ):
         self.k_lle = k_lle
         self.k_gen = k_gen
         self.n_components = n_components
         self.weights = weights
-        init_common(self, size, margin, aspect, pca_components, pca_tol, pose_feature, parents,
-                     bone_weights, reg, k_quality, off_manifold_threshold, random_state)
+        init_common(
+            self,
+            size,
+            margin,
+            aspect,
+            pca_components,
+            pca_tol,
+            pose_feature,
+            parents,
+            bone_weights,
+            reg,
+            k_quality,
+            off_manifold_threshold,
+            random_state,
+        )
 
     def _fit_method(self, x, rotations, extra):
         # deferred: scikit-learn's estimators load slowly and only this baseline uses them
         from sklearn.manifold import LocallyLinearEmbedding
-        lle = LocallyLinearEmbedding(n_neighbors=self.k_lle, n_components=self.n_components, reg=self.reg,
-                                     eigen_solver="arpack" if x.shape[0] > 1500 else "dense",
-                                     random_state=self.random_state)
+
+        lle = LocallyLinearEmbedding(
+            n_neighbors=self.k_lle,
+            n_components=self.n_components,
+            reg=self.reg,
+            eigen_solver="arpack" if x.shape[0] > 1500 else "dense",
+            random_state=self.random_state,
+        )
         self.embedding_ = lle.fit_transform(x)
         self.x_train_ = x
         self.rotations_ = rotations
@@ -637,23 +800,54 @@ def _rbf(a, b, gamma):
 
 
 class RidgeEstimator(PoseEstimatorBase):
-    """Regression from PCA features to the flattened local rotation matrices, each bone's
+    (
+        """Regression from PCA features to the flattened local rotation matrices, each bone's
     3×3 block projected back to SO(3) (in the spirit of Agarwal & Triggs 2006).
 
     ``kernel="linear"`` is ridge regression, ``"rbf"`` kernel ridge with γ from the
     median heuristic times ``gamma_scale``. ``alpha`` is relative to the data's mean
-    eigenvalue (linear) or to the kernel's unit diagonal (rbf).""" + COMMON_DOC
+    eigenvalue (linear) or to the kernel's unit diagonal (rbf)."""
+        + COMMON_DOC
+    )
 
     method = "ridge"
 
-    def __init__(self, alpha=1e-2, kernel="linear", gamma_scale=1.0, size=60, margin=0.05, aspect="pad",
-                 pca_components=200, pca_tol=1e-6, pose_feature="auto", parents=None, bone_weights=None, reg=1e-3,
-                 k_quality=10, off_manifold_threshold=2.0, random_state=0):
+    def __init__(
+        self,
+        alpha=1e-2,
+        kernel="linear",
+        gamma_scale=1.0,
+        size=60,
+        margin=0.05,
+        aspect="pad",
+        pca_components=200,
+        pca_tol=1e-6,
+        pose_feature="auto",
+        parents=None,
+        bone_weights=None,
+        reg=1e-3,
+        k_quality=10,
+        off_manifold_threshold=2.0,
+        random_state=0,
+    ):
         self.alpha = alpha
         self.kernel = kernel
         self.gamma_scale = gamma_scale
-        init_common(self, size, margin, aspect, pca_components, pca_tol, pose_feature, parents,
-                     bone_weights, reg, k_quality, off_manifold_threshold, random_state)
+        init_common(
+            self,
+            size,
+            margin,
+            aspect,
+            pca_components,
+            pca_tol,
+            pose_feature,
+            parents,
+            bone_weights,
+            reg,
+            k_quality,
+            off_manifold_threshold,
+            random_state,
+        )
 
     def _fit_method(self, x, rotations, extra):
         target = rotations.reshape(rotations.shape[0], -1)
@@ -685,8 +879,12 @@ class RidgeEstimator(PoseEstimatorBase):
     def _method_state(self):
         if self.kernel == "linear":
             return {"target_mean": self.target_mean_, "x_mean": self.x_mean_, "coef": self.coef_}
-        return {"target_mean": self.target_mean_, "gamma": np.array([self.gamma_]),
-                "dual_coef": self.dual_coef_, "x_train": self.x_train_}
+        return {
+            "target_mean": self.target_mean_,
+            "gamma": np.array([self.gamma_]),
+            "dual_coef": self.dual_coef_,
+            "x_train": self.x_train_,
+        }
 
     def _load_method_state(self, a):
         self.target_mean_ = np.asarray(a["target_mean"])
@@ -698,32 +896,70 @@ class RidgeEstimator(PoseEstimatorBase):
 
 
 class KpcaEstimator(PoseEstimatorBase):
-    """scikit-learn KernelPCA (RBF) of the PCA points with a learned pre-image to pose:
+    (
+        """scikit-learn KernelPCA (RBF) of the PCA points with a learned pre-image to pose:
     ``preimage="neighbors"`` (k_gen neighbours in KPCA space, LLE weights) or
-    ``"ridge"`` (linear ridge from KPCA features to rotations, projected to SO(3)).""" + COMMON_DOC
+    ``"ridge"`` (linear ridge from KPCA features to rotations, projected to SO(3))."""
+        + COMMON_DOC
+    )
 
     method = "kpca"
 
-    def __init__(self, n_components=12, k_gen=5, gamma_scale=1.0, preimage="neighbors", alpha=1e-3, size=60,
-                 margin=0.05, aspect="pad", pca_components=200, pca_tol=1e-6, pose_feature="auto", parents=None,
-                 bone_weights=None, reg=1e-3, k_quality=10, off_manifold_threshold=2.0, random_state=0):
+    def __init__(
+        self,
+        n_components=12,
+        k_gen=5,
+        gamma_scale=1.0,
+        preimage="neighbors",
+        alpha=1e-3,
+        size=60,
+        margin=0.05,
+        aspect="pad",
+        pca_components=200,
+        pca_tol=1e-6,
+        pose_feature="auto",
+        parents=None,
+        bone_weights=None,
+        reg=1e-3,
+        k_quality=10,
+        off_manifold_threshold=2.0,
+        random_state=0,
+    ):
         self.n_components = n_components
         self.k_gen = k_gen
         self.gamma_scale = gamma_scale
         self.preimage = preimage
         self.alpha = alpha
-        init_common(self, size, margin, aspect, pca_components, pca_tol, pose_feature, parents,
-                     bone_weights, reg, k_quality, off_manifold_threshold, random_state)
+        init_common(
+            self,
+            size,
+            margin,
+            aspect,
+            pca_components,
+            pca_tol,
+            pose_feature,
+            parents,
+            bone_weights,
+            reg,
+            k_quality,
+            off_manifold_threshold,
+            random_state,
+        )
 
     def _fit_method(self, x, rotations, extra):
         # deferred: scikit-learn's estimators load slowly and only this baseline uses them
         from sklearn.decomposition import KernelPCA
+
         if self.preimage not in ("neighbors", "ridge"):
             raise PipelineError(f"unknown pre-image {self.preimage!r}; use 'neighbors' or 'ridge'")
         gamma = self.gamma_scale * _median_gamma(x, self.random_state)
-        kpca = KernelPCA(n_components=self.n_components, kernel="rbf", gamma=gamma,
-                         eigen_solver="arpack" if x.shape[0] > 1000 else "dense",
-                         random_state=self.random_state).fit(x)
+        kpca = KernelPCA(
+            n_components=self.n_components,
+            kernel="rbf",
+            gamma=gamma,
+            eigen_solver="arpack" if x.shape[0] > 1000 else "dense",
+            random_state=self.random_state,
+        ).fit(x)
         nz = kpca.eigenvalues_ > 0
         alphas = np.zeros_like(kpca.eigenvectors_)
         alphas[:, nz] = kpca.eigenvectors_[:, nz] / np.sqrt(kpca.eigenvalues_[nz])
@@ -759,8 +995,13 @@ class KpcaEstimator(PoseEstimatorBase):
         return combine_poses(self.rotations_, idx, w), {}
 
     def _method_state(self):
-        state = {"x_train": self.x_train_, "alphas": self.alphas_, "k_fit_rows": self.k_fit_rows_,
-                 "scalars": np.array([self.gamma_, self.k_fit_all_]), "rotations": self.rotations_}
+        state = {
+            "x_train": self.x_train_,
+            "alphas": self.alphas_,
+            "k_fit_rows": self.k_fit_rows_,
+            "scalars": np.array([self.gamma_, self.k_fit_all_]),
+            "rotations": self.rotations_,
+        }
         if self.preimage == "ridge":
             state["coef"] = self.coef_
         return state
@@ -776,8 +1017,10 @@ class KpcaEstimator(PoseEstimatorBase):
             self.coef_ = np.asarray(a["coef"])
 
 
-METHODS = {cls.method: cls for cls in (AlignedManifoldEstimator, PcaKnnEstimator, LleKnnEstimator,
-                                       RidgeEstimator, KpcaEstimator)}
+METHODS = {
+    cls.method: cls
+    for cls in (AlignedManifoldEstimator, PcaKnnEstimator, LleKnnEstimator, RidgeEstimator, KpcaEstimator)
+}
 
 
 def make_estimator(method: str, **params) -> PoseEstimatorBase:

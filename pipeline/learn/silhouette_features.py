@@ -46,16 +46,17 @@ def _as_views(masks):
         if masks.ndim == 3:  # one frame
             masks = masks[None]
         if masks.ndim != 4:
-            raise PipelineError(
-                f"silhouette masks must have shape (frames, views, height, width), got {masks.shape}")
+            raise PipelineError(f"silhouette masks must have shape (frames, views, height, width), got {masks.shape}")
         return [masks[:, v] for v in range(masks.shape[1])]
     views = [np.asarray(m) for m in masks]
     if not views:
         raise PipelineError("no camera views given")
     counts = {v.shape[0] if v.ndim == 3 else -1 for v in views}
     if -1 in counts or len(counts) != 1:
-        raise PipelineError("every view must be an array (frames, height, width) with the same number of frames; "
-                            f"got shapes {[v.shape for v in views]}")
+        raise PipelineError(
+            "every view must be an array (frames, height, width) with the same number of frames; "
+            f"got shapes {[v.shape for v in views]}"
+        )
     return views
 
 
@@ -108,8 +109,9 @@ def _crop_resize(mask_u8, size, margin, aspect, out):
     if pt or pl or pb or pr:
         region = cv2.copyMakeBorder(region, pt, pb, pl, pr, cv2.BORDER_CONSTANT, value=0)
     if factor > 1:
-        region = cv2.resize(region, (region.shape[1] // factor, region.shape[0] // factor),
-                            interpolation=cv2.INTER_AREA)
+        region = cv2.resize(
+            region, (region.shape[1] // factor, region.shape[0] // factor), interpolation=cv2.INTER_AREA
+        )
     ct, cl = top // factor, left // factor
     cb, cr = ch // factor - ct - region.shape[0], cw // factor - cl - region.shape[1]
     canvas = cv2.copyMakeBorder(region, ct, cb, cl, cr, cv2.BORDER_CONSTANT, value=0)
@@ -136,8 +138,7 @@ def extract_features(masks, size: int = 60, margin: float = 0.05, aspect: str = 
     for v, view in enumerate(views):
         fg = _foreground_u8(view)
         for f in range(n_frames):
-            empty[f, v], clipped[f, v] = _crop_resize(np.ascontiguousarray(fg[f]), size, margin, aspect,
-                                                      features[f, v])
+            empty[f, v], clipped[f, v] = _crop_resize(np.ascontiguousarray(fg[f]), size, margin, aspect, features[f, v])
     return SilhouetteFeatures(features.reshape(n_frames, n_views * size * size), empty, clipped)
 
 

@@ -17,8 +17,14 @@ UPPER, FORE = 0.55, 0.45
 
 def random_arm_poses(n, rng):
     """Shoulder: XYZ Euler in wide ranges (twist ±60°, two swings); elbow flexion 0–126°."""
-    angles = np.stack([rng.uniform(-np.pi / 3, np.pi / 3, n), rng.uniform(-np.pi / 2.5, np.pi / 2.5, n),
-                       rng.uniform(-np.pi / 2, np.pi / 2.5, n)], axis=1)
+    angles = np.stack(
+        [
+            rng.uniform(-np.pi / 3, np.pi / 3, n),
+            rng.uniform(-np.pi / 2.5, np.pi / 2.5, n),
+            rng.uniform(-np.pi / 2, np.pi / 2.5, n),
+        ],
+        axis=1,
+    )
     shoulder = euler_to_matrix(angles, "XYZ")
     elbow = euler_to_matrix(rng.uniform(0, 2.2, (n, 1)), "Z")
     return np.stack([shoulder, elbow], axis=1)
@@ -34,8 +40,9 @@ def arm_points(poses):
 def render_arm(poses, n_views=4, px=64, thickness=1.0):
     """(N, V, px, px) bool masks; ``thickness`` scales every limb (another "person")."""
     elbow, hand = arm_points(poses)
-    views = [euler_to_matrix(np.array([0.0, 2 * np.pi * v / n_views + 0.3, 0.25 * (-1) ** v]), "XYZ")
-             for v in range(n_views)]
+    views = [
+        euler_to_matrix(np.array([0.0, 2 * np.pi * v / n_views + 0.3, 0.25 * (-1) ** v]), "XYZ") for v in range(n_views)
+    ]
     scale = px / 3.2
     masks = np.zeros((poses.shape[0], n_views, px, px), np.uint8)
 

@@ -80,23 +80,26 @@ def _check_compatible(datasets: list[Dataset]) -> None:
     first = datasets[0]
     for other in datasets[1:]:
         if other.camera_names != first.camera_names:
-            raise PipelineError(f"{other.path}: cameras {other.camera_names} differ from "
-                                f"{first.path}'s {first.camera_names}")
+            raise PipelineError(
+                f"{other.path}: cameras {other.camera_names} differ from {first.path}'s {first.camera_names}"
+            )
         if other.image_sizes != first.image_sizes:
             raise PipelineError(f"{other.path}: image sizes differ from {first.path}'s")
         if set(other.skeleton.bones) != set(first.skeleton.bones):
             raise PipelineError(f"{other.path}: its actor's bones differ from {first.path}'s")
 
 
-def dataset_features(dataset: Dataset, preprocessor: SilhouettePreprocessor, camera_order=None,
-                     progress: Progress | None = None) -> tuple[np.ndarray, np.ndarray]:
+def dataset_features(
+    dataset: Dataset, preprocessor: SilhouettePreprocessor, camera_order=None, progress: Progress | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """(N, P) float32 features and (N, V) empty-view flags, streamed chunk by chunk."""
     order = list(range(len(dataset.camera_names)))
     if camera_order is not None:
         missing = [c for c in camera_order if c not in dataset.camera_names]
         if missing:
-            raise PipelineError(f"{dataset.path}: no camera {missing[0]!r}; the model was trained "
-                                f"on cameras {', '.join(camera_order)}")
+            raise PipelineError(
+                f"{dataset.path}: no camera {missing[0]!r}; the model was trained on cameras {', '.join(camera_order)}"
+            )
         order = [dataset.camera_names.index(c) for c in camera_order]
     features, empty = [], []
     for rows, masks in dataset.iter_chunks():
@@ -139,22 +142,27 @@ def method_defaults(method: str, rotations, names) -> tuple[dict, str]:
         return {}, ""
     moving = moving_bones(rotations, names)
     if len(moving) >= 4 and len(rotations) >= 1000:
-        return dict(WHOLE_BODY_PARAMS), (f"{len(moving)} bones move: whole-body setting d 96, mu 1e4, "
-                                         "k_lle 40, the mean of k_gen 40 poses (any of them given on the "
-                                         "command line wins)")
+        return dict(WHOLE_BODY_PARAMS), (
+            f"{len(moving)} bones move: whole-body setting d 96, mu 1e4, "
+            "k_lle 40, the mean of k_gen 40 poses (any of them given on the "
+            "command line wins)"
+        )
     return {}, ""
 
 
-def train_model(dataset_paths, out, method: str = "aligned", extra_motions=(), synthetic: int = 0,
-                seed: int = 0, **params) -> TrainedModel:
+def train_model(
+    dataset_paths, out, method: str = "aligned", extra_motions=(), synthetic: int = 0, seed: int = 0, **params
+) -> TrainedModel:
     """Fit an estimator on one or more datasets of the same actor and cameras; write MODEL.
     Parameters not given take :func:`method_defaults` where the data calls for them."""
     datasets = [open_dataset(p) for p in dataset_paths]
     _check_compatible(datasets)
     skeleton = datasets[0].skeleton
     names = ["root", *skeleton.topological_order()]
-    defaults = {"parents": skeleton_parents(skeleton, names).tolist(),
-                "bone_weights": bone_weights(skeleton, names).tolist()}
+    defaults = {
+        "parents": skeleton_parents(skeleton, names).tolist(),
+        "bone_weights": bone_weights(skeleton, names).tolist(),
+    }
     rotations = np.concatenate([dataset_rotations(d, skeleton)[1] for d in datasets])
     chosen, why = method_defaults(method, rotations, names)
     if why:
@@ -170,18 +178,27 @@ def train_model(dataset_paths, out, method: str = "aligned", extra_motions=(), s
     if extra_motions:
         extra_sets.append(poses_from_motions(skeleton, extra_motions))
     if synthetic > 0:
-        extra_sets.append(sample_synthetic_poses(skeleton, synthetic, bind=datasets[0].poses.select([0]),
-                                                 seed=seed + 7919))
+        extra_sets.append(
+            sample_synthetic_poses(skeleton, synthetic, bind=datasets[0].poses.select([0]), seed=seed + 7919)
+        )
     if extra_sets:
         extra = np.concatenate([local_rotations(skeleton, s.motion)[1] for s in extra_sets])
-    print(f"fitting {method} on {features.shape[0]} frames x {features.shape[1]} features"
-          + (f" + {len(extra)} extra poses" if extra is not None else ""), flush=True)
+    print(
+        f"fitting {method} on {features.shape[0]} frames x {features.shape[1]} features"
+        + (f" + {len(extra)} extra poses" if extra is not None else ""),
+        flush=True,
+    )
     estimator.fit(features, rotations, extra_poses=extra)
     info = {
-        "format": TRAINING_FORMAT, "format_version": TRAINING_FORMAT_VERSION, "method": method,
-        "cameras": datasets[0].camera_names, "image_sizes": datasets[0].image_sizes,
-        "bones": names, "datasets": [str(Path(p).resolve()) for p in dataset_paths],
-        "n_frames": int(features.shape[0]), "n_extra_poses": 0 if extra is None else int(len(extra)),
+        "format": TRAINING_FORMAT,
+        "format_version": TRAINING_FORMAT_VERSION,
+        "method": method,
+        "cameras": datasets[0].camera_names,
+        "image_sizes": datasets[0].image_sizes,
+        "bones": names,
+        "datasets": [str(Path(p).resolve()) for p in dataset_paths],
+        "n_frames": int(features.shape[0]),
+        "n_extra_poses": 0 if extra is None else int(len(extra)),
         "params": {**chosen, **params},
     }
     out = Path(out)
@@ -199,8 +216,7 @@ def open_model(path) -> TrainedModel:
     path = Path(path)
     if not path.is_dir():
         raise PipelineError(f"{path}: no such model directory")
-    info = read_versioned_json(path / "training.json", TRAINING_FORMAT, TRAINING_FORMAT_VERSION,
-                               "'pipeline train'")
+    info = read_versioned_json(path / "training.json", TRAINING_FORMAT, TRAINING_FORMAT_VERSION, "'pipeline train'")
     estimator = load_model(path / "estimator")
     skeleton = read_asf(path / "actor.asf")
     return TrainedModel(path, estimator, skeleton, info)

@@ -20,4 +20,33 @@ from .metrics import MAJOR_BONES, evaluate_motions
 from .pose_mixing import TRUNK, body_parts, mix_pose_set, mix_rotations, part_indices, part_of_bones
 from .training_poses import PoseSet, concatenate, poses_from_motions, sample_synthetic_poses
 
-__all__ = ["MAJOR_BONES", "Motion", "PoseSet", "ROTATION_DOFS", "Skeleton", "TRANSLATION_DOFS", "TRUNK", "axis_matrix", "body_parts", "concatenate", "evaluate_motions", "forward_kinematics", "local_rotations", "mix_pose_set", "mix_rotations", "motion_from_local_rotations", "part_indices", "part_of_bones", "poses_from_motions", "read_amc", "read_asf", "rest_motion", "retarget", "root_translation", "sample_synthetic_poses", "write_amc", "write_asf", "write_bvh"]
+__all__ = [
+    "MAJOR_BONES",
+    "Motion",
+    "PoseSet",
+    "ROTATION_DOFS",
+    "Skeleton",
+    "TRANSLATION_DOFS",
+    "TRUNK",
+    "axis_matrix",
+    "body_parts",
+    "concatenate",
+    "evaluate_motions",
+    "forward_kinematics",
+    "local_rotations",
+    "mix_pose_set",
+    "mix_rotations",
+    "motion_from_local_rotations",
+    "part_indices",
+    "part_of_bones",
+    "poses_from_motions",
+    "read_amc",
+    "read_asf",
+    "rest_motion",
+    "retarget",
+    "root_translation",
+    "sample_synthetic_poses",
+    "write_amc",
+    "write_asf",
+    "write_bvh",
+]

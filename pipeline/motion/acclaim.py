@@ -120,11 +120,11 @@ class Motion:
 
     def select(self, index) -> Motion:
         index = np.asarray(index)
-        return Motion(self.frame_ids[index].copy(),
-                      {k: v[index].copy() for k, v in self.channels.items()}, self.source)
+        return Motion(self.frame_ids[index].copy(), {k: v[index].copy() for k, v in self.channels.items()}, self.source)
 
 
 # --------------------------------------------------------------------------- tokenising
+
 
 def _read_lines(path) -> list[tuple[int, str]]:
     path = Path(path)
@@ -170,6 +170,7 @@ def _order(path, number, token, what):
 
 
 # --------------------------------------------------------------------------- ASF
+
 
 def read_asf(path) -> Skeleton:
     """Parse an ASF file; every problem is a :class:`FileFormatError` with its line."""
@@ -227,8 +228,7 @@ def read_asf(path) -> Skeleton:
 
     skeleton.root = _parse_root(path, sections["root"], to_rad)
     skeleton.bones = _parse_bonedata(path, sections["bonedata"], to_rad)
-    skeleton.children = _parse_hierarchy(path, sections["hierarchy"], skeleton.bones,
-                                         section_line["hierarchy"])
+    skeleton.children = _parse_hierarchy(path, sections["hierarchy"], skeleton.bones, section_line["hierarchy"])
     return skeleton
 
 
@@ -288,8 +288,9 @@ def _parse_bonedata(path, lines, to_rad) -> dict[str, Bone]:
             pending_limits -= 1
             continue
         if pending_limits:
-            raise FileFormatError(path, f"bone {block.get('name', '?')!r}: expected "
-                                  f"{pending_limits} more limit(s)", number)
+            raise FileFormatError(
+                path, f"bone {block.get('name', '?')!r}: expected {pending_limits} more limit(s)", number
+            )
         if key == "id":
             if len(tokens) != 2 or not tokens[1].lstrip("-").isdigit():
                 raise FileFormatError(path, "id: expected one whole number", number)
@@ -327,7 +328,7 @@ def _parse_bonedata(path, lines, to_rad) -> dict[str, Bone]:
         elif key == "limits":
             block["dof_line"] = number
             pending_limits = len(block.get("dofs", []))
-            rest = line[len(tokens[0]):].strip()
+            rest = line[len(tokens[0]) :].strip()
             if not pending_limits:
                 raise FileFormatError(path, "limits given for a bone without dof", number)
             if rest:
@@ -362,16 +363,14 @@ def _limit(path, number, text, block, to_rad):
 def _finish_bone(path, block, pending_limits) -> Bone:
     line = block["line"]
     if pending_limits:
-        raise FileFormatError(path, f"bone {block.get('name', '?')!r}: {pending_limits} "
-                              "limit(s) missing", line)
+        raise FileFormatError(path, f"bone {block.get('name', '?')!r}: {pending_limits} limit(s) missing", line)
     for key in ("name", "direction", "length"):
         if key not in block:
             raise FileFormatError(path, f"bone block without {key!r}", line)
     dofs = block.get("dofs", [])
     limits = block["limits"]
     if limits and len(limits) != len(dofs):
-        raise FileFormatError(path, f"bone {block['name']!r}: {len(limits)} limits for "
-                              f"{len(dofs)} dof", line)
+        raise FileFormatError(path, f"bone {block['name']!r}: {len(limits)} limits for {len(dofs)} dof", line)
     return Bone(
         name=block["name"],
         direction=block["direction"],
@@ -407,8 +406,9 @@ def _parse_hierarchy(path, lines, bones, section_number) -> dict[str, list[str]]
             if kid == "root":
                 raise FileFormatError(path, ":hierarchy: 'root' cannot be a child", number)
             if kid in parent_of:
-                raise FileFormatError(path, f":hierarchy: bone {kid!r} has two parents "
-                                      f"({parent_of[kid]!r} and {parent!r})", number)
+                raise FileFormatError(
+                    path, f":hierarchy: bone {kid!r} has two parents ({parent_of[kid]!r} and {parent!r})", number
+                )
             parent_of[kid] = parent
         children.setdefault(parent, []).extend(kids)
     # Every bone must hang off the root; a cycle is a set of bones that never reaches it.
@@ -417,11 +417,10 @@ def _parse_hierarchy(path, lines, bones, section_number) -> dict[str, list[str]]
         node = name
         while node != "root":
             if node not in parent_of:
-                raise FileFormatError(path, f":hierarchy: bone {node!r} is not connected to the root",
-                                      section_number)
+                raise FileFormatError(path, f":hierarchy: bone {node!r} is not connected to the root", section_number)
             node = parent_of[node]
             if node in seen:
-                cycle = " → ".join(seen[seen.index(node):] + [node])
+                cycle = " → ".join(seen[seen.index(node) :] + [node])
                 raise FileFormatError(path, f":hierarchy: cycle {cycle}", section_number)
             seen.append(node)
     return children
@@ -436,18 +435,26 @@ def _fmt(value: float) -> str:
 def format_asf(skeleton: Skeleton) -> str:
     deg = skeleton.angle_unit == "deg"
     from_rad = 180.0 / math.pi if deg else 1.0
-    out = [f":version {skeleton.version}", f":name {skeleton.name}", ":units",
-           f"  mass {_fmt(skeleton.mass)}", f"  length {_fmt(skeleton.length_unit)}",
-           f"  angle {skeleton.angle_unit}"]
+    out = [
+        f":version {skeleton.version}",
+        f":name {skeleton.name}",
+        ":units",
+        f"  mass {_fmt(skeleton.mass)}",
+        f"  length {_fmt(skeleton.length_unit)}",
+        f"  angle {skeleton.angle_unit}",
+    ]
     if skeleton.documentation:
         out.append(":documentation")
         out.extend(f"  {line}" for line in skeleton.documentation.splitlines())
     root = skeleton.root
-    out += [":root", "  order " + " ".join(d.upper() for d in root.order),
-            f"  axis {root.axis_order}",
-            "  position " + " ".join(_fmt(v) for v in root.position),
-            "  orientation " + " ".join(_fmt(v * from_rad) for v in root.orientation),
-            ":bonedata"]
+    out += [
+        ":root",
+        "  order " + " ".join(d.upper() for d in root.order),
+        f"  axis {root.axis_order}",
+        "  position " + " ".join(_fmt(v) for v in root.position),
+        "  orientation " + " ".join(_fmt(v * from_rad) for v in root.orientation),
+        ":bonedata",
+    ]
     for n, bone in enumerate(skeleton.bones.values(), start=1):
         out.append("  begin")
         out.append(f"    id {bone.id if bone.id is not None else n}")
@@ -479,12 +486,12 @@ def write_asf(skeleton: Skeleton, path) -> None:
 
 # --------------------------------------------------------------------------- AMC
 
+
 def read_amc(path, skeleton: Skeleton) -> Motion:
     """Parse an AMC file against ``skeleton``; errors name the line and the bone."""
     path = Path(path)
     layout = skeleton.channel_layout()
-    rotation_mask = {seg: np.array([d in ROTATION_DOFS for d in dofs], dtype=bool)
-                     for seg, dofs in layout.items()}
+    rotation_mask = {seg: np.array([d in ROTATION_DOFS for d in dofs], dtype=bool) for seg, dofs in layout.items()}
     degrees = True
     frames: list[int] = []
     rows: dict[str, list] = {seg: [] for seg in layout}
@@ -513,8 +520,9 @@ def read_amc(path, skeleton: Skeleton) -> Motion:
                     rows[seg].append(current[seg].copy())
             frame = int(tokens[0])
             if frames and frame <= frames[-1]:
-                raise FileFormatError(path, f"frame {frame} follows frame {frames[-1]}; "
-                                      "frame numbers must increase", number)
+                raise FileFormatError(
+                    path, f"frame {frame} follows frame {frames[-1]}; frame numbers must increase", number
+                )
             frames.append(frame)
             started = True
             seen_in_frame = set()
@@ -523,15 +531,18 @@ def read_amc(path, skeleton: Skeleton) -> Motion:
         if not started:
             raise FileFormatError(path, f"bone {name!r} before the first frame number", number)
         if name not in layout:
-            raise FileFormatError(path, f"unknown bone {name!r} (not in {Path(skeleton.source or 'the skeleton').name})", number)
+            raise FileFormatError(
+                path, f"unknown bone {name!r} (not in {Path(skeleton.source or 'the skeleton').name})", number
+            )
         if name in seen_in_frame:
             raise FileFormatError(path, f"bone {name!r} twice in frame {frames[-1]}", number)
         seen_in_frame.add(name)
         expected = len(layout[name])
         if len(values) != expected:
             dofs = " ".join(layout[name]) or "no dof"
-            raise FileFormatError(path, f"bone {name!r} has {len(values)} values, its dof "
-                                  f"({dofs}) needs {expected}", number)
+            raise FileFormatError(
+                path, f"bone {name!r} has {len(values)} values, its dof ({dofs}) needs {expected}", number
+            )
         parsed = np.array([_float(path, number, v, f"bone {name!r}") for v in values])
         if degrees:
             parsed[rotation_mask[name]] *= math.pi / 180.0
@@ -540,15 +551,17 @@ def read_amc(path, skeleton: Skeleton) -> Motion:
         raise FileFormatError(path, "no frames")
     for seg in layout:
         rows[seg].append(current[seg].copy())
-    channels = {seg: np.array(rows[seg], dtype=float).reshape(len(frames), len(layout[seg]))
-                for seg in layout}
+    channels = {seg: np.array(rows[seg], dtype=float).reshape(len(frames), len(layout[seg])) for seg in layout}
     return Motion(np.array(frames, dtype=int), channels, str(path))
 
 
 def format_amc(motion: Motion, skeleton: Skeleton, degrees: bool = True) -> str:
     layout = skeleton.channel_layout()
-    out = [f"#!OML:ASF {Path(skeleton.source).name if skeleton.source else skeleton.name}",
-           ":FULLY-SPECIFIED", ":DEGREES" if degrees else ":RADIANS"]
+    out = [
+        f"#!OML:ASF {Path(skeleton.source).name if skeleton.source else skeleton.name}",
+        ":FULLY-SPECIFIED",
+        ":DEGREES" if degrees else ":RADIANS",
+    ]
     segments = [seg for seg in layout if layout[seg]]
     converted = {}
     for seg in segments:
@@ -596,7 +609,10 @@ def load_motion(amc_path, asf_path=None) -> tuple[Skeleton, Motion]:
     if asf_path is None:
         asf_path = find_asf_for_amc(amc_path)
         if asf_path is None:
-            raise FileFormatError(amc_path, "no ASF skeleton found beside it (looked for "
-                                  f"{amc_path.stem}.asf and CMU subject naming); pass one explicitly")
+            raise FileFormatError(
+                amc_path,
+                "no ASF skeleton found beside it (looked for "
+                f"{amc_path.stem}.asf and CMU subject naming); pass one explicitly",
+            )
     skeleton = read_asf(asf_path)
     return skeleton, read_amc(amc_path, skeleton)

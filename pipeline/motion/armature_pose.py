@@ -264,7 +264,6 @@ def limit_rotation_settings(skeleton: Skeleton, name: str, rest_matrix) -> Limit
             use[b] = False
     order += [axis for axis in _LETTERS if axis not in order]
     # Locking all three axes means "no rotation" in any frame, so it is always exact.
-    acting = [a for a in range(3) if use[int(target[a])]] if not all(
-        lo[b] == hi[b] == 0.0 for b in range(3)) else []
+    acting = [a for a in range(3) if use[int(target[a])]] if not all(lo[b] == hi[b] == 0.0 for b in range(3)) else []
     misalignment = float(max((tilt[a] for a in acting), default=0.0))
     return LimitSettings("".join(order), tuple(use), tuple(lo), tuple(hi), misalignment)

@@ -127,9 +127,14 @@ def forward_kinematics(skeleton: Skeleton, motion: Motion, scale: float | None =
     return Pose(names, parents, motion.frame_ids.copy(), rotations, starts, ends)
 
 
-def motion_from_local_rotations(skeleton: Skeleton, names, local: np.ndarray,
-                                root_position: np.ndarray, frame_ids,
-                                extra_channels: dict[str, np.ndarray] | None = None) -> Motion:
+def motion_from_local_rotations(
+    skeleton: Skeleton,
+    names,
+    local: np.ndarray,
+    root_position: np.ndarray,
+    frame_ids,
+    extra_channels: dict[str, np.ndarray] | None = None,
+) -> Motion:
     """Channels that reproduce the given local rotations L (F, J, 3, 3) as closely as each
     bone's DOFs allow (a hinge keeps only its own axis). ``root_position`` is (F, 3) in
     ASF units. Angles are unwrapped over frames so curves stay continuous."""

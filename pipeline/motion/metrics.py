@@ -9,9 +9,24 @@ from .acclaim import Motion, Skeleton
 from .kinematics import Pose, forward_kinematics
 
 MAJOR_BONES = (
-    "lfemur", "ltibia", "lfoot", "rfemur", "rtibia", "rfoot",
-    "lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head",
-    "lclavicle", "lhumerus", "lradius", "rclavicle", "rhumerus", "rradius",
+    "lfemur",
+    "ltibia",
+    "lfoot",
+    "rfemur",
+    "rtibia",
+    "rfoot",
+    "lowerback",
+    "upperback",
+    "thorax",
+    "lowerneck",
+    "upperneck",
+    "head",
+    "lclavicle",
+    "lhumerus",
+    "lradius",
+    "rclavicle",
+    "rhumerus",
+    "rradius",
 )
 ALIGN_MODES = ("none", "intersect", "index")
 
@@ -39,7 +54,8 @@ def align_frames(truth: Motion, estimate: Motion, mode: str = "none") -> tuple[n
             f"frame numbers differ: truth has {truth.n_frames} frames, estimate "
             f"{estimate.n_frames}; {only_t.size} only in truth (first {only_t[:3].tolist()}), "
             f"{only_e.size} only in estimate (first {only_e[:3].tolist()}); "
-            "use --align intersect or --align index")
+            "use --align intersect or --align index"
+        )
     return ti, ei
 
 
@@ -56,24 +72,33 @@ def pose_errors(truth: Pose, estimate: Pose, bones) -> dict:
     return {"angle_deg": angle, "distance_mm": dist}
 
 
-def evaluate_motions(skeleton: Skeleton, truth: Motion, estimate: Motion, bones=None,
-                     align: str = "none", estimate_skeleton: Skeleton | None = None) -> dict:
+def evaluate_motions(
+    skeleton: Skeleton,
+    truth: Motion,
+    estimate: Motion,
+    bones=None,
+    align: str = "none",
+    estimate_skeleton: Skeleton | None = None,
+) -> dict:
     """The JSON report of ``pipeline evaluate``."""
     bones = list(bones) if bones else list(MAJOR_BONES)
     est_skel = estimate_skeleton or skeleton
     for skel, what in ((skeleton, "truth"), (est_skel, "estimate")):
         missing = [b for b in bones if b not in skel.bones]
         if missing:
-            raise PipelineError(f"{what} skeleton has no bone {missing[0]!r} "
-                                f"({len(missing)} of the evaluated bones missing)")
+            raise PipelineError(
+                f"{what} skeleton has no bone {missing[0]!r} ({len(missing)} of the evaluated bones missing)"
+            )
     ti, ei = align_frames(truth, estimate, align)
     pose_t = forward_kinematics(skeleton, truth.select(ti))
     pose_e = forward_kinematics(est_skel, estimate.select(ei))
     err = pose_errors(pose_t, pose_e, bones)
     per_bone = {
-        bone: {"bone_axis_deg": float(err["angle_deg"][:, i].mean()),
-               "mpjpe_mm": float(err["distance_mm"][:, i].mean()),
-               "max_bone_axis_deg": float(err["angle_deg"][:, i].max())}
+        bone: {
+            "bone_axis_deg": float(err["angle_deg"][:, i].mean()),
+            "mpjpe_mm": float(err["distance_mm"][:, i].mean()),
+            "max_bone_axis_deg": float(err["angle_deg"][:, i].max()),
+        }
         for i, bone in enumerate(bones)
     }
     per_frame_angle = err["angle_deg"].mean(axis=1)

@@ -26,8 +26,12 @@ from ..core import PipelineError
 from .acclaim import Motion, Skeleton
 from .training_poses import PoseSet, offsets_for, turn_about_vertical
 
-DEFAULT_LIMB_ROOTS = {"left_leg": "lhipjoint", "right_leg": "rhipjoint",
-                      "left_arm": "lclavicle", "right_arm": "rclavicle"}
+DEFAULT_LIMB_ROOTS = {
+    "left_leg": "lhipjoint",
+    "right_leg": "rhipjoint",
+    "left_arm": "lclavicle",
+    "right_arm": "rclavicle",
+}
 TRUNK = "trunk"
 
 
@@ -78,6 +82,7 @@ def part_of_bones(names, parts: dict[str, list[str]]) -> np.ndarray:
 
 # --------------------------------------------------------------------------- mixing
 
+
 def choose_frames(n_source: int, n_parts: int, n: int, rng: np.random.Generator) -> np.ndarray:
     """(n, n_parts) source frame per new pose and part, uniformly and independently."""
     if n_source <= 0:
@@ -96,8 +101,15 @@ def mix_rotations(rotations, part_index: dict[str, np.ndarray], frames: np.ndarr
     return out
 
 
-def mix_motion(skeleton: Skeleton, motion: Motion, n: int, seed: int = 0, yaw: bool = True,
-               parts: dict[str, list[str]] | None = None, first_id: int = 1) -> tuple[Motion, np.ndarray]:
+def mix_motion(
+    skeleton: Skeleton,
+    motion: Motion,
+    n: int,
+    seed: int = 0,
+    yaw: bool = True,
+    parts: dict[str, list[str]] | None = None,
+    first_id: int = 1,
+) -> tuple[Motion, np.ndarray]:
     """``n`` mixed poses of ``motion``'s frames as channels of ``skeleton``.
 
     Each bone's channels (all of them: rotations, and a root's translation with the
@@ -124,11 +136,9 @@ def mix_pose_set(source, n: int, seed: int = 0, yaw: bool = True, parts=None, fi
     frames are the material; placement centre). Each pose's source names the frame of
     every part, e.g. ``"mix trunk=02_01.amc:17 left_arm=pirouette.amc:3 …"``."""
     parts = body_parts(source.skeleton) if parts is None else parts
-    motion, frames = mix_motion(source.skeleton, source.motion, n, seed=seed, yaw=yaw, parts=parts,
-                                first_id=first_id)
+    motion, frames = mix_motion(source.skeleton, source.motion, n, seed=seed, yaw=yaw, parts=parts, first_id=first_id)
     names = list(parts)
-    sources = ["mix " + " ".join(f"{names[p]}={source.sources[r]}" for p, r in enumerate(row))
-               for row in frames]
+    sources = ["mix " + " ".join(f"{names[p]}={source.sources[r]}" for p, r in enumerate(row)) for row in frames]
     return PoseSet(source.skeleton, motion, offsets_for(source.skeleton, motion, "centre"), sources)
 
 

@@ -55,8 +55,9 @@ def parse_frame_range(text: str | None, n_frames: int, frame_ids=None) -> np.nda
     hi = frame_ids.max() if stop is None else stop
     sel = np.nonzero((frame_ids >= lo) & (frame_ids <= hi) & ((frame_ids - lo) % step == 0))[0]
     if sel.size == 0:
-        raise PipelineError(f"--frames {text!r} selects no frame (the take has frames "
-                            f"{int(frame_ids.min())}..{int(frame_ids.max())})")
+        raise PipelineError(
+            f"--frames {text!r} selects no frame (the take has frames {int(frame_ids.min())}..{int(frame_ids.max())})"
+        )
     return sel
 
 
@@ -71,14 +72,14 @@ def offsets_for(skeleton: Skeleton, motion: Motion, placement: str) -> np.ndarra
 
 
 def _concat(skeleton: Skeleton, motions: list[Motion]) -> Motion:
-    channels = {name: np.concatenate([m.channels[name] for m in motions], axis=0)
-                for name in motions[0].channels}
+    channels = {name: np.concatenate([m.channels[name] for m in motions], axis=0) for name in motions[0].channels}
     frame_ids = np.concatenate([m.frame_ids for m in motions])
     return Motion(frame_ids, channels)
 
 
-def poses_from_motions(actor: Skeleton, amc_paths, asf_paths=None, frames: str | None = None,
-                       placement: str = "centre", first_id: int = 1) -> PoseSet:
+def poses_from_motions(
+    actor: Skeleton, amc_paths, asf_paths=None, frames: str | None = None, placement: str = "centre", first_id: int = 1
+) -> PoseSet:
     """Frames of AMC takes, each read with its own ASF and retargeted onto ``actor``.
 
     Dataset frame ids run from ``first_id`` consecutively across takes (the takes' own
@@ -115,9 +116,16 @@ def bind_channels(actor: Skeleton, bind: Motion | None, n: int) -> dict[str, np.
     return out
 
 
-def sample_synthetic_poses(actor: Skeleton, n: int, bind: Motion | None = None, joints=None,
-                           yaw: bool = True, seed: int = 0, first_id: int = 1,
-                           default_limit_deg: float = 60.0) -> PoseSet:
+def sample_synthetic_poses(
+    actor: Skeleton,
+    n: int,
+    bind: Motion | None = None,
+    joints=None,
+    yaw: bool = True,
+    seed: int = 0,
+    first_id: int = 1,
+    default_limit_deg: float = 60.0,
+) -> PoseSet:
     """Poses sampled uniformly within each bone's ASF DOF limits (the report's E_syn).
 
     ``joints`` restricts sampling to those bones (the report's single-shoulder experiment
@@ -156,8 +164,9 @@ def turn_about_vertical(skeleton: Skeleton, motion: Motion, angles) -> Motion:
     local = local.copy()
     local[:, 0] = axis_rotation("Y", np.asarray(angles)) @ local[:, 0]
     extra = {name: motion.channels[name] for name in motion.channels if name != "root"}
-    return motion_from_local_rotations(skeleton, names, local, root_translation(skeleton, motion),
-                                       motion.frame_ids, extra_channels=extra)
+    return motion_from_local_rotations(
+        skeleton, names, local, root_translation(skeleton, motion), motion.frame_ids, extra_channels=extra
+    )
 
 
 def concatenate(sets: list[PoseSet]) -> PoseSet:
@@ -165,5 +174,6 @@ def concatenate(sets: list[PoseSet]) -> PoseSet:
     first = int(sets[0].motion.frame_ids[0])
     motion = _concat(sets[0].skeleton, [s.motion for s in sets])
     motion.frame_ids = np.arange(first, first + motion.n_frames)
-    return PoseSet(sets[0].skeleton, motion, np.concatenate([s.offsets for s in sets]),
-                   [src for s in sets for src in s.sources])
+    return PoseSet(
+        sets[0].skeleton, motion, np.concatenate([s.offsets for s in sets]), [src for s in sets for src in s.sources]
+    )

@@ -43,8 +43,9 @@ def chunk_path(root: Path, index: int) -> Path:
     return Path(root) / "chunks" / f"chunk_{index:05d}.npz"
 
 
-def write_chunk(root: Path, index: int, masks: list[np.ndarray], flags: np.ndarray,
-                rgb: list[np.ndarray] | None = None) -> None:
+def write_chunk(
+    root: Path, index: int, masks: list[np.ndarray], flags: np.ndarray, rgb: list[np.ndarray] | None = None
+) -> None:
     """Store one chunk: ``masks[c]`` is (n, H, W) uint8 (non-zero = actor), ``rgb[c]``
     (n, H, W, 3) uint8."""
     arrays = {"flags": np.asarray(flags, dtype=np.uint8)}
@@ -61,15 +62,13 @@ def write_chunk(root: Path, index: int, masks: list[np.ndarray], flags: np.ndarr
 def savez(handle, arrays: dict, level: int) -> None:
     """``np.savez_compressed`` with a chosen zlib level (it always uses the default, 6);
     the result is an ordinary .npz that ``np.load`` reads."""
-    with zipfile.ZipFile(handle, "w", compression=zipfile.ZIP_DEFLATED,
-                         compresslevel=level) as archive:
+    with zipfile.ZipFile(handle, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as archive:
         for name, array in arrays.items():
             with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
                 np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
 
 
-def chunk_is_valid(root: Path, index: int, n_cameras: int, n_frames: int, with_rgb: bool,
-                   image_sizes=None) -> bool:
+def chunk_is_valid(root: Path, index: int, n_cameras: int, n_frames: int, with_rgb: bool, image_sizes=None) -> bool:
     """True when the chunk exists, reads back whole (zip CRCs) and holds every array it
     should, with the right shapes."""
     path = chunk_path(root, index)
@@ -82,8 +81,7 @@ def chunk_is_valid(root: Path, index: int, n_cameras: int, n_frames: int, with_r
             for c in range(n_cameras):
                 shape = tuple(int(v) for v in data[f"shape_{c}"])
                 packed = data[f"mask_{c}"]
-                if len(shape) != 3 or shape[0] != n_frames or packed.shape != (
-                        n_frames, shape[1], (shape[2] + 7) // 8):
+                if len(shape) != 3 or shape[0] != n_frames or packed.shape != (n_frames, shape[1], (shape[2] + 7) // 8):
                     return False
                 if image_sizes is not None and (shape[2], shape[1]) != tuple(image_sizes[c]):
                     return False
@@ -134,8 +132,9 @@ class Dataset:
         if not hasattr(self, "_poses"):
             self._poses = read_amc(self.path / "poses.amc", self.skeleton)
             if self._poses.n_frames != self.n_frames:
-                raise FileFormatError(self.path / "poses.amc", f"{self._poses.n_frames} "
-                                      f"frames, the manifest says {self.n_frames}")
+                raise FileFormatError(
+                    self.path / "poses.amc", f"{self._poses.n_frames} frames, the manifest says {self.n_frames}"
+                )
         return self._poses
 
     @property
@@ -171,8 +170,9 @@ class Dataset:
         try:
             return self.camera_names.index(camera)
         except ValueError:
-            raise PipelineError(f"{self.path}: no camera {camera!r} (cameras: "
-                                f"{', '.join(self.camera_names)})") from None
+            raise PipelineError(
+                f"{self.path}: no camera {camera!r} (cameras: {', '.join(self.camera_names)})"
+            ) from None
 
     def _chunks(self):
         size = int(self.manifest["chunk_size"])
@@ -190,8 +190,9 @@ class Dataset:
                     return np.unpackbits(data[key], axis=-1, count=shape[-1]).astype(np.uint8) * 255
                 return data[key]
         except FileNotFoundError:
-            raise FileFormatError(path, "missing chunk; the dataset is incomplete (run the "
-                                  "render command again to finish it)") from None
+            raise FileFormatError(
+                path, "missing chunk; the dataset is incomplete (run the render command again to finish it)"
+            ) from None
         except KeyError:
             raise FileFormatError(path, f"has no {key!r}") from None
         except (OSError, ValueError) as exc:
@@ -276,8 +277,10 @@ def open_dataset(path) -> Dataset:
         raise PipelineError(f"{path}: not a dataset directory")
     manifest = read_versioned_json(manifest_path, FORMAT_NAME, FORMAT_VERSION, "'pipeline render'")
     if not manifest.get("complete"):
-        raise FileFormatError(manifest_path, "the dataset is incomplete (rendering was "
-                              "interrupted); run the same render command again to finish it")
+        raise FileFormatError(
+            manifest_path,
+            "the dataset is incomplete (rendering was interrupted); run the same render command again to finish it",
+        )
     for key in ("cameras", "image_sizes", "n_frames", "chunk_size", "n_chunks"):
         if key not in manifest:
             raise FileFormatError(manifest_path, f"missing key {key!r}")

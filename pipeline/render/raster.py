@@ -37,8 +37,7 @@ def triangulate(faces) -> np.ndarray:
     """(F, 3) triangles from (F, 3) triangles or (F, 4) quads (split along 0-2)."""
     faces = np.asarray(faces)
     if faces.ndim != 2 or faces.shape[1] not in (3, 4):
-        raise PipelineError(f"faces must be an (F, 3) or (F, 4) index array, got shape "
-                            f"{faces.shape}")
+        raise PipelineError(f"faces must be an (F, 3) or (F, 4) index array, got shape {faces.shape}")
     faces = faces.astype(np.int64, copy=False)
     if faces.shape[1] == 4:
         faces = np.concatenate([faces[:, [0, 1, 2]], faces[:, [0, 2, 3]]])
@@ -64,8 +63,18 @@ class _CameraRaster:
     def __init__(self, camera: Camera):
         self.camera = camera
         w, h = camera.size
-        border = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5],
-                           [w / 2, -0.5], [w / 2, h - 0.5], [-0.5, h / 2], [w - 0.5, h / 2]])
+        border = np.array(
+            [
+                [-0.5, -0.5],
+                [w - 0.5, -0.5],
+                [-0.5, h - 0.5],
+                [w - 0.5, h - 0.5],
+                [w / 2, -0.5],
+                [w / 2, h - 0.5],
+                [-0.5, h / 2],
+                [w - 0.5, h / 2],
+            ]
+        )
         xy = camera.undistort_pixels(border)
         lo, hi = xy.min(axis=0), xy.max(axis=0)
         span = hi - lo
@@ -73,18 +82,21 @@ class _CameraRaster:
         self.bend = _distortion_bend(camera, lo - 0.05 * span, hi + 0.05 * span)
         # Generous box around the image so that people inside the view never need
         # clipping, but no further out than the lens model stays one-to-one.
-        limit = radial_validity_limit(camera.dist) / np.sqrt(2) if camera.has_distortion \
-            else np.inf
+        limit = radial_validity_limit(camera.dist) / np.sqrt(2) if camera.has_distortion else np.inf
         lo = np.maximum(lo - 0.25 * span, -limit)
         hi = np.minimum(hi + 0.25 * span, limit)
         lo = np.minimum(lo, xy.min(axis=0) - 0.01 * span)
         hi = np.maximum(hi, xy.max(axis=0) + 0.01 * span)
         # Inward normals n·p >= 0 of the frustum planes in camera coordinates.
-        self.planes = np.array([
-            [0.0, 0.0, 1.0, -NEAR],
-            [1.0, 0.0, -lo[0], 0.0], [-1.0, 0.0, hi[0], 0.0],
-            [0.0, 1.0, -lo[1], 0.0], [0.0, -1.0, hi[1], 0.0],
-        ])
+        self.planes = np.array(
+            [
+                [0.0, 0.0, 1.0, -NEAR],
+                [1.0, 0.0, -lo[0], 0.0],
+                [-1.0, 0.0, hi[0], 0.0],
+                [0.0, 1.0, -lo[1], 0.0],
+                [0.0, -1.0, hi[1], 0.0],
+            ]
+        )
 
     def outcodes(self, cam_points, box=None):
         """Bit k of each point's code is set when it lies outside frustum plane k; None
@@ -198,8 +210,7 @@ def _subdivide_curved(camera, tris3, tris2, ids, max_chord_error, max_levels=8):
         mid2 = camera.project_camera_points(mid3)
         chord = edge[long]
         offset = mid2 - tris2[long]
-        bow = np.abs(chord[..., 0] * offset[..., 1] - chord[..., 1] * offset[..., 0]) / \
-            np.maximum(length[long], 1e-12)
+        bow = np.abs(chord[..., 0] * offset[..., 1] - chord[..., 1] * offset[..., 0]) / np.maximum(length[long], 1e-12)
         split = np.zeros(len(tris3), bool)
         split[np.nonzero(long)[0]] = bow.max(axis=1) > max_chord_error
         if not split.any():
@@ -220,12 +231,22 @@ def _subdivide_curved(camera, tris3, tris2, ids, max_chord_error, max_levels=8):
         t2, m2 = tris2[split], m2[split]
         ids = np.tile(ids[split], 4)
         # Corners 0,1,2 and edge midpoints m0 (0-1), m1 (1-2), m2 (2-0).
-        tris3 = np.concatenate([
-            np.stack([t3[:, 0], m3[:, 0], m3[:, 2]], 1), np.stack([m3[:, 0], t3[:, 1], m3[:, 1]], 1),
-            np.stack([m3[:, 2], m3[:, 1], t3[:, 2]], 1), np.stack([m3[:, 0], m3[:, 1], m3[:, 2]], 1)])
-        tris2 = np.concatenate([
-            np.stack([t2[:, 0], m2[:, 0], m2[:, 2]], 1), np.stack([m2[:, 0], t2[:, 1], m2[:, 1]], 1),
-            np.stack([m2[:, 2], m2[:, 1], t2[:, 2]], 1), np.stack([m2[:, 0], m2[:, 1], m2[:, 2]], 1)])
+        tris3 = np.concatenate(
+            [
+                np.stack([t3[:, 0], m3[:, 0], m3[:, 2]], 1),
+                np.stack([m3[:, 0], t3[:, 1], m3[:, 1]], 1),
+                np.stack([m3[:, 2], m3[:, 1], t3[:, 2]], 1),
+                np.stack([m3[:, 0], m3[:, 1], m3[:, 2]], 1),
+            ]
+        )
+        tris2 = np.concatenate(
+            [
+                np.stack([t2[:, 0], m2[:, 0], m2[:, 2]], 1),
+                np.stack([m2[:, 0], t2[:, 1], m2[:, 1]], 1),
+                np.stack([m2[:, 2], m2[:, 1], t2[:, 2]], 1),
+                np.stack([m2[:, 0], m2[:, 1], m2[:, 2]], 1),
+            ]
+        )
     done3.append(tris3)
     done2.append(tris2)
     done_ids.append(ids)
@@ -239,8 +260,7 @@ def fill_triangles(tris2, size, mask=None) -> np.ndarray:
     (H, W) uint8 mask of 0/255.
     """
     tris2 = np.asarray(tris2, dtype=float).reshape(-1, 3, 2)
-    return _fill(np.ascontiguousarray(tris2[..., 0].T), np.ascontiguousarray(tris2[..., 1].T),
-                 size, mask)
+    return _fill(np.ascontiguousarray(tris2[..., 0].T), np.ascontiguousarray(tris2[..., 1].T), size, mask)
 
 
 def _fill(xs, ys, size, mask=None, facing: int = 0) -> np.ndarray:
@@ -296,8 +316,7 @@ def _spans(xs, ys, size, facing: int = 0):
     first = y0[keep].astype(np.int64)
     n_rows = y1[keep].astype(np.int64) - first + 1
     out = [[], [], [], []]
-    cuts = np.searchsorted(np.cumsum(n_rows), np.arange(_PAIRS_PER_CHUNK, n_rows.sum(),
-                                                        _PAIRS_PER_CHUNK))
+    cuts = np.searchsorted(np.cumsum(n_rows), np.arange(_PAIRS_PER_CHUNK, n_rows.sum(), _PAIRS_PER_CHUNK))
     for part in np.split(np.arange(len(keep)), cuts):
         c = n_rows[part]
         total = int(c.sum())
@@ -356,10 +375,8 @@ def face_colours(faces, vertex_colours=None, n_vertices=None) -> np.ndarray:
     if vertex_colours is None:
         return np.broadcast_to(np.asarray(DEFAULT_COLOUR, float), (len(faces), 3))
     colours = np.asarray(vertex_colours, dtype=float)
-    if colours.ndim != 2 or colours.shape[1] != 3 or (
-            n_vertices is not None and len(colours) != n_vertices):
-        raise PipelineError(f"vertex colours must be a (V, 3) array with one row per vertex, "
-                            f"got shape {colours.shape}")
+    if colours.ndim != 2 or colours.shape[1] != 3 or (n_vertices is not None and len(colours) != n_vertices):
+        raise PipelineError(f"vertex colours must be a (V, 3) array with one row per vertex, got shape {colours.shape}")
     return colours[faces].mean(axis=1)
 
 
@@ -389,9 +406,11 @@ def check_backgrounds(backgrounds, cameras) -> list[np.ndarray]:
     for cam, image in zip(cameras, backgrounds):
         image = np.asarray(image)
         if image.shape != (cam.height, cam.width, 3) or image.dtype != np.uint8:
-            raise PipelineError(f"background of camera {cam.name!r} must be a "
-                                f"({cam.height}, {cam.width}, 3) uint8 image, got "
-                                f"{image.shape} {image.dtype}")
+            raise PipelineError(
+                f"background of camera {cam.name!r} must be a "
+                f"({cam.height}, {cam.width}, 3) uint8 image, got "
+                f"{image.shape} {image.dtype}"
+            )
         out.append(image)
     return out
 
@@ -406,8 +425,7 @@ def nearest_triangle(xs, ys, zs, rows, c0, c1, tri, size) -> np.ndarray:
         return owner.reshape(height, width)
     n = c1 - c0 + 1
     t = np.repeat(tri, n)
-    px = (np.repeat(c0, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
-          ).astype(float)
+    px = (np.repeat(c0, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))).astype(float)
     py = np.repeat(rows, n).astype(float)
     x0, y0 = xs[0, t], ys[0, t]
     ex1, ey1 = xs[1, t] - x0, ys[1, t] - y0
@@ -466,8 +484,7 @@ class RasterRenderer:
 
     def render_camera(self, index: int, vertices, faces) -> np.ndarray:
         vertices, faces = check_mesh(vertices, faces)
-        return self._render_one(self._raster[index], vertices, faces, _corners(vertices),
-                                self._facing(vertices, faces))
+        return self._render_one(self._raster[index], vertices, faces, _corners(vertices), self._facing(vertices, faces))
 
     def _facing(self, vertices, faces) -> int:
         """Sign of the image area of triangles that face the camera, or 0 when back faces
@@ -608,5 +625,4 @@ def _corners(vertices) -> np.ndarray:
     # Column by column: numpy reduces a (V, 3) array along axis 0 several times slower.
     lo = np.array([vertices[:, k].min() for k in range(3)])
     hi = np.array([vertices[:, k].max() for k in range(3)])
-    return np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
-                     for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    return np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])

@@ -44,6 +44,7 @@ SHADE_ATTRIBUTE = "mocap_shade"
 
 # --- Blender cameras that project like calibrated pinholes --------------------------------
 
+
 def configure_camera_data(cam_data, camera: Camera):
     """Set a ``bpy.types.Camera`` so that, at ``camera``'s resolution and pixel aspect, it
     projects exactly like ``camera``'s pinhole K (distortion is not representable)."""
@@ -82,6 +83,7 @@ def apply_render_settings(scene, params):
 
 
 # --- the renderer ---------------------------------------------------------------------------
+
 
 @contextlib.contextmanager
 def _quiet_stdout(enabled=True):
@@ -143,7 +145,7 @@ def fit_view(camera: Camera, xy, box, oversample: int = 1):
     u0, v0, u1, v1 = box
     k = oversample
     pad = 2 * k  # virtual pixels of margin around the box
-    sub = xy[v0:v1 + 1, u0:u1 + 1]
+    sub = xy[v0 : v1 + 1, u0 : u1 + 1]
     fit = []
     for axis, start in ((0, u0), (1, v0)):
         coord = sub[..., axis].ravel()
@@ -199,19 +201,23 @@ class BpyRenderer:
     the mesh can reach (slower, and the single fitted pinhole is then further off).
     """
 
-    def __init__(self, cameras, scale: float = 1.0, oversample="auto",
-                 edge_tolerance: float = EDGE_TOLERANCE, crop: bool = True,
-                 quiet: bool = True):
+    def __init__(
+        self,
+        cameras,
+        scale: float = 1.0,
+        oversample="auto",
+        edge_tolerance: float = EDGE_TOLERANCE,
+        crop: bool = True,
+        quiet: bool = True,
+    ):
         # deferred: bpy exists only inside Blender or where the bpy module is installed
         import bpy
 
         cameras = list(cameras)
         if not cameras:
             raise PipelineError("no cameras to render with")
-        if oversample != "auto" and (not isinstance(oversample, int) or oversample < 1
-                                     or oversample % 2 == 0):
-            raise PipelineError(f"oversample must be \"auto\" or an odd positive integer, "
-                                f"got {oversample!r}")
+        if oversample != "auto" and (not isinstance(oversample, int) or oversample < 1 or oversample % 2 == 0):
+            raise PipelineError(f'oversample must be "auto" or an odd positive integer, got {oversample!r}')
         if not edge_tolerance > 0:
             raise PipelineError("edge_tolerance must be positive")
         self.scale = scale
@@ -350,8 +356,7 @@ class BpyRenderer:
             raise PipelineError("renderer is closed")
         vertices, faces = check_mesh(vertices, faces)
         mesh = self.mesh
-        if self._faces is None or not np.array_equal(self._faces, faces) \
-                or len(mesh.vertices) != len(vertices):
+        if self._faces is None or not np.array_equal(self._faces, faces) or len(mesh.vertices) != len(vertices):
             self._build_topology(vertices, faces)
         mesh.vertices.foreach_set("co", vertices.astype(np.float32).ravel())
         mesh.update()
@@ -403,13 +408,18 @@ class BpyRenderer:
             raise PipelineError(f"Blender did not write an RGBA image to {path}")
         alpha = image[..., 3]
         # Nearest: each real pixel takes the one virtual sample fitted onto its centre.
-        warped = cv2.remap(alpha, map_x, map_y, cv2.INTER_NEAREST,
-                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        warped = cv2.remap(alpha, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         u0, v0, u1, v1 = box
-        mask[v0:v1 + 1, u0:u1 + 1] = np.where(warped >= 128, 255, 0)
+        mask[v0 : v1 + 1, u0 : u1 + 1] = np.where(warped >= 128, 255, 0)
         if not colour:
             return mask
-        bgr = cv2.remap(np.ascontiguousarray(image[..., :3]), map_x, map_y, cv2.INTER_NEAREST,
-                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        rgb[v0:v1 + 1, u0:u1 + 1] = bgr[..., ::-1]
+        bgr = cv2.remap(
+            np.ascontiguousarray(image[..., :3]),
+            map_x,
+            map_y,
+            cv2.INTER_NEAREST,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
+        rgb[v0 : v1 + 1, u0 : u1 + 1] = bgr[..., ::-1]
         return mask, rgb

@@ -50,6 +50,7 @@ def make_renderer(backend: str, cameras, scale: float):
 
 # --------------------------------------------------------------------------- backgrounds
 
+
 def load_backgrounds(spec, cameras) -> list[np.ndarray] | None:
     """Per-camera (H, W, 3) uint8 backgrounds at each camera's size, from one image, a
     folder with ``<camera>.png|jpg`` per camera, or a colour (``#RRGGBB`` or ``R,G,B``)."""
@@ -60,18 +61,17 @@ def load_backgrounds(spec, cameras) -> list[np.ndarray] | None:
     if path.is_dir():
         out = []
         for cam in cameras:
-            found = [p for p in (path / f"{cam.name}{ext}" for ext in (".png", ".jpg", ".jpeg"))
-                     if p.is_file()]
+            found = [p for p in (path / f"{cam.name}{ext}" for ext in (".png", ".jpg", ".jpeg")) if p.is_file()]
             if not found:
-                raise PipelineError(f"--background {path}: no image for camera {cam.name!r} "
-                                    f"(expected {cam.name}.png or .jpg)")
+                raise PipelineError(
+                    f"--background {path}: no image for camera {cam.name!r} (expected {cam.name}.png or .jpg)"
+                )
             out.append(_read_background(found[0], cam))
         return out
     if path.is_file():
         return [_read_background(path, cam) for cam in cameras]
     colour = _parse_colour(spec)
-    return [np.broadcast_to(np.array(colour, np.uint8), (cam.height, cam.width, 3)).copy()
-            for cam in cameras]
+    return [np.broadcast_to(np.array(colour, np.uint8), (cam.height, cam.width, 3)).copy() for cam in cameras]
 
 
 def _read_background(path, cam):
@@ -88,14 +88,15 @@ def _parse_colour(spec: str):
     text = spec.strip()
     try:
         if text.startswith("#") and len(text) == 7:
-            return [int(text[i:i + 2], 16) for i in (1, 3, 5)]
+            return [int(text[i : i + 2], 16) for i in (1, 3, 5)]
         parts = [int(v) for v in text.split(",")]
         if len(parts) == 3 and all(0 <= v <= 255 for v in parts):
             return parts
     except ValueError:
         pass
-    raise PipelineError(f"--background {spec!r}: neither an image, a folder of images nor a "
-                        "colour like #808080 or 128,128,128")
+    raise PipelineError(
+        f"--background {spec!r}: neither an image, a folder of images nor a colour like #808080 or 128,128,128"
+    )
 
 
 # --------------------------------------------------------------------------- the actor
@@ -113,7 +114,8 @@ REGION_COLOURS = {
 def bone_region(bone: str) -> str:
     name = bone.lower()
     if name in ("head", "upperneck", "lowerneck") or any(
-            key in name for key in ("hand", "finger", "thumb", "wrist", "radius")):
+        key in name for key in ("hand", "finger", "thumb", "wrist", "radius")
+    ):
         return "skin"
     if "foot" in name or "toes" in name:
         return "shoes"
@@ -128,8 +130,7 @@ def actor_colours(actor) -> np.ndarray:
     colours = []
     for name in actor.bone_names:
         base = np.array(REGION_COLOURS[bone_region(name)], float)
-        jitter = (np.frombuffer(zlib.crc32(name.encode()).to_bytes(4, "little"), np.uint8)[:3]
-                  / 255.0 - 0.5) * 24
+        jitter = (np.frombuffer(zlib.crc32(name.encode()).to_bytes(4, "little"), np.uint8)[:3] / 255.0 - 0.5) * 24
         colours.append(np.clip(base + jitter, 0, 255))
     main = np.argmax(np.asarray(actor.weights), axis=1)
     return np.rint(np.array(colours)[main]).astype(np.uint8)
@@ -159,18 +160,23 @@ def view_flags(cameras, masks, joints) -> np.ndarray:
         p = cam.to_camera(points)
         pix = cam.project_camera_points(p).reshape(n, -1, 2)
         depth = p[:, 2].reshape(n, -1)
-        inside = ((pix[..., 0] >= -0.5) & (pix[..., 0] <= cam.width - 0.5)
-                  & (pix[..., 1] >= -0.5) & (pix[..., 1] <= cam.height - 0.5) & (depth > 0))
+        inside = (
+            (pix[..., 0] >= -0.5)
+            & (pix[..., 0] <= cam.width - 0.5)
+            & (pix[..., 1] >= -0.5)
+            & (pix[..., 1] <= cam.height - 0.5)
+            & (depth > 0)
+        )
         flags[~inside.all(axis=1), c] |= ds.FLAG_OUT_OF_VIEW
         m = masks[c]
-        border = (m[:, 0, :].any(1) | m[:, -1, :].any(1) | m[:, :, 0].any(1)
-                  | m[:, :, -1].any(1))
+        border = m[:, 0, :].any(1) | m[:, -1, :].any(1) | m[:, :, 0].any(1) | m[:, :, -1].any(1)
         flags[border, c] |= ds.FLAG_TOUCHES_BORDER
         flags[~m.reshape(n, -1).any(1), c] |= ds.FLAG_EMPTY
     return flags
 
 
 # --------------------------------------------------------------------------- the dataset
+
 
 def _settings_digest(settings: dict) -> str:
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
@@ -188,8 +194,9 @@ def _write_metadata(out: Path, cameras, pose_set: PoseSet, scale: float) -> None
     write_text_atomic(out / "sources.json", json.dumps(pose_set.sources) + "\n")
 
 
-def _prepare(out: Path, actor_dir: Path, cameras, pose_set: PoseSet, settings: dict,
-             chunk_size: int, overwrite: bool) -> dict:
+def _prepare(
+    out: Path, actor_dir: Path, cameras, pose_set: PoseSet, settings: dict, chunk_size: int, overwrite: bool
+) -> dict:
     digest = _settings_digest(settings)
     manifest_path = out / "manifest.json"
     if manifest_path.exists():
@@ -198,22 +205,21 @@ def _prepare(out: Path, actor_dir: Path, cameras, pose_set: PoseSet, settings: d
         except (OSError, json.JSONDecodeError):
             old = {}
         if old.get("format") != ds.FORMAT_NAME and not overwrite:
-            raise PipelineError(f"{out}: unreadable or foreign manifest.json; choose another "
-                                "--out or pass --overwrite")
+            raise PipelineError(f"{out}: unreadable or foreign manifest.json; choose another --out or pass --overwrite")
         if old.get("settings_digest") == digest:
             if not old.get("complete"):
                 _write_metadata(out, cameras, pose_set, settings["scale"])
             return old
         if not overwrite:
-            changed = sorted(k for k in settings
-                             if old.get("settings", {}).get(k) != settings[k])
-            raise PipelineError(f"{out} holds a dataset rendered with other settings "
-                                f"(changed: {', '.join(changed) or 'format'}); choose another "
-                                "--out or pass --overwrite")
+            changed = sorted(k for k in settings if old.get("settings", {}).get(k) != settings[k])
+            raise PipelineError(
+                f"{out} holds a dataset rendered with other settings "
+                f"(changed: {', '.join(changed) or 'format'}); choose another "
+                "--out or pass --overwrite"
+            )
         _clear(out)
     elif out.exists() and any(out.iterdir()) and not overwrite:
-        raise PipelineError(f"{out} exists and is not a dataset; choose another --out or "
-                            "pass --overwrite")
+        raise PipelineError(f"{out} exists and is not a dataset; choose another --out or pass --overwrite")
     elif out.exists():
         _clear(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -263,11 +269,16 @@ def _worker_init(actor_dir, cameras, backend, scale, out, rgb, background, chunk
     scaled = [cam.scaled(scale) for cam in cameras]
     _WORKER.clear()
     _WORKER.update(
-        actor=actor, cameras=scaled,
+        actor=actor,
+        cameras=scaled,
         renderer=make_renderer(backend, cameras, scale),
-        pose_set=PoseSet(skeleton, motion, offsets, []), out=out, rgb=rgb,
+        pose_set=PoseSet(skeleton, motion, offsets, []),
+        out=out,
+        rgb=rgb,
         backgrounds=load_backgrounds(background, scaled) if rgb else None,
-        colours=actor_colours(actor) if rgb else None, chunk_size=chunk_size)
+        colours=actor_colours(actor) if rgb else None,
+        chunk_size=chunk_size,
+    )
 
 
 def _render_chunk(index: int):
@@ -285,7 +296,6 @@ def render_rows(w: dict, index: int, rows, stats: dict | None = None) -> None:
     stats = {} if stats is None else stats
     t0 = clock()
     pose_set = w["pose_set"]
-    motion = pose_set.motion.select(rows)
     verts = world_vertices(w["actor"], pose_set, rows)
     faces = w["actor"].faces
     t1 = clock()
@@ -294,8 +304,7 @@ def render_rows(w: dict, index: int, rows, stats: dict | None = None) -> None:
     per_camera_rgb = [[] for _ in range(n_cam)]
     for f in range(len(rows)):
         if w["rgb"]:
-            masks, images = w["renderer"].render_rgb(verts[f], faces, w["backgrounds"],
-                                                     w["colours"])
+            masks, images = w["renderer"].render_rgb(verts[f], faces, w["backgrounds"], w["colours"])
             for c, image in enumerate(images):
                 per_camera_rgb[c].append(image)
         else:
@@ -317,10 +326,21 @@ def _pool_init(init_args):
     _worker_init(*init_args)
 
 
-def render_dataset(actor_dir, cameras, pose_set: PoseSet, out, scale: float = 0.125,
-                   backend: str = "raster", workers: int = 1, chunk_size: int = 64,
-                   rgb: bool = False, background=None, overwrite: bool = False,
-                   stats: dict | None = None, progress: bool = True) -> Path:
+def render_dataset(
+    actor_dir,
+    cameras,
+    pose_set: PoseSet,
+    out,
+    scale: float = 0.125,
+    backend: str = "raster",
+    workers: int = 1,
+    chunk_size: int = 64,
+    rgb: bool = False,
+    background=None,
+    overwrite: bool = False,
+    stats: dict | None = None,
+    progress: bool = True,
+) -> Path:
     """Render (or finish rendering) a dataset; returns its path.
 
     ``stats``, when given, receives the CPU seconds per stage (:data:`STAGES`, summed
@@ -340,12 +360,16 @@ def render_dataset(actor_dir, cameras, pose_set: PoseSet, out, scale: float = 0.
         background = DEFAULT_BACKGROUND
     if rgb:  # fail now on a bad background, not in a worker
         load_backgrounds(background, [cam.scaled(scale) for cam in cameras])
-    settings = {"scale": float(scale), "backend": backend, "rgb": bool(rgb),
-                "background": None if background is None else str(background),
-                "poses": hashlib.sha256(pose_bytes(pose_set)).hexdigest()[:16],
-                "cameras": [c.name for c in cameras],
-                "calibration": hashlib.sha256(camera_bytes(cameras)).hexdigest()[:16],
-                "actor": str(Path(actor_dir).resolve())}
+    settings = {
+        "scale": float(scale),
+        "backend": backend,
+        "rgb": bool(rgb),
+        "background": None if background is None else str(background),
+        "poses": hashlib.sha256(pose_bytes(pose_set)).hexdigest()[:16],
+        "cameras": [c.name for c in cameras],
+        "calibration": hashlib.sha256(camera_bytes(cameras)).hexdigest()[:16],
+        "actor": str(Path(actor_dir).resolve()),
+    }
     manifest = _prepare(out, Path(actor_dir), cameras, pose_set, settings, chunk_size, overwrite)
     n_chunks, chunk_size = manifest["n_chunks"], manifest["chunk_size"]
     n_cam = len(cameras)
@@ -354,25 +378,27 @@ def render_dataset(actor_dir, cameras, pose_set: PoseSet, out, scale: float = 0.
     def rows_in(i):
         return min(chunk_size, n_frames - i * chunk_size)
 
-    todo = [i for i in range(n_chunks)
-            if not ds.chunk_is_valid(out, i, n_cam, rows_in(i), rgb, manifest["image_sizes"])]
+    todo = [
+        i for i in range(n_chunks) if not ds.chunk_is_valid(out, i, n_cam, rows_in(i), rgb, manifest["image_sizes"])
+    ]
     done_frames = n_frames - sum(rows_in(i) for i in todo)
     if done_frames:
-        print(f"resuming: {n_chunks - len(todo)} of {n_chunks} chunks already rendered, "
-              f"{len(todo)} to go", flush=True)
+        print(f"resuming: {n_chunks - len(todo)} of {n_chunks} chunks already rendered, {len(todo)} to go", flush=True)
     ds.remove_stale_temporaries(out)
     init_args = (str(actor_dir), cameras, backend, scale, str(out), rgb, background, chunk_size)
     totals = dict.fromkeys(STAGES, 0.0)
-    bar = Progress(n_frames * n_cam, label=f"render ({backend})", unit="silhouettes",
-                   initial=done_frames * n_cam) if progress else None
+    bar = (
+        Progress(n_frames * n_cam, label=f"render ({backend})", unit="silhouettes", initial=done_frames * n_cam)
+        if progress
+        else None
+    )
     if workers <= 1 or len(todo) <= 1:
         _worker_init(*init_args)
         results = map(_render_chunk, todo)
         _consume(results, bar, totals, n_cam)
     else:
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(min(workers, len(todo)), initializer=_pool_init,
-                      initargs=(init_args,)) as pool:
+        with ctx.Pool(min(workers, len(todo)), initializer=_pool_init, initargs=(init_args,)) as pool:
             _consume(pool.imap_unordered(_render_chunk, todo), bar, totals, n_cam)
     if bar is not None:
         bar.close()
@@ -400,15 +426,22 @@ def pose_bytes(pose_set: PoseSet) -> bytes:
     Values are rounded to 1e-9 first: the same take loaded twice can differ in the last bit
     (BLAS rounding varies with threads and alignment), which must not make a resumed render
     refuse its own settings."""
+
     def exact(values):
         return (np.round(np.asarray(values, dtype=float), 9) + 0.0).tobytes()  # + 0.0: no −0
 
     parts = [pose_set.motion.frame_ids.tobytes(), exact(pose_set.offsets)]
-    parts += [name.encode() + exact(pose_set.motion.channels[name])
-              for name in sorted(pose_set.motion.channels)]
+    parts += [name.encode() + exact(pose_set.motion.channels[name]) for name in sorted(pose_set.motion.channels)]
     return b"".join(parts)
 
 
 def camera_bytes(cameras) -> bytes:
-    return b"".join(c.name.encode() + np.asarray(c.size, np.int64).tobytes() + c.K.tobytes()
-                    + c.dist.tobytes() + c.R.tobytes() + c.t.tobytes() for c in cameras)
+    return b"".join(
+        c.name.encode()
+        + np.asarray(c.size, np.int64).tobytes()
+        + c.K.tobytes()
+        + c.dist.tobytes()
+        + c.R.tobytes()
+        + c.t.tobytes()
+        for c in cameras
+    )

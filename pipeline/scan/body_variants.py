@@ -19,11 +19,20 @@ from .pointcloud import read_mesh
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
 # fitter landmark → MakeHuman helper joint
 GROUND_TRUTH_NAMES = {
-    "lhip": "l-upper-leg", "lknee": "l-knee", "lankle": "l-ankle",
-    "lshoulder": "l-shoulder", "lelbow": "l-elbow", "lwrist": "l-hand",
-    "rhip": "r-upper-leg", "rknee": "r-knee", "rankle": "r-ankle",
-    "rshoulder": "r-shoulder", "relbow": "r-elbow", "rwrist": "r-hand",
-    "neck": "neck", "head": "head",
+    "lhip": "l-upper-leg",
+    "lknee": "l-knee",
+    "lankle": "l-ankle",
+    "lshoulder": "l-shoulder",
+    "lelbow": "l-elbow",
+    "lwrist": "l-hand",
+    "rhip": "r-upper-leg",
+    "rknee": "r-knee",
+    "rankle": "r-ankle",
+    "rshoulder": "r-shoulder",
+    "relbow": "r-elbow",
+    "rwrist": "r-hand",
+    "neck": "neck",
+    "head": "head",
 }
 
 
@@ -61,8 +70,10 @@ def _arm_membership(points, joints, side):
         "l": [("l-shoulder", "l-elbow"), ("l-elbow", "l-hand"), ("l-hand", "l-hand-3")],
         "r": [("r-shoulder", "r-elbow"), ("r-elbow", "r-hand"), ("r-hand", "r-hand-3")],
     }
-    dist = {group: np.min([_segment_distance(points, j[a], j[b]) for a, b in segs], axis=0)
-            for group, segs in segments.items()}
+    dist = {
+        group: np.min([_segment_distance(points, j[a], j[b]) for a, b in segs], axis=0)
+        for group, segs in segments.items()
+    }
     others = np.min([d for g, d in dist.items() if g != side], axis=0)
     return dist[side] < others
 
@@ -100,8 +111,7 @@ def lengthen_legs(points, pivot_y, factor):
     return out
 
 
-def unseen_actor(name="female", lift_deg=45.0, leg_factor=1.12, scale=(1.08, 0.97, 0.92),
-                 yaw_deg=35.0, z_up=True):
+def unseen_actor(name="female", lift_deg=45.0, leg_factor=1.12, scale=(1.08, 0.97, 0.92), yaw_deg=35.0, z_up=True):
     """(vertices, faces, ground-truth joints) of a deformed bundled actor, in a Z-up frame
     facing away from every axis when ``z_up`` (yaw about the vertical)."""
     vertices, faces, joints = load_actor_mesh(name)

@@ -28,8 +28,9 @@ def simplify_mesh(vertices, faces, max_faces: int = 40000) -> tuple[np.ndarray, 
     import fast_simplification
 
     reduction = 1.0 - max_faces / len(faces)
-    v, f = fast_simplification.simplify(vertices.astype(np.float64), faces.astype(np.int32),
-                                        target_reduction=reduction, agg=7)
+    v, f = fast_simplification.simplify(
+        vertices.astype(np.float64), faces.astype(np.int32), target_reduction=reduction, agg=7
+    )
     used = np.unique(f)
     remap = np.full(len(v), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))

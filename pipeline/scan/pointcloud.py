@@ -23,10 +23,22 @@ POINT_CLOUD_SUFFIXES = (".ply", ".xyz", ".xyzn", ".txt", ".pts", ".asc", ".obj")
 MESH_SUFFIXES = (".obj", ".ply")
 
 _PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 _PLY_FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
 
@@ -54,6 +66,7 @@ class PlyElement:
 
 # --------------------------------------------------------------------------- PLY reading
 
+
 def read_ply(path) -> tuple[list[PlyElement], list[str]]:
     """Parse a PLY file into its elements (with property arrays) and its comments."""
     path = Path(path)
@@ -65,7 +78,7 @@ def read_ply(path) -> tuple[list[PlyElement], list[str]]:
         raise FileFormatError(path, "PLY header has no 'end_header' line")
     header = raw[: end.start()].decode("ascii", errors="replace").splitlines()
     fmt, elements, comments = _parse_ply_header(path, header)
-    body = raw[end.end():]
+    body = raw[end.end() :]
     if _PLY_FORMATS[fmt] is None:
         _read_ply_ascii(path, body, elements, first_line=len(header) + 2)
     else:
@@ -89,17 +102,21 @@ def _parse_ply_header(path, header):
         key = words[0]
         if key == "format":
             if len(words) != 3 or words[1] not in _PLY_FORMATS:
-                raise FileFormatError(path, f"unknown PLY format {' '.join(words[1:])!r} "
-                                      f"(expected ascii, binary_little_endian or binary_big_endian)",
-                                      line=lineno)
+                raise FileFormatError(
+                    path,
+                    f"unknown PLY format {' '.join(words[1:])!r} "
+                    f"(expected ascii, binary_little_endian or binary_big_endian)",
+                    line=lineno,
+                )
             fmt = words[1]
             seen_format = True
         elif key in ("comment", "obj_info"):
             comments.append(line.partition(" ")[2].strip())
         elif key == "element":
             if len(words) != 3 or not words[2].isdigit():
-                raise FileFormatError(path, f"bad element line {line.strip()!r} "
-                                      f"(expected 'element NAME COUNT')", line=lineno)
+                raise FileFormatError(
+                    path, f"bad element line {line.strip()!r} (expected 'element NAME COUNT')", line=lineno
+                )
             elements.append(PlyElement(words[1], int(words[2]), [], header_line=lineno))
         elif key == "property":
             if not elements:
@@ -133,19 +150,22 @@ def _read_ply_ascii(path, body: bytes, elements, first_line: int):
     numbered = [(first_line + i, text) for i, text in enumerate(lines) if text.strip()]
     cursor = 0
     for element in elements:
-        records = numbered[cursor: cursor + element.count]
+        records = numbered[cursor : cursor + element.count]
         if len(records) < element.count:
             raise FileFormatError(
-                path, f"truncated: element '{element.name}' declares {element.count} "
-                f"records but only {len(records)} remain in the file")
+                path,
+                f"truncated: element '{element.name}' declares {element.count} "
+                f"records but only {len(records)} remain in the file",
+            )
         cursor += element.count
         if _is_fixed(element):
             width = len(element.properties)
             rows = [text.split() for _, text in records]
             for (lineno, _), row in zip(records, rows):
                 if len(row) != width:
-                    raise FileFormatError(path, f"element '{element.name}' needs {width} values, "
-                                          f"found {len(row)}", line=lineno)
+                    raise FileFormatError(
+                        path, f"element '{element.name}' needs {width} values, found {len(row)}", line=lineno
+                    )
             try:
                 table = np.array(rows, dtype=float).reshape(element.count, width)
             except ValueError:
@@ -153,8 +173,9 @@ def _read_ply_ascii(path, body: bytes, elements, first_line: int):
                     try:
                         [float(v) for v in row]
                     except ValueError:
-                        raise FileFormatError(path, f"element '{element.name}': non-numeric "
-                                              f"value in {' '.join(row)!r}", line=lineno) from None
+                        raise FileFormatError(
+                            path, f"element '{element.name}': non-numeric value in {' '.join(row)!r}", line=lineno
+                        ) from None
                 raise
             for column, (name, dtype) in enumerate(element.properties):
                 element.data[name] = table[:, column].astype(dtype) if dtype[0] != "f" else table[:, column]
@@ -172,22 +193,24 @@ def _read_ply_ascii(path, body: bytes, elements, first_line: int):
                             n = int(words[pos])
                             if n < 0 or pos + 1 + n > len(words):
                                 raise IndexError
-                            columns[prop[0]].append(np.array(words[pos + 1: pos + 1 + n], dtype=float))
+                            columns[prop[0]].append(np.array(words[pos + 1 : pos + 1 + n], dtype=float))
                             pos += 1 + n
                 except (IndexError, ValueError):
-                    raise FileFormatError(path, f"element '{element.name}': cannot read record "
-                                          f"{text.strip()!r}", line=lineno) from None
+                    raise FileFormatError(
+                        path, f"element '{element.name}': cannot read record {text.strip()!r}", line=lineno
+                    ) from None
                 if pos != len(words):
-                    raise FileFormatError(path, f"element '{element.name}': {len(words) - pos} "
-                                          f"extra values", line=lineno)
+                    raise FileFormatError(
+                        path, f"element '{element.name}': {len(words) - pos} extra values", line=lineno
+                    )
             for prop in element.properties:
                 values = columns[prop[0]]
-                element.data[prop[0]] = (np.asarray(values, dtype=float) if len(prop) == 2
-                                         else _stack_lists(values, prop[2]))
+                element.data[prop[0]] = (
+                    np.asarray(values, dtype=float) if len(prop) == 2 else _stack_lists(values, prop[2])
+                )
     extra = numbered[cursor:]
     if extra:
-        raise FileFormatError(path, f"{len(extra)} lines after the last declared element",
-                              line=extra[0][0])
+        raise FileFormatError(path, f"{len(extra)} lines after the last declared element", line=extra[0][0])
 
 
 def _stack_lists(values, dtype):
@@ -204,9 +227,12 @@ def _read_ply_binary(path, body: bytes, elements, order: str):
             dtype = np.dtype([(name, order + t) for name, t in element.properties])
             need = dtype.itemsize * element.count
             if offset + need > len(body):
-                raise FileFormatError(path, f"truncated binary data: element '{element.name}' "
-                                      f"needs {need} bytes from byte {offset} of the body, "
-                                      f"only {len(body) - offset} remain")
+                raise FileFormatError(
+                    path,
+                    f"truncated binary data: element '{element.name}' "
+                    f"needs {need} bytes from byte {offset} of the body, "
+                    f"only {len(body) - offset} remain",
+                )
             table = np.frombuffer(body, dtype=dtype, count=element.count, offset=offset)
             for name, _ in element.properties:
                 element.data[name] = table[name].astype(table[name].dtype.newbyteorder("="))
@@ -214,8 +240,9 @@ def _read_ply_binary(path, body: bytes, elements, order: str):
         else:
             offset = _read_binary_lists(path, body, offset, element, order)
     if offset != len(body):
-        raise FileFormatError(path, f"{len(body) - offset} bytes after the last declared element "
-                              f"(wrong element counts or format?)")
+        raise FileFormatError(
+            path, f"{len(body) - offset} bytes after the last declared element (wrong element counts or format?)"
+        )
 
 
 def _read_binary_lists(path, body, offset, element, order):
@@ -256,14 +283,16 @@ def _read_binary_lists(path, body, offset, element, order):
                 offset += size
     for prop in element.properties:
         values = columns[prop[0]]
-        element.data[prop[0]] = (np.asarray(values, dtype=np.dtype(prop[1])) if len(prop) == 2
-                                 else _stack_lists(values, prop[2]))
+        element.data[prop[0]] = (
+            np.asarray(values, dtype=np.dtype(prop[1])) if len(prop) == 2 else _stack_lists(values, prop[2])
+        )
     return offset
 
 
 def _truncated(path, element, index):
-    return FileFormatError(path, f"truncated binary data in element '{element.name}' "
-                           f"at record {index} of {element.count}")
+    return FileFormatError(
+        path, f"truncated binary data in element '{element.name}' at record {index} of {element.count}"
+    )
 
 
 def _ply_element(path, elements, name, required=True):
@@ -279,8 +308,9 @@ def _ply_vertices(path, elements):
     vertex = _ply_element(path, elements, "vertex")
     missing = [c for c in "xyz" if c not in vertex.data]
     if missing:
-        raise FileFormatError(path, f"element 'vertex' has no {', '.join(missing)} property "
-                              f"(line {vertex.header_line})")
+        raise FileFormatError(
+            path, f"element 'vertex' has no {', '.join(missing)} property (line {vertex.header_line})"
+        )
     points = np.column_stack([vertex.data[c] for c in "xyz"]).astype(float)
     normals = None
     if all(c in vertex.data for c in ("nx", "ny", "nz")):
@@ -289,6 +319,7 @@ def _ply_vertices(path, elements):
 
 
 # --------------------------------------------------------------------------- text formats
+
 
 def _numeric_rows(path, lines_with_numbers, what):
     """Convert [(lineno, [tokens])] to a float array, naming the first bad line."""
@@ -299,8 +330,7 @@ def _numeric_rows(path, lines_with_numbers, what):
             try:
                 [float(v) for v in row]
             except ValueError:
-                raise FileFormatError(path, f"non-numeric {what} {' '.join(row)!r}",
-                                      line=lineno) from None
+                raise FileFormatError(path, f"non-numeric {what} {' '.join(row)!r}", line=lineno) from None
         raise
 
 
@@ -323,13 +353,13 @@ def read_xyz(path) -> PointCloud:
             if not words:
                 continue
             if len(words) < 3:
-                raise FileFormatError(path, f"expected at least 3 coordinates, found {len(words)}",
-                                      line=lineno)
+                raise FileFormatError(path, f"expected at least 3 coordinates, found {len(words)}", line=lineno)
             if width is None:
                 width = len(words)
             elif len(words) != width:
-                raise FileFormatError(path, f"expected {width} columns like the first point, "
-                                      f"found {len(words)}", line=lineno)
+                raise FileFormatError(
+                    path, f"expected {width} columns like the first point, found {len(words)}", line=lineno
+                )
             rows.append((lineno, words))
     if not rows:
         raise FileFormatError(path, "no points in the file")
@@ -362,8 +392,7 @@ def read_obj(path) -> tuple[np.ndarray, np.ndarray]:
             elif text.startswith("f "):
                 words = text.split()[1:]
                 if len(words) < 3:
-                    raise FileFormatError(path, f"face needs at least 3 vertices, found {len(words)}",
-                                          line=lineno)
+                    raise FileFormatError(path, f"face needs at least 3 vertices, found {len(words)}", line=lineno)
                 try:
                     indices = [int(w.split("/", 1)[0]) for w in words]
                 except ValueError:
@@ -373,8 +402,9 @@ def read_obj(path) -> tuple[np.ndarray, np.ndarray]:
                 for raw_index in indices:
                     index = raw_index - 1 if raw_index > 0 else count + raw_index
                     if raw_index == 0 or index < 0 or index >= count:
-                        raise FileFormatError(path, f"face refers to vertex {index + 1}, "
-                                              f"but only {count} are defined so far", line=lineno)
+                        raise FileFormatError(
+                            path, f"face refers to vertex {index + 1}, but only {count} are defined so far", line=lineno
+                        )
                     resolved.append(index)
                 for k in range(1, len(resolved) - 1):
                     faces.append((resolved[0], resolved[k], resolved[k + 1]))
@@ -390,12 +420,12 @@ def _check_finite(path, points, lines=None, what="vertex"):
     if np.any(bad):
         first = int(np.argmax(bad))
         where = {"line": lines[first]} if lines is not None else {}
-        message = (f"{int(bad.sum())} points have NaN or infinite coordinates "
-                   f"(first: {what} {first})")
+        message = f"{int(bad.sum())} points have NaN or infinite coordinates (first: {what} {first})"
         raise FileFormatError(path, message, **where)
 
 
 # --------------------------------------------------------------------------- public readers
+
 
 def read_point_cloud(path, min_points: int = MIN_POINTS) -> PointCloud:
     """Read a point cloud from PLY, XYZ-like text or OBJ (its vertices), validated."""
@@ -414,8 +444,9 @@ def read_point_cloud(path, min_points: int = MIN_POINTS) -> PointCloud:
     elif suffix in POINT_CLOUD_SUFFIXES:
         cloud = read_xyz(path)
     else:
-        raise FileFormatError(path, f"unknown point cloud format {suffix!r} "
-                              f"(expected one of {', '.join(POINT_CLOUD_SUFFIXES)})")
+        raise FileFormatError(
+            path, f"unknown point cloud format {suffix!r} (expected one of {', '.join(POINT_CLOUD_SUFFIXES)})"
+        )
     if len(cloud) < min_points:
         raise FileFormatError(path, f"only {len(cloud)} points; at least {min_points} are needed")
     if cloud.normals is not None:
@@ -440,8 +471,11 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         face = _ply_element(path, elements, "face", required=False)
         faces = np.zeros((0, 3), dtype=np.int64)
         if face is not None:
-            key = "vertex_indices" if "vertex_indices" in face.data else (
-                "vertex_index" if "vertex_index" in face.data else None)
+            key = (
+                "vertex_indices"
+                if "vertex_indices" in face.data
+                else ("vertex_index" if "vertex_index" in face.data else None)
+            )
             if key is None:
                 raise FileFormatError(path, "element 'face' has no vertex_indices property")
             faces = triangulate(face.data[key])
@@ -472,6 +506,7 @@ def triangulate(polygons) -> np.ndarray:
 
 # --------------------------------------------------------------------------- writers
 
+
 def _ply_header(fmt, n_vertices, vertex_props, n_faces, comments):
     lines = ["ply", f"format {fmt} 1.0"]
     lines += [f"comment {c}" for c in comments]
@@ -494,8 +529,13 @@ def write_ply(path, vertices, faces=None, normals=None, binary: bool = True, com
         props += [("nx", "float"), ("ny", "float"), ("nz", "float")]
     table = np.hstack(columns)
     faces = None if faces is None else np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    header = _ply_header("binary_little_endian" if binary else "ascii", len(vertices), props,
-                         None if faces is None else len(faces), comments)
+    header = _ply_header(
+        "binary_little_endian" if binary else "ascii",
+        len(vertices),
+        props,
+        None if faces is None else len(faces),
+        comments,
+    )
     with atomic_write(path, "wb") as handle:
         handle.write(header)
         if binary:
@@ -560,7 +600,17 @@ def write_mesh(path, vertices, faces, comments=()) -> None:
 
 
 __all__ = [
-    "PointCloud", "read_point_cloud", "read_mesh", "read_ply", "read_obj", "read_xyz",
-    "write_point_cloud", "write_mesh", "write_ply", "write_obj", "write_xyz", "triangulate",
+    "PointCloud",
+    "read_point_cloud",
+    "read_mesh",
+    "read_ply",
+    "read_obj",
+    "read_xyz",
+    "write_point_cloud",
+    "write_mesh",
+    "write_ply",
+    "write_obj",
+    "write_xyz",
+    "triangulate",
     "MIN_POINTS",
 ]

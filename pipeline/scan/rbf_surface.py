@@ -60,8 +60,8 @@ def _single_thread_blas():
 
 # --------------------------------------------------------------------------- point cleaning
 
-def remove_outliers(points, k: int = 16, ratio: float = 3.0, plane_ratio: float = 2.5,
-                    min_cluster: float = 0.002):
+
+def remove_outliers(points, k: int = 16, ratio: float = 3.0, plane_ratio: float = 2.5, min_cluster: float = 0.002):
     """Boolean mask of points to keep.
 
     A point is an outlier when its mean distance to its k nearest neighbours is more than
@@ -127,9 +127,12 @@ def orient_normals(points, normals, neighbours):
     rows, cols, edge, length = rows[good], cols[good], edge[good], length[good]
     unit = edge / length[:, None]
     ni, nj = normals[rows], normals[cols]
-    weight = (1.0 - np.abs(np.einsum("ij,ij->i", ni, nj))
-              + 0.5 * (np.abs(np.einsum("ij,ij->i", ni, unit)) + np.abs(np.einsum("ij,ij->i", nj, unit)))
-              + 1e-6)
+    weight = (
+        1.0
+        - np.abs(np.einsum("ij,ij->i", ni, nj))
+        + 0.5 * (np.abs(np.einsum("ij,ij->i", ni, unit)) + np.abs(np.einsum("ij,ij->i", nj, unit)))
+        + 1e-6
+    )
     graph = coo_matrix((weight, (rows, cols)), shape=(n, n)).tocsr()
     graph = graph.maximum(graph.T)
     tree = minimum_spanning_tree(graph)
@@ -137,9 +140,13 @@ def orient_normals(points, normals, neighbours):
     # One breadth-first pass from a virtual node joined to the first point of every part.
     roots = np.unique(labels, return_index=True)[1]
     tree = tree.tocoo()
-    joined = coo_matrix((np.concatenate([tree.data, np.ones(len(roots))]),
-                         (np.concatenate([tree.row, np.full(len(roots), n)]),
-                          np.concatenate([tree.col, roots]))), shape=(n + 1, n + 1)).tocsr()
+    joined = coo_matrix(
+        (
+            np.concatenate([tree.data, np.ones(len(roots))]),
+            (np.concatenate([tree.row, np.full(len(roots), n)]), np.concatenate([tree.col, roots])),
+        ),
+        shape=(n + 1, n + 1),
+    ).tocsr()
     _, pred = breadth_first_order(joined, n, directed=False)
     parent = pred[:n].copy()
     parent[parent >= n] = np.nonzero(parent >= n)[0]
@@ -163,6 +170,7 @@ def orient_normals(points, normals, neighbours):
 
 # --------------------------------------------------------------------------- RBF algebra
 
+
 def _solve_rbf(centres, values, jitter):
     """Solve system (6): [[A + εI, P], [Pᵀ, 0]] [γ; c] = [f; 0] for ψ(r) = r, linear p."""
     n = len(centres)
@@ -170,9 +178,9 @@ def _solve_rbf(centres, values, jitter):
     system[:n, :n] = cdist(centres, centres)
     system[np.arange(n), np.arange(n)] += jitter
     system[:n, n] = 1.0
-    system[:n, n + 1:] = centres
+    system[:n, n + 1 :] = centres
     system[n, :n] = 1.0
-    system[n + 1:, :n] = centres.T
+    system[n + 1 :, :n] = centres.T
     rhs = np.concatenate([values, np.zeros(4)])
     try:
         solution = linalg.solve(system, rhs, assume_a="sym", check_finite=False)
@@ -186,8 +194,8 @@ def _solve_rbf(centres, values, jitter):
 def _eval_rbf(x, centres, gamma, poly, chunk: int = 4096):
     out = np.empty(len(x))
     for start in range(0, len(x), chunk):
-        q = x[start:start + chunk]
-        out[start:start + chunk] = cdist(q, centres) @ gamma + poly[0] + q @ poly[1:]
+        q = x[start : start + chunk]
+        out[start : start + chunk] = cdist(q, centres) @ gamma + poly[0] + q @ poly[1:]
     return out
 
 
@@ -207,8 +215,7 @@ def _voxel_reduce(points, normals, size, extra=None):
     m = len(counts)
 
     def mean(values):
-        return np.stack([np.bincount(group, values[:, j], m) for j in range(values.shape[1])],
-                        axis=1) / counts[:, None]
+        return np.stack([np.bincount(group, values[:, j], m) for j in range(values.shape[1])], axis=1) / counts[:, None]
 
     p = mean(points)
     nrm = mean(normals)
@@ -240,11 +247,11 @@ def _project_to_quadrics(centres, normals, points, point_normals, tree, radius, 
     v = np.einsum("nkj,nj->nk", rel, t2)
     h = np.einsum("nkj,nj->nk", rel, normals)
     facing = np.einsum("nkj,nj->nk", point_normals[idx], normals) > 0.5
-    w = np.exp(-(u ** 2 + v ** 2) / radius ** 2) * facing * (dist < 3 * radius)
+    w = np.exp(-(u**2 + v**2) / radius**2) * facing * (dist < 3 * radius)
     basis = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1)
     lhs = np.einsum("nk,nki,nkj->nij", w, basis, basis)
     rhs = np.einsum("nk,nki,nk->ni", w, basis, h)
-    lhs[:, np.arange(6), np.arange(6)] += 1e-9 * radius ** 4
+    lhs[:, np.arange(6), np.arange(6)] += 1e-9 * radius**4
     ok = (facing.sum(axis=1) >= 12) & (np.linalg.cond(lhs) < 1e12)
     coef = np.zeros((len(centres), 6))
     coef[ok] = np.linalg.solve(lhs[ok], rhs[ok][..., None])[..., 0]
@@ -273,6 +280,7 @@ def _off_surface_offsets(points, normals, offset, tree):
 
 # --------------------------------------------------------------------------- the estimator
 
+
 class RBFSurface:
     """Implicit surface of a point cloud (fit), sampled to a closed triangle mesh (mesh).
 
@@ -283,11 +291,24 @@ class RBFSurface:
     step (never finer than 1/``max_grid`` of the largest extent).
     """
 
-    def __init__(self, k_neighbours: int = 16, outlier_ratio: float = 3.0, reduction: float = 3.0,
-                 offset: float = 3.0, cell: float = 8.0, cell_overlap: float = 1.4,
-                 global_centres: int = 1500, max_global_centres: int = 3000, greedy_rounds: int = 1,
-                 refine: bool = True, grid: float = 1.6, max_grid: int = 400,
-                 error_samples: int = 20000, seed: int = 0, verbose: bool = False):
+    def __init__(
+        self,
+        k_neighbours: int = 16,
+        outlier_ratio: float = 3.0,
+        reduction: float = 3.0,
+        offset: float = 3.0,
+        cell: float = 8.0,
+        cell_overlap: float = 1.4,
+        global_centres: int = 1500,
+        max_global_centres: int = 3000,
+        greedy_rounds: int = 1,
+        refine: bool = True,
+        grid: float = 1.6,
+        max_grid: int = 400,
+        error_samples: int = 20000,
+        seed: int = 0,
+        verbose: bool = False,
+    ):
         self.k_neighbours = k_neighbours
         self.outlier_ratio = outlier_ratio
         self.reduction = reduction
@@ -325,8 +346,7 @@ class RBFSurface:
         if not np.all(np.isfinite(points)):
             raise PipelineError("points contain NaN or infinite coordinates")
         if len(points) < MIN_FIT_POINTS:
-            raise PipelineError(f"only {len(points)} points; at least {MIN_FIT_POINTS} are needed "
-                                f"to fit a surface")
+            raise PipelineError(f"only {len(points)} points; at least {MIN_FIT_POINTS} are needed to fit a surface")
         lo, hi = points.min(axis=0), points.max(axis=0)
         self.centre_ = 0.5 * (lo + hi)
         self.scale_ = float(np.max(hi - lo))
@@ -388,14 +408,16 @@ class RBFSurface:
         target = np.concatenate([ds, -ds])
         errors = np.concatenate([np.abs(on), np.abs(off - target)]) * self.scale_
         self.fit_error_max_ = float(errors.max())
-        self.fit_error_rms_ = float(np.sqrt(np.mean(errors ** 2)))
+        self.fit_error_rms_ = float(np.sqrt(np.mean(errors**2)))
         self.surface_error_mean_ = float(np.mean(np.abs(on)) * self.scale_)
         self._x_on = x
         self._x_sample = xs
         self._s_sample = on
-        self._log(f"fitting error (eq. 9) at {len(sample)} scan points and their off-surface "
-                  f"points: max {self.fit_error_max_:.4g}, rms "
-                  f"{self.fit_error_rms_:.4g}, mean |S| at scan points {self.surface_error_mean_:.4g}")
+        self._log(
+            f"fitting error (eq. 9) at {len(sample)} scan points and their off-surface "
+            f"points: max {self.fit_error_max_:.4g}, rms "
+            f"{self.fit_error_rms_:.4g}, mean |S| at scan points {self.surface_error_mean_:.4g}"
+        )
         return self
 
     def _thin(self, x, normals):
@@ -413,12 +435,13 @@ class RBFSurface:
         group = group.ravel()
 
         def mean(values):
-            return np.stack([np.bincount(group, values[:, j], len(counts)) for j in range(3)],
-                            axis=1) / counts[:, None]
+            return np.stack([np.bincount(group, values[:, j], len(counts)) for j in range(3)], axis=1) / counts[:, None]
 
         thinned = mean(x)
-        self._log(f"{len(x)} points averaged to {len(thinned)} (spacing {spacing * self.scale_:.3g} "
-                  f"is finer than the grid can show)")
+        self._log(
+            f"{len(x)} points averaged to {len(thinned)} (spacing {spacing * self.scale_:.3g} "
+            f"is finer than the grid can show)"
+        )
         if normals is None:
             return thinned, None
         averaged = mean(normals)
@@ -453,9 +476,11 @@ class RBFSurface:
             residual = np.full(len(pool_x), -1.0)
             check = rng.permutation(len(pool_x))[: 2 * self.error_samples]
             residual[check] = np.abs(_eval_rbf(pool_x[check], centres, gamma, poly) - pool_f[check])
-            self._log(f"global RBF: {len(centres)} centres, residual at {len(check)} constraints: "
-                      f"max {residual.max() * self.scale_:.4g}, "
-                      f"mean {residual[check].mean() * self.scale_:.4g}")
+            self._log(
+                f"global RBF: {len(centres)} centres, residual at {len(check)} constraints: "
+                f"max {residual.max() * self.scale_:.4g}, "
+                f"mean {residual[check].mean() * self.scale_:.4g}"
+            )
             room = self.max_global_centres - len(centres)
             if round_ == self.greedy_rounds or room <= 0 or residual.max() < spacing:
                 break
@@ -508,8 +533,7 @@ class RBFSurface:
         self.cell_radius_ = radius
         self.cells_ = fits
         self.cell_centres_ = np.array([f[0] for f in fits]).reshape(-1, 3)
-        self._log(f"partition of unity: {len(fits)} local RBFs "
-                  f"(mean {np.mean([len(f[1]) for f in fits]):.0f} centres)")
+        self._log(f"partition of unity: {len(fits)} local RBFs (mean {np.mean([len(f[1]) for f in fits]):.0f} centres)")
 
     # ---- evaluation
     def _evaluate_scaled(self, x):
@@ -566,7 +590,7 @@ class RBFSurface:
             ijk = np.round((centre - origin) / step).astype(int)
             lo_i = np.maximum(ijk - r_cells, 0)
             hi_i = np.minimum(ijk + r_cells + 1, shape)
-            sub = band[lo_i[0]:hi_i[0], lo_i[1]:hi_i[1], lo_i[2]:hi_i[2]]
+            sub = band[lo_i[0] : hi_i[0], lo_i[1] : hi_i[1], lo_i[2] : hi_i[2]]
             local = np.argwhere(sub)
             if len(local) == 0:
                 continue
@@ -580,7 +604,7 @@ class RBFSurface:
             den[gi] += w
         values += num / np.maximum(den, self._weight_floor)
         for i in range(shape[0]):
-            plane = np.stack(np.meshgrid(axes[0][i:i + 1], axes[1], axes[2], indexing="ij"), -1)
+            plane = np.stack(np.meshgrid(axes[0][i : i + 1], axes[1], axes[2], indexing="ij"), -1)
             values[i] = np.maximum(values[i], self._cap_scaled(plane.reshape(-1, 3)).reshape(values[i].shape))
         values[values == 0] = 1e-12  # no grid value exactly on the level: no degenerate triangles
         # The grid's outer layer is outside by definition, so every extracted surface closes.
@@ -589,8 +613,7 @@ class RBFSurface:
             for end in (0, -1):
                 idx[axis] = end
                 values[tuple(idx)] = np.abs(values[tuple(idx)]) + step
-        self._log(f"S sampled on a {shape[0]}x{shape[1]}x{shape[2]} grid (step "
-                  f"{step * self.scale_:.4g})")
+        self._log(f"S sampled on a {shape[0]}x{shape[1]}x{shape[2]} grid (step {step * self.scale_:.4g})")
         return values * self.scale_, origin * self.scale_ + self.centre_, step * self.scale_
 
     def _sample_global(self, axes, shape):
@@ -614,7 +637,7 @@ class RBFSurface:
         near = dist <= width + coarse
         # fine index i lies nearest to coarse index round(i / 2) = (i + 1) // 2
         full = near.repeat(2, 0).repeat(2, 1).repeat(2, 2)
-        return full[1:shape[0] + 1, 1:shape[1] + 1, 1:shape[2] + 1]
+        return full[1 : shape[0] + 1, 1 : shape[1] + 1, 1 : shape[2] + 1]
 
     def mesh(self, spacing=None):
         """Closed, outward-oriented triangle mesh of the zero set: (vertices, faces)."""
@@ -623,8 +646,7 @@ class RBFSurface:
 
         with _single_thread_blas():
             values, origin, step = self.sample_grid(spacing)
-        verts, faces, _, _ = marching_cubes(values, level=0.0, spacing=(step, step, step),
-                                            allow_degenerate=False)
+        verts, faces, _, _ = marching_cubes(values, level=0.0, spacing=(step, step, step), allow_degenerate=False)
         verts = verts + origin
         faces = faces.astype(np.int64)
         verts, faces = largest_component(verts, faces)
@@ -636,13 +658,16 @@ class RBFSurface:
         self.evaluation_error_max_ = float(np.max(np.abs(self._s_sample * self.scale_ - sampled)))
         self.evaluation_error_mean_ = float(np.mean(np.abs(self._s_sample * self.scale_ - sampled)))
         self.watertight_ = is_watertight(faces)
-        self._log(f"marching cubes: {len(verts)} vertices, {len(faces)} triangles, watertight "
-                  f"{self.watertight_}; evaluation error (eq. 10): max "
-                  f"{self.evaluation_error_max_:.4g}, mean {self.evaluation_error_mean_:.4g}")
+        self._log(
+            f"marching cubes: {len(verts)} vertices, {len(faces)} triangles, watertight "
+            f"{self.watertight_}; evaluation error (eq. 10): max "
+            f"{self.evaluation_error_max_:.4g}, mean {self.evaluation_error_mean_:.4g}"
+        )
         return verts, faces
 
 
 # --------------------------------------------------------------------------- mesh checks
+
 
 def largest_component(vertices, faces):
     """Keep only the connected piece with the most triangles; drop unused vertices."""

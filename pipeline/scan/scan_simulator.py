@@ -29,12 +29,12 @@ _MAX_CANDIDATES = 3_000_000  # candidate pixels per rasterisation chunk (memory 
 
 @dataclass
 class Scan:
-    points: np.ndarray          # (n, 3)
-    view: np.ndarray            # (n,) index of the scanner that saw each point
-    scanners: np.ndarray        # (v, 3) scanner positions
+    points: np.ndarray  # (n, 3)
+    view: np.ndarray  # (n,) index of the scanner that saw each point
+    scanners: np.ndarray  # (v, 3) scanner positions
     up: np.ndarray
     front: np.ndarray
-    pitch: float                # angular step (tangent units) of the range images
+    pitch: float  # angular step (tangent units) of the range images
     n_outliers: int
 
 
@@ -69,8 +69,9 @@ def parse_views(text) -> list[float]:
             try:
                 out.append(float(item))
             except ValueError:
-                raise PipelineError(f"bad view {item!r}: use front, back, left, right or an "
-                                    f"azimuth in degrees about the up axis") from None
+                raise PipelineError(
+                    f"bad view {item!r}: use front, back, left, right or an azimuth in degrees about the up axis"
+                ) from None
     if not out:
         raise PipelineError("no scanner views given")
     return out
@@ -143,8 +144,7 @@ def range_image(triangles, origin, rotation, pitch, window):
     w = x_hi - x_lo + 1
     h = y_hi - y_lo + 1
     keep = (w > 0) & (h > 0)
-    area2 = ((px[:, 1] - px[:, 0]) * (py[:, 2] - py[:, 0])
-             - (px[:, 2] - px[:, 0]) * (py[:, 1] - py[:, 0]))
+    area2 = (px[:, 1] - px[:, 0]) * (py[:, 2] - py[:, 0]) - (px[:, 2] - px[:, 0]) * (py[:, 1] - py[:, 0])
     keep &= np.abs(area2) > 1e-12
     normal = np.cross(cam[:, 1] - cam[:, 0], cam[:, 2] - cam[:, 0])
     plane = np.einsum("ij,ij->i", normal, cam[:, 0])
@@ -152,8 +152,7 @@ def range_image(triangles, origin, rotation, pitch, window):
     best_depth = np.full(width * height, np.inf)
     best_tri = np.full(width * height, -1, dtype=np.int64)
     counts = (w[sel] * h[sel]).astype(np.int64)
-    bounds = np.searchsorted(np.cumsum(counts), np.arange(1, counts.sum() // _MAX_CANDIDATES + 1)
-                             * _MAX_CANDIDATES)
+    bounds = np.searchsorted(np.cumsum(counts), np.arange(1, counts.sum() // _MAX_CANDIDATES + 1) * _MAX_CANDIDATES)
     for chunk in np.split(np.arange(len(sel)), bounds):
         if len(chunk) == 0:
             continue
@@ -192,10 +191,20 @@ def range_image(triangles, origin, rotation, pitch, window):
     return hit, best_depth[hit], ids[best_tri[hit]]
 
 
-def simulate_scan(vertices, faces, views=("front", "back"), up=None, front=None,
-                  n_points: int = 100_000, noise_mm: float = 2.0, outliers: float = 0.001,
-                  distance: float | None = None, height: float = 0.9, seed: int = 0,
-                  pitch: float | None = None) -> Scan:
+def simulate_scan(
+    vertices,
+    faces,
+    views=("front", "back"),
+    up=None,
+    front=None,
+    n_points: int = 100_000,
+    noise_mm: float = 2.0,
+    outliers: float = 0.001,
+    distance: float | None = None,
+    height: float = 0.9,
+    seed: int = 0,
+    pitch: float | None = None,
+) -> Scan:
     """Simulate a multi-view laser scan of a triangle mesh (metres).
 
     ``n_points`` sets the angular resolution (about that many surface points over all
@@ -235,15 +244,13 @@ def simulate_scan(vertices, faces, views=("front", "back"), up=None, front=None,
     for origin, rot in frames:
         cam = (vertices - origin) @ rot.T
         if np.any(cam[:, 2] <= 1e-6):
-            raise PipelineError(f"scanner at distance {distance:g} is inside or behind the mesh; "
-                                f"use a larger distance")
+            raise PipelineError(f"scanner at distance {distance:g} is inside or behind the mesh; use a larger distance")
         u, v = cam[:, 0] / cam[:, 2], cam[:, 1] / cam[:, 2]
         windows.append((u.min(), u.max(), v.min(), v.max()))
 
     def window_for(i, step):
         u_min, u_max, v_min, v_max = windows[i]
-        return (u_min - step, v_min - step, int((u_max - u_min) / step) + 3,
-                int((v_max - v_min) / step) + 3)
+        return (u_min - step, v_min - step, int((u_max - u_min) / step) + 3, int((v_max - v_min) / step) + 3)
 
     if pitch is None:
         # A coarse range image measures how much of each view the actor covers; the
@@ -253,7 +260,7 @@ def simulate_scan(vertices, faces, views=("front", "back"), up=None, front=None,
             u_min, u_max, v_min, v_max = windows[i]
             coarse = max(u_max - u_min, v_max - v_min) / 160.0
             hits, _, _ = range_image(triangles, origin, rot, coarse, window_for(i, coarse))
-            covered += len(hits) * coarse ** 2
+            covered += len(hits) * coarse**2
         pitch = float(np.sqrt(covered / max(n_points, 1)))
 
     sigma = noise_mm / 1000.0
@@ -264,9 +271,9 @@ def simulate_scan(vertices, faces, views=("front", "back"), up=None, front=None,
         window = window_for(i, pitch)
         pix, depth, _ = range_image(triangles, origin, rot, pitch, window)
         width = window[2]
-        d_cam = np.column_stack([window[0] + (pix % width) * pitch,
-                                 window[1] + (pix // width) * pitch,
-                                 np.ones(len(pix))])
+        d_cam = np.column_stack(
+            [window[0] + (pix % width) * pitch, window[1] + (pix // width) * pitch, np.ones(len(pix))]
+        )
         length = np.linalg.norm(d_cam, axis=1)
         ray = (d_cam / length[:, None]) @ rot  # unit rays in world coordinates
         rng_range = depth * length + rng.normal(0.0, sigma, len(pix)) if sigma > 0 else depth * length

@@ -21,15 +21,26 @@ TEMPLATE = ASSETS / "cmu" / "02.asf"
 def _truth_in_report_frame(report, truth):
     frame = report["frame"]
     rotation = np.array([frame["left"], frame["up"], frame["front"]])
-    return {ours: (np.asarray(truth[theirs]) - frame["origin"]) @ rotation.T
-            for ours, theirs in GROUND_TRUTH_NAMES.items()}
+    return {
+        ours: (np.asarray(truth[theirs]) - frame["origin"]) @ rotation.T for ours, theirs in GROUND_TRUTH_NAMES.items()
+    }
 
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     out = tmp_path_factory.mktemp("build") / "male_actor"
-    proc = run_cli("actor", "build", "--mesh", ASSETS / "actors" / "male.obj", "--asf", TEMPLATE,
-                   "--out", out, "--weights", "envelope")
+    proc = run_cli(
+        "actor",
+        "build",
+        "--mesh",
+        ASSETS / "actors" / "male.obj",
+        "--asf",
+        TEMPLATE,
+        "--out",
+        out,
+        "--weights",
+        "envelope",
+    )
     assert proc.returncode == 0, proc.stderr
     return out, proc
 
@@ -49,9 +60,16 @@ def test_actor_directory_is_complete_and_consistent(built):
     pose = forward_kinematics(skeleton, read_amc(out / "bind.amc", skeleton))
     lm = {k: np.array(v) for k, v in report["landmarks_m"].items()}
     # FK of actor.asf + bind.amc lands on the joints, in mesh.obj's coordinates
-    for bone, joint in (("lfemur", "lknee"), ("rtibia", "rankle"), ("lhumerus", "lelbow"),
-                        ("rradius", "rwrist"), ("thorax", "neck"), ("upperneck", "head"),
-                        ("lclavicle", "lshoulder"), ("rhipjoint", "rhip")):
+    for bone, joint in (
+        ("lfemur", "lknee"),
+        ("rtibia", "rankle"),
+        ("lhumerus", "lelbow"),
+        ("rradius", "rwrist"),
+        ("thorax", "neck"),
+        ("upperneck", "head"),
+        ("lclavicle", "lshoulder"),
+        ("rhipjoint", "rhip"),
+    ):
         assert np.linalg.norm(pose.ends[0, pose.index(bone)] - lm[joint]) < 1e-4, bone
     actor = load_actor(out)
     assert abs(actor.vertices[:, 1].min()) < 1e-6  # floor at y = 0, Y up
@@ -70,8 +88,7 @@ def test_unseen_actor_through_the_cli(tmp_path):
     vertices, faces, truth = unseen_actor("male", yaw_deg=110.0, leg_factor=1.1, scale=(0.95, 1.04, 1.1))
     write_obj(tmp_path / "unseen.obj", vertices, faces)
     out = tmp_path / "actor"
-    proc = run_cli("actor", "build", "--mesh", tmp_path / "unseen.obj", "--asf", TEMPLATE,
-                   "--out", out, "--no-blend")
+    proc = run_cli("actor", "build", "--mesh", tmp_path / "unseen.obj", "--asf", TEMPLATE, "--out", out, "--no-blend")
     assert proc.returncode == 0, proc.stderr
     report = json.loads((out / "fit_report.json").read_text())
     assert np.allclose(report["frame"]["up"], [0, 0, 1], atol=1e-6)  # Z-up detected
@@ -87,8 +104,19 @@ def test_unseen_actor_through_the_cli(tmp_path):
 @pytest.mark.bpy
 def test_bone_heat_weights(tmp_path):
     out = tmp_path / "actor"
-    proc = run_cli("actor", "build", "--mesh", ASSETS / "actors" / "female.obj", "--asf", TEMPLATE,
-                   "--out", out, "--weights", "heat", "--no-blend")
+    proc = run_cli(
+        "actor",
+        "build",
+        "--mesh",
+        ASSETS / "actors" / "female.obj",
+        "--asf",
+        TEMPLATE,
+        "--out",
+        out,
+        "--weights",
+        "heat",
+        "--no-blend",
+    )
     assert proc.returncode == 0, proc.stderr
     report = json.loads((out / "fit_report.json").read_text())
     assert report["weights"]["method"] == "heat"
@@ -133,10 +161,18 @@ def _bad_inputs(tmp_path, case):
     raise AssertionError(case)
 
 
-@pytest.mark.parametrize("case,message", [
-    ("empty_cloud", "points"), ("tiny_cloud", "points"), ("nan", "NaN"), ("flat", "plane"),
-    ("lying", "lying down"), ("lying_given_up", "lying down"), ("template", "ltibia"),
-])
+@pytest.mark.parametrize(
+    "case,message",
+    [
+        ("empty_cloud", "points"),
+        ("tiny_cloud", "points"),
+        ("nan", "NaN"),
+        ("flat", "plane"),
+        ("lying", "lying down"),
+        ("lying_given_up", "lying down"),
+        ("template", "ltibia"),
+    ],
+)
 def test_bad_input_fails_clearly_without_partial_output(tmp_path, case, message):
     asf = TEMPLATE
     if case == "template":
@@ -165,8 +201,7 @@ def test_failed_rebuild_keeps_the_old_actor(tmp_path):
     out.mkdir()
     (out / "keep.txt").write_text("previous actor")
     _flat_mesh(tmp_path / "flat.obj")
-    proc = run_cli("actor", "build", "--mesh", tmp_path / "flat.obj", "--asf", TEMPLATE,
-                   "--out", out, "--no-blend")
+    proc = run_cli("actor", "build", "--mesh", tmp_path / "flat.obj", "--asf", TEMPLATE, "--out", out, "--no-blend")
     assert proc.returncode == 2
     assert (out / "keep.txt").read_text() == "previous actor"
 
@@ -185,11 +220,11 @@ def test_blender_build_actor_and_point_cloud_operators(tmp_path):
         from pipeline.scan.pointcloud import read_mesh
         from pipeline.motion.armature_pose import ASF_TO_BLENDER as A
         blender_addon.register()
-        assert bpy.ops.import_mesh.point_cloud(filepath={str(tmp_path / 'cloud.ply')!r}, up_axis='+Y') == {{'FINISHED'}}
+        assert bpy.ops.import_mesh.point_cloud(filepath={str(tmp_path / "cloud.ply")!r}, up_axis='+Y') == {{'FINISHED'}}
         cloud = bpy.context.active_object
         zs = [v.co.z for v in cloud.data.vertices]
         cloud_info = [len(cloud.data.vertices), len(cloud.data.polygons), max(zs) - min(zs)]
-        v, f = read_mesh({str(ASSETS / 'actors' / 'female.obj')!r})
+        v, f = read_mesh({str(ASSETS / "actors" / "female.obj")!r})
         body = actor_blender.mesh_object('scan', v @ A.T, f)
         for o in bpy.context.view_layer.objects.selected:
             o.select_set(False)
@@ -199,12 +234,12 @@ def test_blender_build_actor_and_point_cloud_operators(tmp_path):
         rig = bpy.context.active_object
         skin = [o for o in rig.children if o.type == 'MESH'][0]
         bpy.context.scene.frame_set(1)
-        built = read_mesh({str(out / 'mesh.obj')!r})[0] @ A.T
+        built = read_mesh({str(out / "mesh.obj")!r})[0] @ A.T
         err = float(np.abs(actor_blender.evaluated_vertices(skin) - built).max())
         flat = actor_blender.mesh_object('flat', [[0, 0, 0], [1, 0, 0], [0, 1, 0]] * 200, [[0, 1, 2]])
         bpy.context.view_layer.objects.active = flat
         try:  # in background mode an ERROR report surfaces as RuntimeError
-            failed = str(bpy.ops.mocap.build_actor(asf_path={str(TEMPLATE)!r}, directory={str(tmp_path / 'bad')!r}))
+            failed = str(bpy.ops.mocap.build_actor(asf_path={str(TEMPLATE)!r}, directory={str(tmp_path / "bad")!r}))
         except RuntimeError as exc:
             failed = str(exc)
         emit({{"cloud": cloud_info, "status": list(status), "rig": rig.type, "groups": len(skin.vertex_groups),
@@ -226,8 +261,19 @@ def test_bone_heat_falls_back_to_envelope_on_a_non_manifold_scan(tmp_path):
     soup = vertices[faces[keep].reshape(-1)]
     write_obj(tmp_path / "soup.obj", soup, np.arange(len(soup)).reshape(-1, 3))
     out = tmp_path / "actor"
-    proc = run_cli("actor", "build", "--mesh", tmp_path / "soup.obj", "--asf", TEMPLATE,
-                   "--out", out, "--weights", "heat", "--no-blend")
+    proc = run_cli(
+        "actor",
+        "build",
+        "--mesh",
+        tmp_path / "soup.obj",
+        "--asf",
+        TEMPLATE,
+        "--out",
+        out,
+        "--weights",
+        "heat",
+        "--no-blend",
+    )
     assert proc.returncode == 0, proc.stderr
     assert "fallback envelope" in proc.stdout
     report = json.loads((out / "fit_report.json").read_text())

@@ -83,8 +83,18 @@ def test_fitted_skeleton_lands_on_joints_and_keeps_template(template, tmp_path):
             assert miss < 0.04, bone
         else:
             assert miss < 1e-4, bone
-    assert set(fitter.residuals_) <= {"lwrist", "rwrist", "lfingers", "rfingers", "lthumb", "rthumb",
-                                      "ltoes", "rtoes", "lhand", "rhand"}
+    assert set(fitter.residuals_) <= {
+        "lwrist",
+        "rwrist",
+        "lfingers",
+        "rfingers",
+        "lthumb",
+        "rthumb",
+        "ltoes",
+        "rtoes",
+        "lhand",
+        "rhand",
+    }
     # no bone is flipped or wrung to reach the A-pose from the T-pose rest
     names, local = local_rotations(skel2, read_amc(tmp_path / "bind.amc", skel2))
     turns = dict(zip(names, np.degrees(rotation_angle(local[0]))))

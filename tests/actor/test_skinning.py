@@ -18,8 +18,9 @@ from pipeline.motion.kinematics import forward_kinematics, retarget
 @pytest.fixture(scope="module")
 def actor_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("skin") / "actor"
-    build_actor(out, ASSETS / "cmu" / "02.asf", mesh=ASSETS / "actors" / "female.obj",
-                blend=True, progress=lambda m: None)
+    build_actor(
+        out, ASSETS / "cmu" / "02.asf", mesh=ASSETS / "actors" / "female.obj", blend=True, progress=lambda m: None
+    )
     return out
 
 
@@ -153,18 +154,18 @@ def test_blender_armature_modifier_agrees_to_1mm(actor_dir, actor, take, tmp_pat
         from pathlib import Path
         from blender_addon import acclaim_blender, actor_blender
         from pipeline.motion.acclaim import load_motion
-        bpy.ops.wm.open_mainfile(filepath={str(actor_dir / 'actor.blend')!r})
+        bpy.ops.wm.open_mainfile(filepath={str(actor_dir / "actor.blend")!r})
         rig, body = bpy.data.objects['actor'], bpy.data.objects['actor_mesh']
         assert any(m.type == 'ARMATURE' and m.object == rig for m in body.modifiers)
         from pipeline.scan.pointcloud import read_mesh
         A = np.array({ASF_TO_BLENDER.tolist()!r})
         bpy.context.scene.frame_set(1)
-        bind_mesh = read_mesh({str(actor_dir / 'mesh.obj')!r})[0] @ A.T
+        bind_mesh = read_mesh({str(actor_dir / "mesh.obj")!r})[0] @ A.T
         bind_err = float(np.abs(actor_blender.evaluated_vertices(body) - bind_mesh).max())
-        expected = np.load({str(tmp_path / 'expected.npy')!r})
-        skeleton, motion = load_motion({str(ASSETS / 'cmu' / '02_01.amc')!r})
+        expected = np.load({str(tmp_path / "expected.npy")!r})
+        skeleton, motion = load_motion({str(ASSETS / "cmu" / "02_01.amc")!r})
         motion = motion.select(np.arange(0, motion.n_frames, 40))
-        cmu = acclaim_blender.import_acclaim({str(ASSETS / 'cmu' / '02_01.amc')!r})
+        cmu = acclaim_blender.import_acclaim({str(ASSETS / "cmu" / "02_01.amc")!r})
         # 1) the same pose keyed on the actor rig from its own skeleton
         actor_skel = acclaim_blender.stored_skeleton(rig)
         from pipeline.motion.kinematics import retarget

@@ -81,7 +81,9 @@ def _assert_same_motion(original, exported, tol=1e-4):
 
 def test_imported_armature_follows_pipeline_fk(tmp_path):
     synthetic = _synthetic_take(tmp_path / "syn", seed=4)
-    result = run_bpy(CHILD + """
+    result = run_bpy(
+        CHILD
+        + """
 scene = bpy.context.scene
 amc = ARGS[0]
 assert bpy.ops.import_anim.acclaim(filepath=amc, frame_start=10, fps=60) == {"FINISHED"}
@@ -105,7 +107,9 @@ obj = bpy.context.active_object
 skeleton, motion = acclaim.load_motion(ARGS[1])
 out["synthetic_error"] = joint_error(obj, skeleton, motion, range(motion.n_frames), 1, 2.0)
 emit(out)
-""", args=[CMU / "02_01.amc", synthetic])
+""",
+        args=[CMU / "02_01.amc", synthetic],
+    )
     assert result["cmu_error"] < 1e-3
     assert result["synthetic_error"] < 1e-3
     assert result["keys"] == [result["n_frames"]]  # one key per AMC frame on every curve
@@ -119,7 +123,9 @@ emit(out)
 
 
 def test_asf_alone_gives_the_rest_pose():
-    result = run_bpy(CHILD + """
+    result = run_bpy(
+        CHILD
+        + """
 skeleton = acclaim.read_asf(ARGS[0])
 assert bpy.ops.import_anim.acclaim(filepath=ARGS[0]) == {"FINISHED"}
 obj = bpy.context.active_object
@@ -135,7 +141,9 @@ emit({
     "toe_z": obj.pose.bones["ltoes"].tail.z,
     "forward": obj.pose.bones["ltoes"].tail.y,
 })
-""", args=[CMU / "12.asf"])
+""",
+        args=[CMU / "12.asf"],
+    )
     assert result["error"] < 1e-6
     assert not result["animated"]
     assert result["stored_same"]
@@ -146,7 +154,9 @@ emit({
 
 
 def test_limits_become_limit_rotation_constraints():
-    result = run_bpy(CHILD + """
+    result = run_bpy(
+        CHILD
+        + """
 from pipeline.core.rotations import euler_to_matrix, matrix_to_euler
 assert bpy.ops.import_anim.acclaim(filepath=ARGS[0], use_limits=True) == {"FINISHED"}
 obj = bpy.context.active_object
@@ -189,7 +199,9 @@ emit({
     "outside": [evaluated_channels("lfemur", outside), [hi[0], inside[1], inside[2]]],
     "hinge": evaluated_channels("ltibia", np.array([knee_lo - 0.3])) + [knee_lo],
 })
-""", args=[CMU / "02.asf"])
+""",
+        args=[CMU / "02.asf"],
+    )
     assert result["constrained"] == result["expected"]
     assert result["space"] == "LOCAL"
     assert result["ranges"] == pytest.approx(result["asf_ranges"], abs=1e-4)
@@ -202,9 +214,15 @@ emit({
 
 def test_export_round_trip_of_bundled_takes(tmp_path):
     out = tmp_path / "out"
-    settings = {"02_01.amc": (1.0, 1), "backflip.amc": (0.5, 5), "charleston1.amc": (1.0, 1),
-                "pirouette.amc": (3.0, -20)}
-    run_bpy(CHILD + """
+    settings = {
+        "02_01.amc": (1.0, 1),
+        "backflip.amc": (0.5, 5),
+        "charleston1.amc": (1.0, 1),
+        "pirouette.amc": (3.0, -20),
+    }
+    run_bpy(
+        CHILD
+        + """
 import json
 from pathlib import Path
 src, out = Path(ARGS[0]), Path(ARGS[1])
@@ -216,7 +234,9 @@ for name, (scale, start) in json.loads(ARGS[2]).items():
     assert bpy.ops.import_anim.acclaim(filepath=str(out / name)) == {"FINISHED"}
     assert bpy.ops.export_anim.acclaim(filepath=str(out / ("again_" + name))) == {"FINISHED"}
 emit(True)
-""", args=[CMU, out, __import__("json").dumps(settings)])
+""",
+        args=[CMU, out, __import__("json").dumps(settings)],
+    )
     for name in BUNDLED_TAKES:
         assert (out / name).with_suffix(".asf").is_file()
         _assert_same_motion(CMU / name, out / name)
@@ -224,31 +244,38 @@ emit(True)
 
 
 def test_export_round_trip_of_synthetic_skeletons(tmp_path):
-    takes = [_synthetic_take(tmp_path / "a", seed=11, extra_dof=" l"),
-             _synthetic_take(tmp_path / "b", seed=12, n_frames=5)]
+    takes = [
+        _synthetic_take(tmp_path / "a", seed=11, extra_dof=" l"),
+        _synthetic_take(tmp_path / "b", seed=12, n_frames=5),
+    ]
     # The CMU hierarchy with random joint axes and orders, dof order shuffled, radians.
     scrambled = tmp_path / "c"
     scrambled.mkdir()
     asf_text = scrambled_skeleton_text(CMU / "02.asf", seed=7, radians=True)
     (scrambled / "scrambled.asf").write_text(asf_text)
-    (scrambled / "scrambled.amc").write_text(random_motion_text(asf_text, 40, seed=3, radians=True,
-                                                                first_frame=7))
+    (scrambled / "scrambled.amc").write_text(random_motion_text(asf_text, 40, seed=3, radians=True, first_frame=7))
     takes.append(scrambled / "scrambled.amc")
     out = tmp_path / "out"
-    run_bpy(CHILD + """
+    run_bpy(
+        CHILD
+        + """
 from pathlib import Path
 out = Path(ARGS[0])
 for n, amc in enumerate(ARGS[1:]):
     assert bpy.ops.import_anim.acclaim(filepath=amc) == {"FINISHED"}
     assert bpy.ops.export_anim.acclaim(filepath=str(out / f"{n}.amc"), use_degrees=n % 2 == 0) == {"FINISHED"}
 emit(True)
-""", args=[out, *takes])
+""",
+        args=[out, *takes],
+    )
     for n, amc in enumerate(takes):
         _assert_same_motion(amc, out / f"{n}.amc")
 
 
 def test_export_reads_user_keyed_poses_in_any_rotation_mode(tmp_path):
-    result = run_bpy(CHILD + """
+    result = run_bpy(
+        CHILD
+        + """
 from mathutils import Euler, Quaternion
 assert bpy.ops.import_anim.acclaim(filepath=ARGS[0]) == {"FINISHED"}
 obj = bpy.context.active_object
@@ -266,7 +293,9 @@ assert bpy.ops.export_anim.acclaim(filepath=ARGS[1]) == {"FINISHED"}
 skeleton, motion = acclaim.load_motion(ARGS[1])
 emit({"frames": motion.frame_ids.tolist(),
       "error": joint_error(obj, skeleton, motion, [0, 5, 7, 10], frame_start=1)})
-""", args=[CMU / "02.asf", tmp_path / "edited.amc"])
+""",
+        args=[CMU / "02.asf", tmp_path / "edited.amc"],
+    )
     assert result["frames"] == list(range(1, 12))
     assert result["error"] < 1e-4
 
@@ -281,7 +310,9 @@ def test_bad_files_are_operator_errors_not_crashes(tmp_path):
     orphan = tmp_path / "orphan"
     orphan.mkdir()
     (orphan / "lonely.amc").write_text("1\nroot 0 0 0 0 0 0\n")
-    result = run_bpy(CHILD + """
+    result = run_bpy(
+        CHILD
+        + """
 def attempt(op, **kwargs):
     before = len(bpy.data.objects)
     try:
@@ -296,14 +327,24 @@ out["export"] = attempt(bpy.ops.export_anim.acclaim, filepath=ARGS[5])
 out["menus"] = [blender_addon.ops_acclaim.menu_import in bpy.types.TOPBAR_MT_file_import._dyn_ui_initialize(),
                 blender_addon.ops_acclaim.menu_export in bpy.types.TOPBAR_MT_file_export._dyn_ui_initialize()]
 emit(out)
-""", args=[bad_asf, take / "take.amc", orphan / "lonely.amc", tmp_path / "nothing.amc",
-           _binary(tmp_path), tmp_path / "x.amc"])
-    for key, needle in [("asf", "bad.asf: missing section :bonedata"),
-                        ("amc", "take.amc:4: bone 'root' has 3 values"),
-                        ("orphan", "no ASF skeleton found"),
-                        ("missing", "nothing.amc: no such file"),
-                        ("binary", "binary.amc"),
-                        ("export", "carries no Acclaim skeleton")]:
+""",
+        args=[
+            bad_asf,
+            take / "take.amc",
+            orphan / "lonely.amc",
+            tmp_path / "nothing.amc",
+            _binary(tmp_path),
+            tmp_path / "x.amc",
+        ],
+    )
+    for key, needle in [
+        ("asf", "bad.asf: missing section :bonedata"),
+        ("amc", "take.amc:4: bone 'root' has 3 values"),
+        ("orphan", "no ASF skeleton found"),
+        ("missing", "nothing.amc: no such file"),
+        ("binary", "binary.amc"),
+        ("export", "carries no Acclaim skeleton"),
+    ]:
         entry = result[key]
         assert "error" in entry, (key, entry)
         assert needle in entry["error"], (key, entry["error"])

@@ -88,7 +88,8 @@ def test_random_rig_projects_like_opencv_in_blender(tmp_path):
 @pytest.mark.bpy
 def test_moved_camera_exports_its_new_pose_and_blender_cameras_export_too(tmp_path):
     out = tmp_path / "moved.json"
-    result = run_bpy("""
+    result = run_bpy(
+        """
 import sys
 import numpy as np
 import blender_addon
@@ -109,7 +110,9 @@ try:
 except RuntimeError as exc:  # an operator that reports an error raises in scripts
     bad = str(exc)
 emit({"bad": bad, "n_cameras": len(cameras_blender.scene_cameras(scene))})
-""", args=[BUNDLED, out, tmp_path / "missing.toml"])
+""",
+        args=[BUNDLED, out, tmp_path / "missing.toml"],
+    )
     assert "missing.toml" in result["bad"] and "no such file" in result["bad"]
     assert result["n_cameras"] == 5
     original = load_calibration(BUNDLED)

@@ -21,9 +21,9 @@ def test_apply_take_keys_the_active_armature(tmp_path):
     result = run_bpy(f"""
 import blender_addon
 blender_addon.register()
-bpy.ops.import_anim.acclaim(filepath={str(ASSETS / 'cmu' / '02.asf')!r})
+bpy.ops.import_anim.acclaim(filepath={str(ASSETS / "cmu" / "02.asf")!r})
 arm = bpy.context.active_object
-r = bpy.ops.mocap.apply_take(filepath={str(take / 'capture.amc')!r})
+r = bpy.ops.mocap.apply_take(filepath={str(take / "capture.amc")!r})
 emit({{"result": list(r), "same": bpy.context.active_object == arm,
       "action": arm.animation_data.action.name, "end": bpy.context.scene.frame_end,
       "armatures": len([o for o in bpy.data.objects if o.type == 'ARMATURE'])}})
@@ -38,7 +38,7 @@ def test_apply_take_without_skeleton_reports_an_error(tmp_path):
 import blender_addon
 blender_addon.register()
 try:
-    bpy.ops.mocap.apply_take(filepath={str(tmp_path / 'capture.amc')!r})
+    bpy.ops.mocap.apply_take(filepath={str(tmp_path / "capture.amc")!r})
     emit({{"raised": False}})
 except RuntimeError as exc:
     emit({{"raised": True, "message": str(exc)}})
@@ -51,8 +51,9 @@ def test_capture_reports_pipeline_errors_in_blender(tmp_path):
 import blender_addon
 blender_addon.register()
 try:
-    bpy.ops.mocap.capture(model={str(tmp_path / 'no_model')!r}, cameras={str(ASSETS / 'calib' / 'pose2sim_Calib_scene.toml')!r},
-                          input_kind='MASKS', input_path={str(tmp_path)!r}, out={str(tmp_path / 'take')!r})
+    bpy.ops.mocap.capture(model={str(tmp_path / "no_model")!r},
+                          cameras={str(ASSETS / "calib" / "pose2sim_Calib_scene.toml")!r},
+                          input_kind='MASKS', input_path={str(tmp_path)!r}, out={str(tmp_path / "take")!r})
     emit({{"raised": False}})
 except RuntimeError as exc:
     emit({{"raised": True, "message": str(exc)}})

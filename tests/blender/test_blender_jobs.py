@@ -8,8 +8,9 @@ from pipeline.demo import Step, StepRunner
 
 def test_motion_job_saves_a_scene_with_the_take(tmp_path):
     blend = tmp_path / "walk.blend"
-    result = run_blender_job("scene_jobs:import_motion_to_blend", amc=str(ASSETS / "cmu" / "02_01.amc"),
-                             blend=str(blend), echo=False)
+    result = run_blender_job(
+        "scene_jobs:import_motion_to_blend", amc=str(ASSETS / "cmu" / "02_01.amc"), blend=str(blend), echo=False
+    )
     assert blend.is_file() and result["action"]
     assert result["frame_end"] - result["frame_start"] + 1 == 343
     info = run_bpy(f"""
@@ -26,8 +27,7 @@ def test_job_with_bad_input_is_a_clean_error(tmp_path):
     bad.write_text((ASSETS / "cmu" / "02_01.amc").read_text().replace("lradius", "lforearm", 1))
     (tmp_path / "02.asf").write_text((ASSETS / "cmu" / "02.asf").read_text())
     with pytest.raises(PipelineError, match="lforearm"):
-        run_blender_job("scene_jobs:import_motion_to_blend", amc=str(bad), blend=str(tmp_path / "x.blend"),
-                        echo=False)
+        run_blender_job("scene_jobs:import_motion_to_blend", amc=str(bad), blend=str(tmp_path / "x.blend"), echo=False)
     assert not (tmp_path / "x.blend").exists()
 
 
@@ -38,10 +38,10 @@ def test_step_runner_reuses_finished_steps(tmp_path):
         def run():
             calls.append(name)
             (tmp_path / f"{name}.txt").write_text(name)
+
         return run
 
-    steps = [Step("a", [tmp_path / "a.txt"], make("a"), {"p": 1}),
-             Step("b", [tmp_path / "b.txt"], make("b"), {"p": 1})]
+    steps = [Step("a", [tmp_path / "a.txt"], make("a"), {"p": 1}), Step("b", [tmp_path / "b.txt"], make("b"), {"p": 1})]
     StepRunner(tmp_path).run(steps)
     StepRunner(tmp_path).run(steps)
     assert calls == ["a", "b"]

@@ -16,10 +16,16 @@ def synthetic_rig(seed=0, n=3):
     cams = []
     for i in range(n):
         w, h = [(640, 480), (480, 800), (1920, 1080)][i % 3]
-        K = [[rng.uniform(400, 1500), 0, rng.uniform(0.4, 0.6) * w],
-             [0, rng.uniform(400, 1500), rng.uniform(0.4, 0.6) * h], [0, 0, 1]]
-        cams.append(Camera(f"cam_{i}", (w, h), K, rng.normal(0, 0.05, 5),
-                           cv2.Rodrigues(rng.normal(size=3))[0], rng.normal(size=3)))
+        K = [
+            [rng.uniform(400, 1500), 0, rng.uniform(0.4, 0.6) * w],
+            [0, rng.uniform(400, 1500), rng.uniform(0.4, 0.6) * h],
+            [0, 0, 1],
+        ]
+        cams.append(
+            Camera(
+                f"cam_{i}", (w, h), K, rng.normal(0, 0.05, 5), cv2.Rodrigues(rng.normal(size=3))[0], rng.normal(size=3)
+            )
+        )
     return cams
 
 
@@ -30,8 +36,7 @@ def test_bundled_pose2sim_toml(assets):
     assert cam.size == (1088, 1920)
     assert cam.K[0, 0] == pytest.approx(1671.5012042021037)
     assert cam.dist.size == 4
-    np.testing.assert_allclose(cam.rvec, [1.678784562972848, 1.031972654261743,
-                                          -0.3910235872501538])
+    np.testing.assert_allclose(cam.rvec, [1.678784562972848, 1.031972654261743, -0.3910235872501538])
     # Every camera looks at the capture volume: the world origin is in front of it and
     # projects inside its image.
     for c in cams:
@@ -86,19 +91,30 @@ def _bundled_text(assets):
     return (assets / BUNDLED).read_text()
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda s: s.replace("rotation = [ 1.678784562972848, 1.031972654261743, "
-                         "-0.3910235872501538]\n", ""), "int_cam01_img.*missing key.*rotation"),
-    (lambda s: s.replace("[ 1671.5012042021037,", "[ -1671.5,"), "int_cam01_img.*focal length"),
-    (lambda s: s.replace("size = [ 1088.0, 1920.0]", "size = [ 1088.0]", 1),
-     "int_cam01_img.*size must have shape 2"),
-    (lambda s: s.replace("distortions = [ -0.05310342256182765,", "distortions = [", 1),
-     "int_cam01_img.*distortion must have 4, 5, 8, 12 or 14"),
-    (lambda s: s.replace("translation = [ 0.2609476905995074, ", "translation = [ ", 1),
-     "int_cam01_img.*translation must have shape 3"),
-    (lambda s: s.replace("fisheye = false", "fisheye = true", 1), "int_cam01_img.*fisheye"),
-    (lambda s: s.replace("[int_cam02_img]", "[int_cam02_img", 1), "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (
+            lambda s: s.replace("rotation = [ 1.678784562972848, 1.031972654261743, -0.3910235872501538]\n", ""),
+            "int_cam01_img.*missing key.*rotation",
+        ),
+        (lambda s: s.replace("[ 1671.5012042021037,", "[ -1671.5,"), "int_cam01_img.*focal length"),
+        (
+            lambda s: s.replace("size = [ 1088.0, 1920.0]", "size = [ 1088.0]", 1),
+            "int_cam01_img.*size must have shape 2",
+        ),
+        (
+            lambda s: s.replace("distortions = [ -0.05310342256182765,", "distortions = [", 1),
+            "int_cam01_img.*distortion must have 4, 5, 8, 12 or 14",
+        ),
+        (
+            lambda s: s.replace("translation = [ 0.2609476905995074, ", "translation = [ ", 1),
+            "int_cam01_img.*translation must have shape 3",
+        ),
+        (lambda s: s.replace("fisheye = false", "fisheye = true", 1), "int_cam01_img.*fisheye"),
+        (lambda s: s.replace("[int_cam02_img]", "[int_cam02_img", 1), "not valid TOML"),
+    ],
+)
 def test_toml_errors_name_file_and_camera(assets, tmp_path, edit, message):
     path = tmp_path / "Calib.toml"
     path.write_text(edit(_bundled_text(assets)))

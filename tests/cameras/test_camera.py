@@ -17,8 +17,11 @@ from pipeline.core.errors import PipelineError
 def random_camera(rng, n_dist=5, size=(640, 480)):
     R = cv2.Rodrigues(rng.normal(size=3))[0]
     w, h = size
-    K = [[rng.uniform(300, 900), 0, w / 2 + rng.uniform(-40, 40)],
-         [0, rng.uniform(300, 900), h / 2 + rng.uniform(-40, 40)], [0, 0, 1]]
+    K = [
+        [rng.uniform(300, 900), 0, w / 2 + rng.uniform(-40, 40)],
+        [0, rng.uniform(300, 900), h / 2 + rng.uniform(-40, 40)],
+        [0, 0, 1],
+    ]
     dist = rng.normal(0, 0.03, n_dist)
     return Camera("cam", size, K, dist, R, rng.normal(size=3))
 
@@ -78,8 +81,7 @@ def test_scaled_follows_pixel_centre_convention():
     assert small.size == (136, 240)
     pts = points_in_view(cam, rng)
     # A pixel edge at -0.5 stays the image edge: u' + 0.5 = s (u + 0.5).
-    np.testing.assert_allclose(small.project(pts) + 0.5, (cam.project(pts) + 0.5) / 8,
-                               atol=1e-9)
+    np.testing.assert_allclose(small.project(pts) + 0.5, (cam.project(pts) + 0.5) / 8, atol=1e-9)
     np.testing.assert_array_equal(small.dist, cam.dist)
     assert cam.scaled(1.0).allclose(cam, atol=0)
 
@@ -108,8 +110,7 @@ def test_blender_parameters_invert_exactly():
     for size in [(640, 480), (480, 640), (1088, 1920), (100, 101)]:
         for fx_over_fy in (0.7, 1.0, 1.4):
             fy = rng.uniform(200, 2000)
-            K = np.array([[fy * fx_over_fy, 0, rng.uniform(0, size[0])],
-                          [0, fy, rng.uniform(0, size[1])], [0, 0, 1]])
+            K = np.array([[fy * fx_over_fy, 0, rng.uniform(0, size[0])], [0, fy, rng.uniform(0, size[1])], [0, 0, 1]])
             params = blender_camera_parameters(K, size)
             assert params.pixel_aspect_x >= 1 and params.pixel_aspect_y >= 1
             np.testing.assert_allclose(intrinsics_from_blender(params), K, atol=1e-9)

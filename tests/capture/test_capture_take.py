@@ -21,14 +21,54 @@ def _ok(proc):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("capture")
-    _ok(run_cli("actor", "build", "--mesh", ASSETS / "actors" / "female.obj", "--asf", ASSETS / "cmu" / "02.asf",
-                "--out", root / "actor"))
-    _ok(run_cli("render", "--actor", root / "actor", "--cameras", CALIB, "--out", root / "train",
-                "--motion", ASSETS / "cmu" / "02_01.amc", ASSETS / "cmu" / "charleston1.amc",
-                "--frames", "1::3", "--scale", "0.0625"))
+    _ok(
+        run_cli(
+            "actor",
+            "build",
+            "--mesh",
+            ASSETS / "actors" / "female.obj",
+            "--asf",
+            ASSETS / "cmu" / "02.asf",
+            "--out",
+            root / "actor",
+        )
+    )
+    _ok(
+        run_cli(
+            "render",
+            "--actor",
+            root / "actor",
+            "--cameras",
+            CALIB,
+            "--out",
+            root / "train",
+            "--motion",
+            ASSETS / "cmu" / "02_01.amc",
+            ASSETS / "cmu" / "charleston1.amc",
+            "--frames",
+            "1::3",
+            "--scale",
+            "0.0625",
+        )
+    )
     # The test take: walk frames between the training ones.
-    _ok(run_cli("render", "--actor", root / "actor", "--cameras", CALIB, "--out", root / "test",
-                "--motion", ASSETS / "cmu" / "02_01.amc", "--frames", "2:300:6", "--scale", "0.0625"))
+    _ok(
+        run_cli(
+            "render",
+            "--actor",
+            root / "actor",
+            "--cameras",
+            CALIB,
+            "--out",
+            root / "test",
+            "--motion",
+            ASSETS / "cmu" / "02_01.amc",
+            "--frames",
+            "2:300:6",
+            "--scale",
+            "0.0625",
+        )
+    )
     _ok(run_cli("train", root / "train", "--out", root / "model", "--k-lle", "12", "--k-gen", "4"))
     return root
 
@@ -39,8 +79,17 @@ def _evaluate(root, estimate):
 
 
 def test_predict_scores_a_held_out_take(trained):
-    _ok(run_cli("predict", trained / "model", trained / "test", "--out", trained / "est.amc",
-                "--quality", trained / "q.json"))
+    _ok(
+        run_cli(
+            "predict",
+            trained / "model",
+            trained / "test",
+            "--out",
+            trained / "est.amc",
+            "--quality",
+            trained / "q.json",
+        )
+    )
     report = _evaluate(trained, trained / "est.amc")
     assert report["frames"] == open_dataset(trained / "test").n_frames
     # In-between frames of a take seen in training: neighbours are close in pose.
@@ -77,8 +126,22 @@ def test_capture_from_masks_with_gaps_and_a_blend(trained, tmp_path):
     _write_masks(test, tmp_path / "masks", drop=(cams[1], fid), blank=(cams[2], int(test.frame_ids[7])), resize=2.0)
     blend = tmp_path / "scene.blend"
     take = tmp_path / "take"
-    proc = _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks",
-                       "--out", take, "--blend", blend, "--fps", "20"))
+    proc = _ok(
+        run_cli(
+            "capture",
+            trained / "model",
+            "--cameras",
+            CALIB,
+            "--masks",
+            tmp_path / "masks",
+            "--out",
+            take,
+            "--blend",
+            blend,
+            "--fps",
+            "20",
+        )
+    )
     summary = json.loads(proc.stdout)
     assert summary["frames"] == test.n_frames and summary["views_missing"] == 2
     for name in ("capture.amc", "capture_raw.amc", "actor.asf", "capture.bvh", "quality.json"):
@@ -98,8 +161,22 @@ emit({{"rigs": len(rigs), "meshes": len([o for o in bpy.data.objects if o.type =
 """)
     assert info["rigs"] == 1 and info["meshes"] == 1 and info["cameras"] == 4
     # Capturing again into the same .blend updates it: same rig, one more action.
-    _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks",
-                "--out", tmp_path / "take2", "--blend", blend, "--smooth", "0"))
+    _ok(
+        run_cli(
+            "capture",
+            trained / "model",
+            "--cameras",
+            CALIB,
+            "--masks",
+            tmp_path / "masks",
+            "--out",
+            tmp_path / "take2",
+            "--blend",
+            blend,
+            "--smooth",
+            "0",
+        )
+    )
     again = run_bpy(f"""
 bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
 emit({{"rigs": len([o for o in bpy.data.objects if o.type == 'ARMATURE']), "actions": len(bpy.data.actions)}})
@@ -124,8 +201,16 @@ def test_refined_capture_carries_its_track_across_batches(trained, tmp_path, mon
     monkeypatch.setattr(take, "refine_sequence", recording)
     test = open_dataset(trained / "test")
     _write_masks(test, tmp_path / "masks", limit=5)
-    take.capture(trained / "model", CALIB, tmp_path / "take", masks_dir=tmp_path / "masks", batch=2,
-            refine=True, refine_passes=1, smooth=0)
+    take.capture(
+        trained / "model",
+        CALIB,
+        tmp_path / "take",
+        masks_dir=tmp_path / "masks",
+        batch=2,
+        refine=True,
+        refine_passes=1,
+        smooth=0,
+    )
     assert [len(out) for _, out in calls] == [2, 2, 1]
     assert calls[0][0] is None
     for (_, before), (previous, _) in zip(calls, calls[1:]):
@@ -138,10 +223,14 @@ def test_capture_refuses_bad_input_cleanly(trained, tmp_path):
     test = open_dataset(trained / "test")
     _write_masks(test, tmp_path / "masks")
     shutil.rmtree(tmp_path / "masks" / test.camera_names[3])
-    proc = run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks", "--out", tmp_path / "t")
+    proc = run_cli(
+        "capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks", "--out", tmp_path / "t"
+    )
     assert proc.returncode == 2 and test.camera_names[3] in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "t").exists()
-    proc = run_cli("capture", tmp_path / "nomodel", "--cameras", CALIB, "--masks", tmp_path / "masks", "--out", tmp_path / "t")
+    proc = run_cli(
+        "capture", tmp_path / "nomodel", "--cameras", CALIB, "--masks", tmp_path / "masks", "--out", tmp_path / "t"
+    )
     assert proc.returncode == 2 and "nomodel" in proc.stderr
     (trained / "model" / "training.json").rename(tmp_path / "training.json")
     try:
@@ -153,9 +242,26 @@ def test_capture_refuses_bad_input_cleanly(trained, tmp_path):
 
 def test_capture_from_colour_videos_and_learned_background(trained, tmp_path):
     """Colour footage as one video per camera; the background is learned from its first frames."""
-    _ok(run_cli("render", "--actor", trained / "actor", "--cameras", CALIB, "--out", tmp_path / "rgb",
-                "--motion", ASSETS / "cmu" / "02_01.amc", "--frames", "100:160:3", "--scale", "0.0625",
-                "--rgb", "--background", "#6a7f8c"))
+    _ok(
+        run_cli(
+            "render",
+            "--actor",
+            trained / "actor",
+            "--cameras",
+            CALIB,
+            "--out",
+            tmp_path / "rgb",
+            "--motion",
+            ASSETS / "cmu" / "02_01.amc",
+            "--frames",
+            "100:160:3",
+            "--scale",
+            "0.0625",
+            "--rgb",
+            "--background",
+            "#6a7f8c",
+        )
+    )
     data = open_dataset(tmp_path / "rgb")
     videos = []
     for cam in data.camera_names:
@@ -168,8 +274,22 @@ def test_capture_from_colour_videos_and_learned_background(trained, tmp_path):
             writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
         writer.release()
         videos.append(f"{cam}={path}")
-    proc = _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--videos", *videos,
-                       "--background-frames", "5", "--out", tmp_path / "take", "--fps", "40"))
+    proc = _ok(
+        run_cli(
+            "capture",
+            trained / "model",
+            "--cameras",
+            CALIB,
+            "--videos",
+            *videos,
+            "--background-frames",
+            "5",
+            "--out",
+            tmp_path / "take",
+            "--fps",
+            "40",
+        )
+    )
     summary = json.loads(proc.stdout)
     assert summary["frames"] == data.n_frames + 5
     quality = json.loads((tmp_path / "take" / "quality.json").read_text())
@@ -185,8 +305,11 @@ def test_capture_handles_an_all_white_mask_and_refuses_a_wrong_aspect(trained, t
     _write_masks(test, tmp_path / "masks")
     white = np.full(test.masks(cams[0])[0].shape, 255, np.uint8)
     cv2.imwrite(str(tmp_path / "masks" / cams[0] / f"{int(test.frame_ids[3]):05d}.png"), white)
-    proc = _ok(run_cli("capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks",
-                       "--out", tmp_path / "take"))
+    proc = _ok(
+        run_cli(
+            "capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks", "--out", tmp_path / "take"
+        )
+    )
     quality = json.loads((tmp_path / "take" / "quality.json").read_text())
     frame = next(f for f in quality["frames"] if f["frame"] == int(test.frame_ids[3]))
     assert "too_large" in frame["cameras"][cams[0]]["flags"]
@@ -221,24 +344,75 @@ def test_the_refiner_searches_limbs_over_the_models_training_poses(trained):
 def test_predict_with_refinement_improves_a_poor_estimate(trained, tmp_path):
     # Pirouette frames were never trained on: the retrieved poses are far off, and fitting
     # them to the silhouettes must bring them closer.
-    _ok(run_cli("render", "--actor", trained / "actor", "--cameras", CALIB, "--out", tmp_path / "few",
-                "--motion", ASSETS / "cmu" / "pirouette.amc", "--frames", "100:400:100", "--scale", "0.0625"))
-    _ok(run_cli("predict", trained / "model_knn" if (trained / "model_knn").exists() else trained / "model",
-                tmp_path / "few", "--out", tmp_path / "plain.amc"))
-    _ok(run_cli("predict", trained / "model_knn" if (trained / "model_knn").exists() else trained / "model",
-                tmp_path / "few", "--out", tmp_path / "refined.amc", "--refine"))
+    _ok(
+        run_cli(
+            "render",
+            "--actor",
+            trained / "actor",
+            "--cameras",
+            CALIB,
+            "--out",
+            tmp_path / "few",
+            "--motion",
+            ASSETS / "cmu" / "pirouette.amc",
+            "--frames",
+            "100:400:100",
+            "--scale",
+            "0.0625",
+        )
+    )
+    _ok(
+        run_cli(
+            "predict",
+            trained / "model_knn" if (trained / "model_knn").exists() else trained / "model",
+            tmp_path / "few",
+            "--out",
+            tmp_path / "plain.amc",
+        )
+    )
+    _ok(
+        run_cli(
+            "predict",
+            trained / "model_knn" if (trained / "model_knn").exists() else trained / "model",
+            tmp_path / "few",
+            "--out",
+            tmp_path / "refined.amc",
+            "--refine",
+        )
+    )
 
     def score(path):
         proc = _ok(run_cli("evaluate", "--asf", tmp_path / "few" / "actor.asf", tmp_path / "few" / "poses.amc", path))
         return json.loads(proc.stdout)
 
-    _ok(run_cli("predict", trained / "model", tmp_path / "few", "--out", tmp_path / "quick.amc",
-                "--refine", "--refine-passes", "1", "--no-refine-search", "--refine-starts", "2"))
+    _ok(
+        run_cli(
+            "predict",
+            trained / "model",
+            tmp_path / "few",
+            "--out",
+            tmp_path / "quick.amc",
+            "--refine",
+            "--refine-passes",
+            "1",
+            "--no-refine-search",
+            "--refine-starts",
+            "2",
+        )
+    )
     plain, refined = score(tmp_path / "plain.amc"), score(tmp_path / "refined.amc")
     assert refined["frames"] == plain["frames"] == score(tmp_path / "quick.amc")["frames"] == 4
     assert plain["bone_axis_deg"] > 10.0
     assert refined["bone_axis_deg"] < plain["bone_axis_deg"] - 2.0
-    bad = run_cli("predict", trained / "model", tmp_path / "few", "--out", tmp_path / "none.amc",
-                  "--refine", "--refine-passes", "0")
+    bad = run_cli(
+        "predict",
+        trained / "model",
+        tmp_path / "few",
+        "--out",
+        tmp_path / "none.amc",
+        "--refine",
+        "--refine-passes",
+        "0",
+    )
     assert bad.returncode == 2 and "passes" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "none.amc").exists()

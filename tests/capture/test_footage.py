@@ -108,7 +108,7 @@ def test_same_aspect_rescaled_other_aspect_rejected(tmp_path):
     cams = _cameras(size=(80, 60), names=("c1",))
     _write(tmp_path / "c1" / "0001.png", _frame_image(1, 0, size=(40, 30)))
     footage = open_image_folders(cams, tmp_path)
-    (frame, images), = list(footage)
+    ((frame, images),) = list(footage)
     assert images["c1"].shape == (60, 80, 3)
     assert footage.quality.has(1, "c1", "rescaled")
 
@@ -124,7 +124,7 @@ def test_working_scale_gives_scaled_cameras_and_images(tmp_path):
     assert footage.cameras[0].size == (40, 30)
     # The scaled camera's K follows the pixel-centre convention of Camera.scaled.
     assert np.allclose(footage.cameras[0].K, cams[0].scaled(0.5).K)
-    (_, images), = list(footage)
+    ((_, images),) = list(footage)
     assert images["c1"].shape == (30, 40, 3)
     assert footage.quality.counts() == {}  # an intentional working scale is not a problem
 
@@ -135,7 +135,7 @@ def test_masks_are_binary(tmp_path):
     mask[10:30, 20:50] = 250
     mask[40:45, 5:10] = 90  # dark grey is background
     _write(tmp_path / "c1" / "0001.png", mask)
-    (_, images), = list(open_image_folders(cams, tmp_path, kind="masks"))
+    ((_, images),) = list(open_image_folders(cams, tmp_path, kind="masks"))
     out = images["c1"]
     assert out.dtype == np.uint8 and out.ndim == 2
     assert set(np.unique(out)) == {0, 255}

@@ -23,8 +23,17 @@ PERTURBED = (("lhumerus", 2), ("rfemur", 0), ("lowerback", 0), ("rradius", 0))
 @pytest.fixture(scope="module")
 def actor(tmp_path_factory):
     out = tmp_path_factory.mktemp("refine") / "male"
-    proc = run_cli("actor", "build", "--mesh", ASSETS / "actors" / "male.obj",
-                   "--asf", ASSETS / "cmu" / "02.asf", "--out", out, "--no-blend")
+    proc = run_cli(
+        "actor",
+        "build",
+        "--mesh",
+        ASSETS / "actors" / "male.obj",
+        "--asf",
+        ASSETS / "cmu" / "02.asf",
+        "--out",
+        out,
+        "--no-blend",
+    )
     assert proc.returncode == 0, proc.stderr
     return load_actor(out)
 
@@ -104,8 +113,9 @@ def test_refine_rotations_works_in_model_bone_order_with_a_missing_view(actor, t
     rows = [[masks[0], None, masks[2], masks[3]], list(masks)]
     _, good = local_rotations(actor.skeleton, truth)
     starts = np.stack([good[:, ::-1], rotations])  # (frames, 1 start, bones, 3, 3)
-    out, out_world, infos = refine_rotations(refiner, model, np.concatenate([rotations, rotations]),
-                                             world, cameras, rows, start_rotations=starts)
+    out, out_world, infos = refine_rotations(
+        refiner, model, np.concatenate([rotations, rotations]), world, cameras, rows, start_rotations=starts
+    )
     assert np.isnan(infos[1]["cost_before"]) and np.allclose(out[1], rotations[0])
     assert infos[0]["start"] == 1  # the truth offered as a start fits best
     assert np.isnan(out_world[1]).all() and np.linalg.norm(out_world[0] - offset) < 0.05
@@ -136,8 +146,10 @@ def test_chain_rule_jacobian_agrees_with_numerical_differences(actor):
     pts = refiner._points(bad, np.vstack([x[None], x[None] + np.diag(steps)]), offset)
     r0, jac = refiner._data_terms(views, pts[0], (pts[1:] - pts[0]) / steps[:, None, None])
     eye = np.eye(len(x))
-    numeric = np.stack([(residuals(x + steps[j] * eye[j]) - residuals(x - steps[j] * eye[j])) / (2 * steps[j])
-                        for j in range(len(x))], axis=1)
+    numeric = np.stack(
+        [(residuals(x + steps[j] * eye[j]) - residuals(x - steps[j] * eye[j])) / (2 * steps[j]) for j in range(len(x))],
+        axis=1,
+    )
 
     def cosine(a, b):
         return float(np.sum(a * b) / (np.linalg.norm(a) * np.linalg.norm(b)))
@@ -147,7 +159,7 @@ def test_chain_rule_jacobian_agrees_with_numerical_differences(actor):
     inside = np.zeros(len(r0), bool)
     start = 0
     for view in views:
-        inside[start:start + n_points] = True
+        inside[start : start + n_points] = True
         start += n_points + len(view.contour)
     rng = np.random.default_rng(0)
     cosines = []
@@ -179,9 +191,14 @@ class _ThreeFrames:
         from pipeline.learn.training import rotations_to_motion
 
         motion = rotations_to_motion(self.model, out, np.zeros((3, 3)), [1, 2, 3])
-        return [evaluate_motions(self.actor.skeleton, self.truth, type(self.truth)(
-            self.truth.frame_ids.copy(), {k: v[f:f + 1] for k, v in motion.channels.items()}))["bone_axis_deg"]
-            for f in range(3)]
+        return [
+            evaluate_motions(
+                self.actor.skeleton,
+                self.truth,
+                type(self.truth)(self.truth.frame_ids.copy(), {k: v[f : f + 1] for k, v in motion.channels.items()}),
+            )["bone_axis_deg"]
+            for f in range(3)
+        ]
 
 
 def test_tracking_carries_a_good_pose_into_frames_with_a_bad_estimate(actor, tmp_path):
@@ -192,8 +209,9 @@ def test_tracking_carries_a_good_pose_into_frames_with_a_bad_estimate(actor, tmp
     case = _ThreeFrames(actor, tmp_path, ("good", "far", "far"))
     errors = {}
     for track in (False, True):
-        out, _, infos = refine_rotations(case.refiner, case.model, case.rotations, case.world,
-                                         case.cameras, case.rows, track=track)
+        out, _, infos = refine_rotations(
+            case.refiner, case.model, case.rotations, case.world, case.cameras, case.rows, track=track
+        )
         errors[track] = case.errors(out)
         if track:
             assert [i["start"] for i in infos[1:]] == [1, 1]  # the previous answer won
@@ -293,8 +311,10 @@ def test_channels_the_training_poses_never_move_are_held(actor):
     refined, _ = held.refine(bad, cameras, masks, offset=offset)
     assert np.allclose(refined.channels["lclavicle"][0], pool.channels["lclavicle"][0])
     assert abs(refined.channels["lhumerus"][0, 0] - bad.channels["lhumerus"][0, 0]) > np.radians(5.0)
-    for free in (SilhouetteRefiner(max_nfev=10, part_candidates=0, hold_spread_deg=0.0).fit(actor, pool),
-                 SilhouetteRefiner(max_nfev=10).fit(actor)):
+    for free in (
+        SilhouetteRefiner(max_nfev=10, part_candidates=0, hold_spread_deg=0.0).fit(actor, pool),
+        SilhouetteRefiner(max_nfev=10).fit(actor),
+    ):
         assert free.held_ == {} and any(b == "lclavicle" for b, *_ in free.layout_)
         refined, _ = free.refine(bad, cameras, masks, offset=offset)
         assert not np.allclose(refined.channels["lclavicle"][0], pool.channels["lclavicle"][0], atol=1e-3)
@@ -364,14 +384,21 @@ def _turning_scene(actor, tmp_path, yaws_deg, estimates, axis="y"):
     refiner = SilhouetteRefiner(max_nfev=10).fit(actor)
     x = refiner._get(truth)
     own = local_rotations(actor.skeleton, truth)[1][0][0] if axis == "x" else np.eye(3)
-    frames = [refiner._motion(truth, refiner._turned(
-        x, (own @ axis_rotation(axis, np.radians(y)) @ own.T)[None])) for y in yaws_deg]
+    frames = [
+        refiner._motion(truth, refiner._turned(x, (own @ axis_rotation(axis, np.radians(y)) @ own.T)[None]))
+        for y in yaws_deg
+    ]
     renderer = RasterRenderer(cameras)
     rows = []
     for m in frames:
         _, rot, org = bone_frames(actor.skeleton, m)
-        rows.append(list(renderer.render(actor.skin.deform(rot, org, transform=ASF_TO_WORLD,
-                                                           offsets=offset[None])[0], actor.faces)))
+        rows.append(
+            list(
+                renderer.render(
+                    actor.skin.deform(rot, org, transform=ASF_TO_WORLD, offsets=offset[None])[0], actor.faces
+                )
+            )
+        )
     names, _ = local_rotations(actor.skeleton, truth)
     model = TrainedModel(tmp_path, None, actor.skeleton, {"bones": names})
     half = axis_rotation("y", np.pi)
@@ -385,9 +412,14 @@ def _turning_scene(actor, tmp_path, yaws_deg, estimates, axis="y"):
 
     def errors(out):
         motion = rotations_to_motion(model, out, np.zeros((len(out), 3)), np.arange(1, len(out) + 1))
-        return [evaluate_motions(actor.skeleton, frames[f], type(truth)(
-            frames[f].frame_ids.copy(), {k: v[f:f + 1] for k, v in motion.channels.items()}))["bone_axis_deg"]
-            for f in range(len(out))]
+        return [
+            evaluate_motions(
+                actor.skeleton,
+                frames[f],
+                type(truth)(frames[f].frame_ids.copy(), {k: v[f : f + 1] for k, v in motion.channels.items()}),
+            )["bone_axis_deg"]
+            for f in range(len(out))
+        ]
 
     return refiner, model, np.array(rotations), world, cameras, rows, errors
 
@@ -400,8 +432,7 @@ def test_a_run_of_frames_facing_the_wrong_way_is_turned_round(actor, tmp_path):
     from pipeline.capture.refine_take import refine_rotations
 
     n = 6
-    refiner, model, rotations, world, cameras, rows, errors = _turning_scene(
-        actor, tmp_path, [0.0] * n, ["half"] * n)
+    refiner, model, rotations, world, cameras, rows, errors = _turning_scene(actor, tmp_path, [0.0] * n, ["half"] * n)
     results = {}
     for window in (0, 4):
         refiner.heading_window = window
@@ -421,14 +452,16 @@ def test_tracking_follows_a_spin_by_carrying_its_velocity_on(actor, tmp_path):
 
     yaws = [0.0, 45.0, 90.0, 135.0, 180.0]
     refiner, model, rotations, world, cameras, rows, errors = _turning_scene(
-        actor, tmp_path, yaws, ["good"] * len(yaws))
+        actor, tmp_path, yaws, ["good"] * len(yaws)
+    )
     rotations[2:] = rotations[0]
     refiner.heading_window = 0
     refiner.tumble_deg = 0.0
     results = {}
     for extrapolate in (False, True):
-        out, _, _ = refine_rotations(refiner, model, rotations, world, cameras, rows, track=True,
-                                     extrapolate=extrapolate)
+        out, _, _ = refine_rotations(
+            refiner, model, rotations, world, cameras, rows, track=True, extrapolate=extrapolate
+        )
         results[extrapolate] = errors(out)
     assert max(results[True]) < 6.0, results
     assert max(results[False][2:]) > 3 * max(results[True][2:]), results
@@ -443,15 +476,15 @@ def _track_a_flip(actor, tmp_path, variants):
 
     pitches = [0.0, 40.0, 80.0, 120.0]
     refiner, model, rotations, world, cameras, rows, errors = _turning_scene(
-        actor, tmp_path, pitches, ["good"] * len(pitches), axis="x")
+        actor, tmp_path, pitches, ["good"] * len(pitches), axis="x"
+    )
     rotations[1:] = rotations[0]
     refiner.heading_window = 0
     results, flags = {}, {}
     for key, settings in variants.items():
         for name, value in settings.items():
             setattr(refiner, name, value)
-        out, _, infos = refine_rotations(refiner, model, rotations, world, cameras, rows, track=True,
-                                         extrapolate=False)
+        out, _, infos = refine_rotations(refiner, model, rotations, world, cameras, rows, track=True, extrapolate=False)
         results[key], flags[key] = errors(out), [i["tumbled"] for i in infos]
     return results, flags
 
@@ -462,8 +495,11 @@ def test_tracking_follows_a_flip_by_turning_the_last_answer_over(actor, tmp_path
     further behind and fits worse until the track is lost; turned by ±45° about each of
     the body's axes, the last answer lands near the frame. Velocity is not carried on here,
     so only the tumble can follow."""
-    results, flags = _track_a_flip(actor, tmp_path, {0.0: {"tumble_ratio": 0.0, "tumble_typical": 0.0},
-                                                     2.0: {"tumble_ratio": 2.0, "tumble_deg": 45.0}})
+    results, flags = _track_a_flip(
+        actor,
+        tmp_path,
+        {0.0: {"tumble_ratio": 0.0, "tumble_typical": 0.0}, 2.0: {"tumble_ratio": 2.0, "tumble_deg": 45.0}},
+    )
     assert flags[2.0] == [False, True, True, True], (flags, results)
     assert not any(flags[0.0])
     assert max(results[2.0]) < 6.0, results
@@ -476,8 +512,9 @@ def test_a_track_that_fits_badly_is_tumbled_however_slowly_it_got_there(actor, t
     ``tumble_cost`` still tumbles every badly fitted frame, here with two angles (±20°,
     ±40°: 12 starts)."""
     both = {"tumble_ratio": 1e9, "tumble_typical": 0.0, "tumble_deg": [20.0, 40.0]}
-    results, flags = _track_a_flip(actor, tmp_path, {np.inf: {**both, "tumble_cost": np.inf},
-                                                     0.5: {**both, "tumble_cost": 0.5}})
+    results, flags = _track_a_flip(
+        actor, tmp_path, {np.inf: {**both, "tumble_cost": np.inf}, 0.5: {**both, "tumble_cost": 0.5}}
+    )
     assert not any(flags[np.inf])
     assert flags[0.5][1:] == [True, True, True], (flags, results)
     assert max(results[0.5]) < 6.0, results
@@ -502,8 +539,15 @@ def test_the_tumble_gate_follows_a_track_lost_slowly_and_spares_a_take_that_fits
     assert gated(frame_only, flip) == [False] * 11 + [True, False, False]
     assert not any(gated(both, plateau))
     assert not any(gated(SilhouetteRefiner(tumble_deg=0.0), flip))
-    assert gated(SilhouetteRefiner(tumble_ratio=0.0, tumble_typical=0.0, tumble_cost=3.0), plateau) == \
-        [False] + [True, True, True, True, True, True, True]
+    assert gated(SilhouetteRefiner(tumble_ratio=0.0, tumble_typical=0.0, tumble_cost=3.0), plateau) == [False] + [
+        True,
+        True,
+        True,
+        True,
+        True,
+        True,
+        True,
+    ]
 
 
 def test_a_start_posed_otherwise_is_placed_at_the_silhouettes(actor):
@@ -524,7 +568,8 @@ def test_a_start_posed_otherwise_is_placed_at_the_silhouettes(actor):
     down = refiner._motion(truth, x_down[None])
     _, rot, org = bone_frames(actor.skeleton, down)
     masks = RasterRenderer(cameras).render(
-        actor.skin.deform(rot, org, transform=ASF_TO_WORLD, offsets=offset[None])[0], actor.faces)
+        actor.skin.deform(rot, org, transform=ASF_TO_WORLD, offsets=offset[None])[0], actor.faces
+    )
     x_est = refiner._placed(truth, [x_down, x_up], offset, cameras, masks)[1]  # upright, placed by the tracker
     root = [k for k, (s, _, kind, _) in enumerate(refiner.layout_) if s == "root" and kind == "t"]
     x_start = x_down.copy()

@@ -52,17 +52,21 @@ def random_rig(seed, n=None):
         size = [(640, 480), (1280, 720), (720, 1280), (1088, 1920)][int(rng.integers(4))]
         f = rng.uniform(0.9, 1.4) * max(size) * (radius / 4.5)
         dist = (rng.uniform(-0.2, 0.1), rng.uniform(-0.05, 0.05), 0.0, 0.0, 0.0)
-        cams.append(look_at(f"r{k}", centre, rng.uniform(-0.2, 0.2, 3) + [0, 0, 0.9], size, f,
-                            dist))
+        cams.append(look_at(f"r{k}", centre, rng.uniform(-0.2, 0.2, 3) + [0, 0, 0.9], size, f, dist))
     return cams
 
 
 def body_cloud(seed, n=3000):
     """A person-sized cloud relative to its root (hips), world axes: torso, head, limbs."""
     rng = np.random.default_rng(seed)
-    parts = [((0, 0, 0.3), (0.17, 0.12, 0.3)), ((0, 0, 0.78), (0.1, 0.1, 0.12)),
-             ((0.1, 0, -0.45), (0.08, 0.08, 0.45)), ((-0.1, 0, -0.45), (0.08, 0.08, 0.45)),
-             ((0.35, 0, 0.45), (0.3, 0.05, 0.05)), ((-0.25, 0.1, 0.2), (0.05, 0.05, 0.3))]
+    parts = [
+        ((0, 0, 0.3), (0.17, 0.12, 0.3)),
+        ((0, 0, 0.78), (0.1, 0.1, 0.12)),
+        ((0.1, 0, -0.45), (0.08, 0.08, 0.45)),
+        ((-0.1, 0, -0.45), (0.08, 0.08, 0.45)),
+        ((0.35, 0, 0.45), (0.3, 0.05, 0.05)),
+        ((-0.25, 0.1, 0.2), (0.05, 0.05, 0.3)),
+    ]
     pts = []
     for centre, radii in parts:
         u = rng.normal(size=(n // len(parts), 3))
@@ -213,8 +217,7 @@ def test_track_from_rendered_masks_and_asf_roundtrip(walk):
     asf = world_to_asf_root(track.positions - shift, skel.scale)
     truth = root_translation(skel, motion)
     assert np.abs(asf - truth).max() * skel.scale < 0.01
-    assert np.allclose(asf_to_world(world_to_asf_root(roots_world, skel.scale) * skel.scale),
-                       roots_world)
+    assert np.allclose(asf_to_world(world_to_asf_root(roots_world, skel.scale) * skel.scale), roots_world)
 
 
 def test_track_without_pose_and_lost_frames():

@@ -23,15 +23,16 @@ def background_image(seed: int) -> np.ndarray:
     img = np.zeros((H, W, 3), np.float32)
     # Texture mostly in brightness with some colour, as in a room (walls, floor, clutter).
     for scale, amp in ((64, 40.0), (16, 20.0), (4, 8.0)):
-        small = rng.normal(0, 1, (H // scale + 2, W // scale + 2, 1)) * [1.0, 1.0, 1.0] \
-            + 0.4 * rng.normal(0, 1, (H // scale + 2, W // scale + 2, 3))
+        small = rng.normal(0, 1, (H // scale + 2, W // scale + 2, 1)) * [1.0, 1.0, 1.0] + 0.4 * rng.normal(
+            0, 1, (H // scale + 2, W // scale + 2, 3)
+        )
         img += amp * cv2.resize(small.astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC)
     yy, xx = np.mgrid[0:H, 0:W]
     img += (110 + 40 * xx / W + 20 * yy / H)[..., None] * rng.uniform(0.7, 1.2, 3)
     for _ in range(6):  # blocks: shelves, a door, posters
         x0, y0 = rng.integers(0, W - 60), rng.integers(0, H - 60)
         w, h = rng.integers(20, 120, 2)
-        img[y0:y0 + h, x0:x0 + w] = rng.uniform(40, 220, 3)
+        img[y0 : y0 + h, x0 : x0 + w] = rng.uniform(40, 220, 3)
     return np.clip(img, 0, 255)
 
 
@@ -142,8 +143,7 @@ def test_partly_out_of_view_and_too_large(scene):
 @pytest.mark.parametrize("method", ["median", "mog2"])
 def test_background_learned_from_moving_person(scene, method):
     bg, _ = scene
-    frames = [(i, {"cam": render_frame(bg, person_mask(60 + 40 * i, 100), seed=10 + i)})
-              for i in range(14)]
+    frames = [(i, {"cam": render_frame(bg, person_mask(60 + 40 * i, 100), seed=10 + i)}) for i in range(14)]
     seg = BackgroundSegmenter(method=method).fit_frames(iter(frames), n_frames=14)
     truth = person_mask(330, 110, arm_up=True)
     mask, flags = seg.segment("cam", render_frame(bg, truth, seed=40, shadow_at=(420, 432)))
@@ -169,9 +169,9 @@ def test_segment_frame_records_flags(scene):
     bg, truth = scene
     seg = BackgroundSegmenter().fit_plates({"a": bg.astype(np.uint8), "b": bg.astype(np.uint8)})
     q = QualityRecord()
-    masks = seg.segment_frame(5, {"a": render_frame(bg, truth, 1),
-                                  "b": render_frame(bg, np.zeros((H, W), bool), 1),
-                                  "c": None}, q)
+    masks = seg.segment_frame(
+        5, {"a": render_frame(bg, truth, 1), "b": render_frame(bg, np.zeros((H, W), bool), 1), "c": None}, q
+    )
     assert masks["c"] is None and masks["a"].max() == 255
     assert q.camera_flags(5, "b") == ["empty"] and q.camera_flags(5, "a") == []
     with pytest.raises(PipelineError, match="'z'"):

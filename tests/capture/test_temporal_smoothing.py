@@ -69,8 +69,7 @@ def test_smoothing_lowers_jitter_and_error(model):
     err_out = rotation_error(out, truth).mean()
     assert err_out < 0.6 * err_noisy
     # The spinning root (2.3 turns, through ±180° and the quaternion sign flips) too.
-    assert rotation_error(out[:, 0], truth[:, 0]).mean() < 0.6 * rotation_error(
-        noisy[:, 0], truth[:, 0]).mean()
+    assert rotation_error(out[:, 0], truth[:, 0]).mean() < 0.6 * rotation_error(noisy[:, 0], truth[:, 0]).mean()
     assert np.allclose(out @ np.swapaxes(out, -1, -2), np.eye(3), atol=1e-9)
 
 

@@ -59,16 +59,16 @@ def test_lle_matrix_and_kernel_eigen_relation():
     m, _, _ = mf.lle_matrix(points, k=10)
     dense = m.toarray()
     np.testing.assert_allclose(dense, dense.T, atol=1e-10)
-    np.testing.assert_allclose(dense @ np.ones(300), 0, atol=1e-8)   # eq. 24: e is in M's null space
-    k = mf.lle_kernel(m)                                              # eq. 25
+    np.testing.assert_allclose(dense @ np.ones(300), 0, atol=1e-8)  # eq. 24: e is in M's null space
+    k = mf.lle_kernel(m)  # eq. 25
     scale = np.abs(k).max()
     np.testing.assert_allclose(k @ np.ones(300) / scale, 0, atol=1e-5)  # K is centred
-    assert np.linalg.eigvalsh(k).min() > -1e-8 * scale                # and PSD
+    assert np.linalg.eigvalsh(k).min() > -1e-8 * scale  # and PSD
     values, vectors = mf.bottom_eigenvectors(m, d=3)
     coords, lam_m = mf.embedding_from_eigenpairs(values, vectors, scaling="kpca")
     kv, kvec = np.linalg.eigh(k)
     lam_k, alpha = kv[::-1][:3], kvec[:, ::-1][:, :3]
-    np.testing.assert_allclose(lam_k, 1.0 / lam_m, rtol=1e-6)        # λ_K = 1 / λ_M
+    np.testing.assert_allclose(lam_k, 1.0 / lam_m, rtol=1e-6)  # λ_K = 1 / λ_M
     # eq. 26: normalise α so the feature-space component has unit length, then the KPCA
     # projections K α equal the unit LLE eigenvectors scaled by √λ_K.
     alpha_n = alpha / np.sqrt(lam_k)
@@ -82,7 +82,7 @@ def test_sparse_and_dense_eigensolvers_agree():
     rng = np.random.default_rng(3)
     points, _ = _swiss_roll(1700, rng)
     m, _, _ = mf.lle_matrix(points, k=12)
-    sparse_values, sparse_vectors = mf.bottom_eigenvectors(m, d=2)    # shift-invert path (n > 1500)
+    sparse_values, sparse_vectors = mf.bottom_eigenvectors(m, d=2)  # shift-invert path (n > 1500)
     dense_values, dense_vectors = np.linalg.eigh(m.toarray())
     np.testing.assert_allclose(sparse_values, dense_values[:3], rtol=1e-5, atol=1e-12)
     # same subspace of the two embedding vectors
@@ -93,13 +93,16 @@ def test_sparse_and_dense_eigensolvers_agree():
 def test_align_graphs_is_eq_32():
     rng = np.random.default_rng(4)
     n, s, m_new = 4, 3, 2
+
     def psd(size):
         a = rng.standard_normal((size, size))
         return a @ a.T
+
     m_x, m_e = psd(n + m_new), psd(n + s)
     nodes_x = np.r_[np.arange(n), n + s + np.arange(m_new)]
-    got = mf.align_graphs(sp.csr_matrix(m_x), nodes_x, sp.csr_matrix(m_e), np.arange(n + s), n + s + m_new,
-                          weight_b=2.0).toarray()
+    got = mf.align_graphs(
+        sp.csr_matrix(m_x), nodes_x, sp.csr_matrix(m_e), np.arange(n + s), n + s + m_new, weight_b=2.0
+    ).toarray()
     nn, ns, ss = slice(0, n), slice(n, n + s), slice(n + s, None)
     want = np.zeros((n + s + m_new,) * 2)
     want[nn, nn] = m_x[:n, :n] + 2 * m_e[:n, :n]
@@ -116,7 +119,7 @@ def test_alignment_recovers_unknown_correspondences():
     rng = np.random.default_rng(5)
     n = 600
     roll, latent = _swiss_roll(n, rng)
-    params = latent * [1.0, 0.5]   # a second, differently scaled "view" of the same manifold
+    params = latent * [1.0, 0.5]  # a second, differently scaled "view" of the same manifold
     n_pair = 180
     perm = rng.permutation(n)
     roll, latent, params = roll[perm], latent[perm], params[perm]
@@ -140,6 +143,7 @@ def test_alignment_recovers_unknown_correspondences():
 
 def test_brute_force_neighbours_match_scikit_learn():
     from sklearn.neighbors import NearestNeighbors
+
     rng = np.random.default_rng(6)
     ref, queries = rng.standard_normal((500, 40)), rng.standard_normal((70, 40))
     idx, dist = mf.nearest_neighbors(ref, queries, 7)  # D > 16: the GEMM path

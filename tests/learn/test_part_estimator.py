@@ -81,8 +81,7 @@ def test_parts_estimate_as_well_as_the_whole_body_manifold(data):
     blind = arm_error_deg(np.broadcast_to(train[:1], test.shape), test)
     assert e_parts < 0.6 * blind and e_parts < 1.1 * e_whole, (e_parts, e_whole, blind)
     est = parts.predict(x_test)
-    np.testing.assert_allclose(np.einsum("nbij,nbkj->nbik", est, est), np.broadcast_to(np.eye(3), est.shape),
-                               atol=1e-9)
+    np.testing.assert_allclose(np.einsum("nbij,nbkj->nbik", est, est), np.broadcast_to(np.eye(3), est.shape), atol=1e-9)
 
 
 def test_save_load_round_trip_and_registry(data, tmp_path):

@@ -30,6 +30,7 @@ def aligned(arm):
 
 # --------------------------------------------------------------------------- pose maths
 
+
 def test_combined_rotations_stay_in_so3():
     rng = np.random.default_rng(1)
     base = random_arm_poses(1, rng)[0]
@@ -38,8 +39,7 @@ def test_combined_rotations_stay_in_so3():
     weights = np.array([[0.6, 0.5, -0.3, 0.1, 0.2, -0.1]])  # LLE weights can be negative
     out = pe.combine_poses(rotations, np.arange(6)[None], weights)
     assert out.shape == (1, 2, 3, 3)
-    np.testing.assert_allclose(out[0] @ np.swapaxes(out[0], 1, 2), np.broadcast_to(np.eye(3), (2, 3, 3)),
-                               atol=1e-10)
+    np.testing.assert_allclose(out[0] @ np.swapaxes(out[0], 1, 2), np.broadcast_to(np.eye(3), (2, 3, 3)), atol=1e-10)
     np.testing.assert_allclose(np.linalg.det(out[0]), 1.0)
     # identical neighbours give that rotation back
     same = pe.combine_poses(np.repeat(rotations[:1], 3, 0), np.arange(3)[None], np.array([[0.2, 0.5, 0.3]]))
@@ -72,6 +72,7 @@ def test_oracle_finds_the_nearest_training_pose(arm):
 
 
 # --------------------------------------------------------------------------- accuracy
+
 
 def test_aligned_recovers_arm_pose_and_is_competitive_with_pca_knn(arm, aligned):
     x, p, x_test, p_test = arm
@@ -145,14 +146,17 @@ def test_masks_are_preprocessed_with_the_estimators_params():
         est.predict(features[:, :-1])
 
 
-@pytest.mark.parametrize("method,params", [
-    ("pca-knn", {"k_gen": 3, "weights": "uniform"}),
-    ("lle-knn", {"k_lle": 12, "n_components": 6}),
-    ("ridge", {"kernel": "linear"}),
-    ("ridge", {"kernel": "rbf"}),
-    ("kpca", {"n_components": 8}),
-    ("kpca", {"n_components": 8, "preimage": "ridge"}),
-])
+@pytest.mark.parametrize(
+    "method,params",
+    [
+        ("pca-knn", {"k_gen": 3, "weights": "uniform"}),
+        ("lle-knn", {"k_lle": 12, "n_components": 6}),
+        ("ridge", {"kernel": "linear"}),
+        ("ridge", {"kernel": "rbf"}),
+        ("kpca", {"n_components": 8}),
+        ("kpca", {"n_components": 8, "preimage": "ridge"}),
+    ],
+)
 def test_baselines_beat_chance(arm, method, params):
     x, p, x_test, p_test = arm
     est = pe.make_estimator(method, parents=ARM_PARENTS, pca_components=100, **params).fit(x[:600], p[:600])
@@ -161,12 +165,15 @@ def test_baselines_beat_chance(arm, method, params):
     assert arm_error_deg(poses, p_test).mean() < 35.0  # chance is ~75°
 
 
-@pytest.mark.parametrize("method,params", [
-    ("pca-knn", {"k_gen": 3}),
-    ("lle-knn", {"k_lle": 12, "n_components": 6}),
-    ("kpca", {"n_components": 8}),
-    ("aligned", {"k_lle": 15}),
-])
+@pytest.mark.parametrize(
+    "method,params",
+    [
+        ("pca-knn", {"k_gen": 3}),
+        ("lle-knn", {"k_lle": 12, "n_components": 6}),
+        ("kpca", {"n_components": 8}),
+        ("aligned", {"k_lle": 15}),
+    ],
+)
 def test_candidates_are_the_methods_own_nearest_training_poses(arm, method, params):
     x, p, x_test, p_test = arm
     est = pe.make_estimator(method, parents=ARM_PARENTS, pca_components=100, **params).fit(x[:600], p[:600])
@@ -184,11 +191,13 @@ def test_candidates_are_the_methods_own_nearest_training_poses(arm, method, para
 
 def test_aligned_uniform_weights_give_the_mean_of_its_candidates(arm, aligned):
     x, p, x_test, p_test = arm
-    est = pe.AlignedManifoldEstimator(k_lle=15, k_gen=8, weights="uniform", parents=ARM_PARENTS,
-                                      pca_components=100).fit(x, p)
+    est = pe.AlignedManifoldEstimator(
+        k_lle=15, k_gen=8, weights="uniform", parents=ARM_PARENTS, pca_components=100
+    ).fit(x, p)
     near = est.candidates(x_test, 8)
-    mean = pe.combine_poses(near.reshape(-1, *p.shape[1:]), np.arange(len(near) * 8).reshape(-1, 8),
-                            np.full((len(near), 8), 1 / 8))
+    mean = pe.combine_poses(
+        near.reshape(-1, *p.shape[1:]), np.arange(len(near) * 8).reshape(-1, 8), np.full((len(near), 8), 1 / 8)
+    )
     np.testing.assert_allclose(est.predict(x_test), mean, atol=1e-9)
     assert arm_error_deg(est.predict(x_test), p_test).mean() < 35.0
     with pytest.raises(PipelineError, match="weighting"):
@@ -211,6 +220,7 @@ def test_aligned_candidates_reach_poses_that_have_no_image(arm):
 def test_own_transforms_match_scikit_learn(arm):
     from sklearn.decomposition import KernelPCA
     from sklearn.manifold import LocallyLinearEmbedding
+
     x, p, x_test, _ = arm
     lle = pe.LleKnnEstimator(k_lle=12, n_components=4, pca_components=50).fit(x[:500], p[:500])
     ref = LocallyLinearEmbedding(n_neighbors=12, n_components=4, eigen_solver="dense").fit(lle.x_train_)
@@ -227,10 +237,18 @@ def test_own_transforms_match_scikit_learn(arm):
 
 # --------------------------------------------------------------------------- persistence
 
-@pytest.mark.parametrize("method,params", [
-    ("aligned", {"k_lle": 12, "mode": "exact", "exact_batch_size": 20}),
-    ("pca-knn", {}), ("lle-knn", {"k_lle": 12}), ("ridge", {"kernel": "rbf"}), ("ridge", {}), ("kpca", {}),
-])
+
+@pytest.mark.parametrize(
+    "method,params",
+    [
+        ("aligned", {"k_lle": 12, "mode": "exact", "exact_batch_size": 20}),
+        ("pca-knn", {}),
+        ("lle-knn", {"k_lle": 12}),
+        ("ridge", {"kernel": "rbf"}),
+        ("ridge", {}),
+        ("kpca", {}),
+    ],
+)
 def test_save_load_predict_identical(tmp_path, arm, method, params):
     x, p, x_test, _ = arm
     est = pe.make_estimator(method, parents=ARM_PARENTS, pca_components=60, **params).fit(x[:500], p[:500])
@@ -261,17 +279,20 @@ def _edit_json(directory, **changes):
     path.write_text(json.dumps(meta))
 
 
-@pytest.mark.parametrize("damage,file,message", [
-    (lambda d: (d / MODEL_JSON).unlink(), MODEL_JSON, "missing"),
-    (lambda d: (d / MODEL_ARRAYS).unlink(), MODEL_ARRAYS, "missing"),
-    (lambda d: (d / MODEL_JSON).write_text("{not json"), MODEL_JSON, "JSON"),
-    (lambda d: _edit_json(d, format_version=99), MODEL_JSON, "newer"),
-    (lambda d: _edit_json(d, format_version=0), MODEL_JSON, "older"),
-    (lambda d: _edit_json(d, method="magic"), MODEL_JSON, "unknown method"),
-    (lambda d: _edit_json(d, format="something-else"), MODEL_JSON, "not a pose model"),
-    (lambda d: (d / MODEL_ARRAYS).write_bytes((d / MODEL_ARRAYS).read_bytes()[:1000]), MODEL_ARRAYS, "corrupt"),
-    (lambda d: _edit_json(d, arrays=["pca_mean", "nothing_here"]), MODEL_ARRAYS, "nothing_here"),
-])
+@pytest.mark.parametrize(
+    "damage,file,message",
+    [
+        (lambda d: (d / MODEL_JSON).unlink(), MODEL_JSON, "missing"),
+        (lambda d: (d / MODEL_ARRAYS).unlink(), MODEL_ARRAYS, "missing"),
+        (lambda d: (d / MODEL_JSON).write_text("{not json"), MODEL_JSON, "JSON"),
+        (lambda d: _edit_json(d, format_version=99), MODEL_JSON, "newer"),
+        (lambda d: _edit_json(d, format_version=0), MODEL_JSON, "older"),
+        (lambda d: _edit_json(d, method="magic"), MODEL_JSON, "unknown method"),
+        (lambda d: _edit_json(d, format="something-else"), MODEL_JSON, "not a pose model"),
+        (lambda d: (d / MODEL_ARRAYS).write_bytes((d / MODEL_ARRAYS).read_bytes()[:1000]), MODEL_ARRAYS, "corrupt"),
+        (lambda d: _edit_json(d, arrays=["pca_mean", "nothing_here"]), MODEL_ARRAYS, "nothing_here"),
+    ],
+)
 def test_damaged_models_raise_clear_errors(saved, damage, file, message):
     damage(saved)
     with pytest.raises(FileFormatError, match=message) as info:

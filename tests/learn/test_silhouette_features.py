@@ -7,8 +7,8 @@ from pipeline.learn.silhouette_features import SilhouettePreprocessor, extract_f
 
 def _rect_masks(n_views=2, h=120, w=80):
     masks = np.zeros((1, n_views, h, w), bool)
-    masks[0, 0, 30:90, 20:40] = True   # tall box 60 x 20
-    masks[0, 1, 10:20, 10:70] = True   # wide box 10 x 60
+    masks[0, 0, 30:90, 20:40] = True  # tall box 60 x 20
+    masks[0, 1, 10:20, 10:70] = True  # wide box 10 x 60
     return masks
 
 
@@ -56,8 +56,8 @@ def test_margin_leaves_border_empty():
 def test_empty_and_clipped_views_are_flagged():
     masks = np.zeros((2, 3, 50, 60), np.uint8)
     masks[0, 0, 10:20, 10:20] = 255
-    masks[0, 1, 0:10, 30:40] = 1          # touches the top border
-    masks[1, 2, 40:50, 50:60] = 1          # touches the bottom-right corner
+    masks[0, 1, 0:10, 30:40] = 1  # touches the top border
+    masks[1, 2, 40:50, 50:60] = 1  # touches the bottom-right corner
     out = extract_features(masks, size=8)
     assert out.empty.tolist() == [[False, False, True], [True, True, False]]
     assert out.clipped.tolist() == [[False, True, False], [False, False, True]]

@@ -18,8 +18,12 @@ from pipeline.motion.acclaim import (
     write_asf,
 )
 
-TAKES = [("02.asf", "02_01.amc"), ("backflip.asf", "backflip.amc"),
-         ("charleston.asf", "charleston1.amc"), ("pirouette.asf", "pirouette.amc")]
+TAKES = [
+    ("02.asf", "02_01.amc"),
+    ("backflip.asf", "backflip.amc"),
+    ("charleston.asf", "charleston1.amc"),
+    ("pirouette.asf", "pirouette.amc"),
+]
 
 
 def test_reads_cmu_skeleton_fully():
@@ -73,8 +77,11 @@ def test_amc_in_radians_with_crlf_tabs_comments_and_any_bone_order(tmp_path):
         body = lines[1:]
         rng.shuffle(body)
         shuffled.append("\n".join([lines[0]] + [ln.replace(" ", "\t", 1) + "  # note" for ln in body]))
-    (tmp_path / "r.amc").write_bytes(("# a comment\n" + "\n".join(header.split("\n")[1:]) + "\n"
-                                      + "\n".join(shuffled) + "\n").replace("\n", "\r\n").encode())
+    (tmp_path / "r.amc").write_bytes(
+        ("# a comment\n" + "\n".join(header.split("\n")[1:]) + "\n" + "\n".join(shuffled) + "\n")
+        .replace("\n", "\r\n")
+        .encode()
+    )
     again = read_amc(tmp_path / "r.amc", skel)
     for name in motion.channels:
         np.testing.assert_allclose(again.channels[name], motion.channels[name], atol=1e-9)
@@ -241,9 +248,28 @@ def test_cli_reports_bad_file_without_traceback(tmp_path):
 _mutation = st.tuples(
     st.sampled_from(["delete", "duplicate", "replace_token", "insert_text", "truncate", "swap"]),
     st.integers(min_value=0, max_value=10**6),
-    st.one_of(st.text(alphabet="0123456789-.eE+ ()abcxyz:#\t\n", max_size=8),
-              st.sampled_from(["inf", "-inf", "nan", "1e400", "0 0 0", "begin", "end", ":root",
-                               "root", "lfemur", "XYZ", "XXY", "dof rx", "limits (1 0)", "\x00"])),
+    st.one_of(
+        st.text(alphabet="0123456789-.eE+ ()abcxyz:#\t\n", max_size=8),
+        st.sampled_from(
+            [
+                "inf",
+                "-inf",
+                "nan",
+                "1e400",
+                "0 0 0",
+                "begin",
+                "end",
+                ":root",
+                "root",
+                "lfemur",
+                "XYZ",
+                "XXY",
+                "dof rx",
+                "limits (1 0)",
+                "\x00",
+            ]
+        ),
+    ),
 )
 
 
@@ -284,7 +310,7 @@ def test_asf_reader_raises_only_its_own_error(tmp_path, mutations):
         assert "fuzz.asf" in str(exc)
 
 
-_SHORT_AMC = "\n".join(AMC_TEXT.splitlines()[:3 + 30 * 3]) + "\n"
+_SHORT_AMC = "\n".join(AMC_TEXT.splitlines()[: 3 + 30 * 3]) + "\n"
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

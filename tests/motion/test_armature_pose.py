@@ -114,8 +114,7 @@ def test_pose_to_channels_round_trip_reproduces_positions(take):
         for i, d in enumerate(dofs):
             if d in TRANSLATION_DOFS:
                 extra[name][:, i] = offset[:, TRANSLATION_DOFS.index(d)]
-    rebuilt = kinematics.motion_from_local_rotations(skeleton, names, back, root_position,
-                                                     motion.frame_ids, extra)
+    rebuilt = kinematics.motion_from_local_rotations(skeleton, names, back, root_position, motion.frame_ids, extra)
     a = kinematics.forward_kinematics(skeleton, motion)
     b = kinematics.forward_kinematics(skeleton, rebuilt)
     np.testing.assert_allclose(b.starts, a.starts, atol=1e-9)
@@ -161,7 +160,7 @@ def test_cmu_limb_limits_map_exactly_onto_bone_axes():
         values = rng.uniform(lo, hi, (50, len(lo)))
         m = euler_to_matrix(values, bone.rotation_order)
         c = kinematics.axis_matrix(skeleton, name)
-        basis = ap._to_bone(rest.matrices[j:j + 1], (c @ m @ c.T)[:, None])[:, 0]
+        basis = ap._to_bone(rest.matrices[j : j + 1], (c @ m @ c.T)[:, None])[:, 0]
         angles = matrix_to_euler(basis, settings.euler_order)
         for n, axis in enumerate(settings.euler_order):
             a = "XYZ".index(axis)
@@ -169,7 +168,7 @@ def test_cmu_limb_limits_map_exactly_onto_bone_axes():
                 assert np.all(angles[:, n] >= settings.minimum[a] - 1e-5)
                 assert np.all(angles[:, n] <= settings.maximum[a] + 1e-5)
         # … and they are the ASF values themselves, up to sign.
-        used = angles[:, :len(lo)]
+        used = angles[:, : len(lo)]
         np.testing.assert_allclose(np.abs(used), np.abs(values), atol=1e-5)
     assert exact >= 18  # every limb bone of the CMU skeleton points along a joint axis
 

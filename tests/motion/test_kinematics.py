@@ -68,6 +68,7 @@ def test_channels_round_trip_through_rotations(tmp_path):
 
 def test_retarget_keeps_world_pose_across_different_bone_axes():
     import copy
+
     a = read_asf(ASSETS / "cmu" / "02.asf")
     b = copy.deepcopy(a)
     rng = np.random.default_rng(9)

@@ -23,8 +23,9 @@ def skeleton():
 
 @pytest.fixture(scope="module")
 def source(skeleton):
-    return poses_from_motions(skeleton, [ASSETS / "cmu" / "02_01.amc", ASSETS / "cmu" / "backflip.amc"],
-                              frames="1:200:20")
+    return poses_from_motions(
+        skeleton, [ASSETS / "cmu" / "02_01.amc", ASSETS / "cmu" / "backflip.amc"], frames="1:200:20"
+    )
 
 
 def names_of(skeleton):
@@ -130,6 +131,7 @@ def test_partwise_oracle_recovers_a_mixed_pose_and_beats_the_whole_body_one(skel
 def test_render_mix_option(tmp_path):
     out = tmp_path / "mix"
     actor = ASSETS / "cmu"  # checked before any actor is needed
-    proc = run_cli("render", "--actor", str(actor), "--cameras", "x", "--out", str(out), "--mix", "5",
-                   "--synthetic", "3")
+    proc = run_cli(
+        "render", "--actor", str(actor), "--cameras", "x", "--out", str(out), "--mix", "5", "--synthetic", "3"
+    )
     assert proc.returncode != 0 and "--mix N needs --motion" in proc.stderr + proc.stdout

@@ -30,8 +30,9 @@ def test_frame_ranges_use_amc_frame_numbers():
 
 def test_motion_poses_are_retargeted_and_placed():
     actor = read_asf(ASSETS / "cmu" / "12.asf")
-    centre = poses_from_motions(actor, [ASSETS / "cmu" / "02_01.amc", ASSETS / "cmu" / "backflip.amc"],
-                                frames="1:100:10", placement="centre")
+    centre = poses_from_motions(
+        actor, [ASSETS / "cmu" / "02_01.amc", ASSETS / "cmu" / "backflip.amc"], frames="1:100:10", placement="centre"
+    )
     assert centre.n_frames == 20
     assert centre.motion.frame_ids.tolist() == list(range(1, 21))
     assert centre.sources[0] == "02_01.amc:1" and centre.sources[10] == "backflip.amc:1"

@@ -1,4 +1,3 @@
-
 import cv2
 import numpy as np
 import pytest
@@ -39,7 +38,7 @@ def ray_cast_box(camera, lo, hi):
         t2 = (np.asarray(hi) - origin) / d
     near = np.nanmax(np.minimum(t1, t2), axis=1)
     far = np.nanmin(np.maximum(t1, t2), axis=1)
-    hit = (far >= np.maximum(near, 0))
+    hit = far >= np.maximum(near, 0)
     return (hit.reshape(camera.height, camera.width) * 255).astype(np.uint8)
 
 
@@ -117,8 +116,7 @@ def test_geometry_behind_the_camera_is_clipped():
     # A floor slab running under and behind the camera: its far part fills the lower
     # image, the part behind must not be projected through the centre into the image.
     R, t = look_at([0.0, 0.0, 1.5], [0.0, 4.0, 0.5])
-    cam = Camera("c", (120, 90), [[80, 0, 60], [0, 80, 45], [0, 0, 1]], [-0.1, 0.01, 0, 0],
-                 R, t)
+    cam = Camera("c", (120, 90), [[80, 0, 60], [0, 80, 45], [0, 0, 1]], [-0.1, 0.01, 0, 0], R, t)
     lo, hi = [-3.0, -6.0, -0.1], [3.0, 8.0, 0.0]
     verts, faces = box_mesh(lo, hi)
     (mask,) = RasterRenderer([cam]).render(verts, faces)

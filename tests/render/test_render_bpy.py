@@ -24,7 +24,9 @@ RIG = load_calibration("assets/calib/pose2sim_Calib_scene.toml")
 
 @pytest.mark.bpy
 def test_workbench_and_raster_silhouettes_agree_on_the_bundled_rig():
-    result = run_bpy(_HELPERS + """
+    result = run_bpy(
+        _HELPERS
+        + """
 out = {"iou": [], "outside": [], "area": [], "scenes": None}
 n_scenes = len(bpy.data.scenes)
 with BpyRenderer(RIG, scale=1 / 8) as bp:
@@ -52,7 +54,8 @@ with BpyRenderer(RIG, scale=1 / 8, crop=False) as whole:
                         zip(whole.render(verts, faces), raster.render(verts, faces))]
 out["after_close"] = len(bpy.data.scenes) - n_scenes
 emit(out)
-""")
+"""
+    )
     assert result["shape"] == [240, 136]
     assert result["scenes"] == 1 and result["after_close"] == 0
     assert min(result["area"]) > 500
@@ -63,7 +66,9 @@ emit(out)
 
 @pytest.mark.bpy
 def test_strong_lens_non_square_pixels_and_mesh_updates():
-    result = run_bpy(_HELPERS + """
+    result = run_bpy(
+        _HELPERS
+        + """
 R, t = look_at([2.6, -2.2, 1.4], [0.0, 0.0, 0.9])
 cams = [Camera("wide", (180, 240), [[150, 0, 95], [0, 135, 110], [0, 0, 1]],
                [-0.3, 0.08, 0.002, -0.001, 0.0], R, t),
@@ -95,7 +100,8 @@ with BpyRenderer(cams) as bp:
     except Exception as exc:
         out["even"] = type(exc).__name__
 emit(out)
-""")
+"""
+    )
     assert min(result["iou"]) >= 0.98, result
     # The wide lens needed a finer render; the distortion-free camera did not.
     assert result["oversample"][0] > 1 and result["oversample"][1] == 1
@@ -122,16 +128,14 @@ def test_fit_view_puts_virtual_samples_on_real_pixel_centres():
         # ...and the map is the virtual camera's projection of the real pixels' rays.
         origin, rays = cam.rays(np.array([[30.0, 60.0], [90.0, 180.0]]))
         uv = virtual.project(origin + 2.5 * rays)
-        np.testing.assert_allclose(uv, [[map_x[0, 0], map_y[0, 0]],
-                                        [map_x[-1, -1], map_y[-1, -1]]], atol=1e-3)
+        np.testing.assert_allclose(uv, [[map_x[0, 0], map_y[0, 0]], [map_x[-1, -1], map_y[-1, -1]]], atol=1e-3)
     with pytest.raises(PipelineError, match="odd"):
         fit_view(cam, xy, box, oversample=2)
 
 
 def test_fit_view_is_exact_without_distortion():
     cam = Camera("c", (64, 48), [[50, 0, 30.2], [0, 55, 20.7], [0, 0, 1]])
-    virtual, map_x, map_y = fit_view(cam, cam.undistort_pixels(cam.pixel_grid()),
-                                     (0, 0, 63, 47), oversample=3)
+    virtual, map_x, map_y = fit_view(cam, cam.undistort_pixels(cam.pixel_grid()), (0, 0, 63, 47), oversample=3)
     np.testing.assert_allclose(map_x, np.rint(map_x), atol=1e-4)
     np.testing.assert_allclose(np.diff(map_x, axis=1), 3, atol=1e-4)
 

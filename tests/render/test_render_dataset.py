@@ -41,8 +41,17 @@ HD_SIZES = ((1920, 1080), (1088, 1920), (1280, 720), (1440, 1080))
 @pytest.fixture(scope="module")
 def male(tmp_path_factory):
     out = tmp_path_factory.mktemp("actors") / "male"
-    proc = run_cli("actor", "build", "--mesh", ASSETS / "actors" / "male.obj",
-                   "--asf", ASSETS / "cmu" / "02.asf", "--out", out, "--no-blend")
+    proc = run_cli(
+        "actor",
+        "build",
+        "--mesh",
+        ASSETS / "actors" / "male.obj",
+        "--asf",
+        ASSETS / "cmu" / "02.asf",
+        "--out",
+        out,
+        "--no-blend",
+    )
     assert proc.returncode == 0, proc.stderr
     return out
 
@@ -52,11 +61,19 @@ def unseen(tmp_path_factory):
     """An actor the code has not seen: the female mesh with raised arms, longer legs, a
     non-uniform scale, Z-up and turned; fitted to another CMU template (subject 12)."""
     tmp = tmp_path_factory.mktemp("unseen")
-    vertices, faces, _ = unseen_actor("female", lift_deg=30.0, leg_factor=1.06,
-                                      scale=(1.1, 0.94, 1.05), yaw_deg=-50.0)
+    vertices, faces, _ = unseen_actor("female", lift_deg=30.0, leg_factor=1.06, scale=(1.1, 0.94, 1.05), yaw_deg=-50.0)
     write_obj(tmp / "unseen.obj", vertices, faces)
-    proc = run_cli("actor", "build", "--mesh", tmp / "unseen.obj", "--asf",
-                   ASSETS / "cmu" / "12.asf", "--out", tmp / "actor", "--no-blend")
+    proc = run_cli(
+        "actor",
+        "build",
+        "--mesh",
+        tmp / "unseen.obj",
+        "--asf",
+        ASSETS / "cmu" / "12.asf",
+        "--out",
+        tmp / "actor",
+        "--no-blend",
+    )
     assert proc.returncode == 0, proc.stderr
     return tmp / "actor"
 
@@ -134,13 +151,28 @@ def test_dataset_layout_poses_and_joints_inside_silhouettes(case, male, unseen, 
         actor, rig, amc, frames = male, RIG, WALK, "1:121:40"
     else:  # another actor, template, motion and a random rig of 3-5 cameras
         rng = np.random.default_rng(11)
-        cams = random_rig(int(rng.integers(0, 1000)), int(rng.integers(3, 6)), sizes=HD_SIZES,
-                          focal=(0.55, 0.8))
+        cams = random_rig(int(rng.integers(0, 1000)), int(rng.integers(3, 6)), sizes=HD_SIZES, focal=(0.55, 0.8))
         actor, rig = unseen, write_rig(tmp_path / "rig.json", cams)
         amc, frames = ASSETS / "cmu" / "backflip.amc", "1:181:60"
     out = tmp_path / "ds"
-    proc = render("--actor", actor, "--cameras", rig, "--out", out, "--motion", amc,
-                  "--frames", frames, "--synthetic", 5, "--chunk-size", 3, "--seed", 4)
+    proc = render(
+        "--actor",
+        actor,
+        "--cameras",
+        rig,
+        "--out",
+        out,
+        "--motion",
+        amc,
+        "--frames",
+        frames,
+        "--synthetic",
+        5,
+        "--chunk-size",
+        3,
+        "--seed",
+        4,
+    )
     assert "dataset" in proc.stdout
     dataset = ds.open_dataset(out)
     cams = load_calibration(rig)
@@ -159,8 +191,7 @@ def test_dataset_layout_poses_and_joints_inside_silhouettes(case, male, unseen, 
     for name, values in dataset.poses.channels.items():
         want = np.concatenate([expected.motion.channels[name], synthetic.motion.channels[name]])
         np.testing.assert_allclose(values, want, atol=1e-5)
-    np.testing.assert_allclose(dataset.placements,
-                               np.concatenate([expected.offsets, synthetic.offsets]), atol=1e-9)
+    np.testing.assert_allclose(dataset.placements, np.concatenate([expected.offsets, synthetic.offsets]), atol=1e-9)
     with pytest.raises(PipelineError, match="rendered without --rgb"):
         dataset.rgb(0)
     check_joints_in_silhouettes(dataset, min_views=9)
@@ -169,8 +200,20 @@ def test_dataset_layout_poses_and_joints_inside_silhouettes(case, male, unseen, 
 @pytest.fixture(scope="module")
 def reference(male, tmp_path_factory):
     """A dataset rendered in one go; the arguments that made it (without --out)."""
-    args = ["--actor", male, "--cameras", RIG, "--motion", WALK, "--frames", "1:300:10",
-            "--synthetic", 50, "--chunk-size", 8]
+    args = [
+        "--actor",
+        male,
+        "--cameras",
+        RIG,
+        "--motion",
+        WALK,
+        "--frames",
+        "1:300:10",
+        "--synthetic",
+        50,
+        "--chunk-size",
+        8,
+    ]
     out = tmp_path_factory.mktemp("reference") / "ds"
     render(*args, "--out", out)
     return args, ds.open_dataset(out)
@@ -181,8 +224,7 @@ def test_a_killed_render_resumes_and_equals_one_go(reference, tmp_path):
     out = tmp_path / "ds"
     command = [sys.executable, "-m", "pipeline", "render", *map(str, args), "--out", str(out)]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = out / "chunks" / "chunk_00000.npz"
     deadline = time.monotonic() + 300
     try:
@@ -280,8 +322,18 @@ def test_views_without_the_actor_are_flagged_not_fatal(male, tmp_path):
         Camera("aside", size, K, [], *look_at([3.0, -4.0, 1.2], [6.0, 0.0, 1.0])),
     ]
     out = tmp_path / "ds"
-    proc = render("--actor", male, "--cameras", write_rig(tmp_path / "rig.json", rig),
-                  "--out", out, "--synthetic", 4, "--chunk-size", 2)
+    proc = render(
+        "--actor",
+        male,
+        "--cameras",
+        write_rig(tmp_path / "rig.json", rig),
+        "--out",
+        out,
+        "--synthetic",
+        4,
+        "--chunk-size",
+        2,
+    )
     assert "flagged:" in proc.stdout
     dataset = ds.open_dataset(out)
     flags = dataset.flags()
@@ -300,11 +352,28 @@ def test_motion_placement_follows_the_root_translation(male, tmp_path):
     rows = [0, 90, 180, 270]
     root = asf_to_world(root_translation(skeleton, walk) * skeleton.scale)[rows]
     centre = root.mean(axis=0) * [1, 1, 0]
-    rig = [Camera(f"c{i}", (960, 720), [[800, 0, 480], [0, 800, 360], [0, 0, 1]], [],
-                  *look_at(centre + [4.5 * np.cos(a), 4.5 * np.sin(a), 1.5], centre + [0, 0, 0.9]))
-           for i, a in enumerate((0.3, 2.0, 4.0))]
-    args = ["--actor", male, "--cameras", write_rig(tmp_path / "rig.json", rig),
-            "--motion", WALK, "--frames", "1:271:90", "--chunk-size", 2]
+    rig = [
+        Camera(
+            f"c{i}",
+            (960, 720),
+            [[800, 0, 480], [0, 800, 360], [0, 0, 1]],
+            [],
+            *look_at(centre + [4.5 * np.cos(a), 4.5 * np.sin(a), 1.5], centre + [0, 0, 0.9]),
+        )
+        for i, a in enumerate((0.3, 2.0, 4.0))
+    ]
+    args = [
+        "--actor",
+        male,
+        "--cameras",
+        write_rig(tmp_path / "rig.json", rig),
+        "--motion",
+        WALK,
+        "--frames",
+        "1:271:90",
+        "--chunk-size",
+        2,
+    ]
     render(*args, "--out", tmp_path / "motion", "--placement", "motion")
     moved = ds.open_dataset(tmp_path / "motion")
     np.testing.assert_allclose(moved.placements, 0.0)
@@ -353,7 +422,7 @@ def test_rgb_frames_over_per_camera_backgrounds(male, tmp_path):
 
 def test_background_specs():
     cams = [Camera("a", (8, 6), np.diag([5.0, 5.0, 1.0])), Camera("b", (4, 4), np.diag([5.0, 5.0, 1.0]))]
-    grey, = {tuple(map(tuple, b.reshape(-1, 3)))[0] for b in load_backgrounds("#102030", cams)}
+    (grey,) = {tuple(map(tuple, b.reshape(-1, 3)))[0] for b in load_backgrounds("#102030", cams)}
     assert grey == (16, 32, 48)
     assert [b.shape for b in load_backgrounds("1,2,3", cams)] == [(6, 8, 3), (4, 4, 3)]
     for bad in ("#12345", "1,2", "300,0,0", "no-such-file.png"):

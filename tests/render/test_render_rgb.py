@@ -34,10 +34,18 @@ def random_rig(seed, n=4, sizes=((160, 120), (120, 160), (144, 144)), focal=(0.9
         R, t = look_at(eye, [0, 0, rng.uniform(0.7, 1.0)])
         w, h = (int(v) for v in sizes[rng.integers(len(sizes))])
         f = rng.uniform(*focal) * max(w, h)
-        K = [[f, 0, w / 2 + rng.uniform(-0.03, 0.03) * w],
-             [0, f * rng.uniform(0.98, 1.02), h / 2 + rng.uniform(-0.03, 0.03) * h], [0, 0, 1]]
-        dist = [rng.uniform(-0.3, 0.1), rng.uniform(-0.05, 0.1), rng.uniform(-2e-3, 2e-3),
-                rng.uniform(-2e-3, 2e-3), 0.0]
+        K = [
+            [f, 0, w / 2 + rng.uniform(-0.03, 0.03) * w],
+            [0, f * rng.uniform(0.98, 1.02), h / 2 + rng.uniform(-0.03, 0.03) * h],
+            [0, 0, 1],
+        ]
+        dist = [
+            rng.uniform(-0.3, 0.1),
+            rng.uniform(-0.05, 0.1),
+            rng.uniform(-2e-3, 2e-3),
+            rng.uniform(-2e-3, 2e-3),
+            0.0,
+        ]
         cams.append(Camera(f"cam{i}", (w, h), K, dist, R, t))
     return cams
 
@@ -55,8 +63,7 @@ def test_masks_equal_render_and_background_shows_outside(rig):
     backgrounds = noise_backgrounds(renderer.cameras)
     colours = np.random.default_rng(2).integers(30, 230, (len(verts), 3))
     masks, images = renderer.render_rgb(verts, faces, backgrounds, colours)
-    for mask, ref, image, background in zip(masks, renderer.render(verts, faces), images,
-                                            backgrounds):
+    for mask, ref, image, background in zip(masks, renderer.render(verts, faces), images, backgrounds):
         np.testing.assert_array_equal(mask, ref)
         assert image.shape == background.shape and image.dtype == np.uint8
         outside = mask == 0

@@ -23,8 +23,9 @@ def torus_points(n, noise, rng, big=0.3, small=0.1):
     u, v, w = rng.uniform(0, 2 * np.pi, 4 * n), rng.uniform(0, 2 * np.pi, 4 * n), rng.random(4 * n)
     keep = w < (big + small * np.cos(v)) / (big + small)  # uniform in area
     u, v = u[keep][:n], v[keep][:n]
-    p = np.stack([(big + small * np.cos(v)) * np.cos(u), (big + small * np.cos(v)) * np.sin(u),
-                  small * np.sin(v)], axis=-1)
+    p = np.stack(
+        [(big + small * np.cos(v)) * np.cos(u), (big + small * np.cos(v)) * np.sin(u), small * np.sin(v)], axis=-1
+    )
     return p + rng.normal(0, noise, p.shape)
 
 
@@ -92,7 +93,7 @@ def test_outliers_are_removed_and_surface_points_kept():
     strays = strays[np.abs(np.linalg.norm(strays, axis=1) - RADIUS) > 0.05]
     keep = rbf.remove_outliers(np.vstack([p, strays]))
     assert keep[: len(p)].mean() > 0.99
-    assert keep[len(p):].mean() < 0.05
+    assert keep[len(p) :].mean() < 0.05
 
 
 def test_watertight_check_catches_holes_and_flipped_faces():
@@ -118,8 +119,21 @@ def test_too_few_or_bad_points_are_refused():
 def test_cli_scans_and_reconstructs_a_decimated_actor(tmp_path, assets):
     scan = tmp_path / "scan.ply"
     out = tmp_path / "actor.obj"
-    proc = run_cli("actor", "simulate-scan", assets / "actors" / "female.obj", "--out", scan,
-                   "--points", 8000, "--noise-mm", 2, "--outliers", 0.002, "--seed", 1)
+    proc = run_cli(
+        "actor",
+        "simulate-scan",
+        assets / "actors" / "female.obj",
+        "--out",
+        scan,
+        "--points",
+        8000,
+        "--noise-mm",
+        2,
+        "--outliers",
+        0.002,
+        "--seed",
+        1,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "up +Y, front +Z" in proc.stdout
     cloud = read_point_cloud(scan)

@@ -29,22 +29,25 @@ def two_boxes():
 
 def test_noise_free_hits_lie_exactly_on_the_surface_and_respect_occlusion():
     vertices, faces = two_boxes()
-    scan = sim.simulate_scan(vertices, faces, views="front", up=[0, 1, 0], front=[0, 0, 1],
-                             n_points=5000, noise_mm=0, outliers=0)
+    scan = sim.simulate_scan(
+        vertices, faces, views="front", up=[0, 1, 0], front=[0, 0, 1], n_points=5000, noise_mm=0, outliers=0
+    )
     p = scan.points
     assert 3500 < len(p) < 6500
     on_big = np.isclose(np.abs(p / [0.3, 0.9, 0.1]).max(axis=1), 1.0, atol=1e-9)
     assert on_big.all()  # the hidden box is never hit
     assert np.all(p[:, 2] > -0.1 - 1e-9)
-    back = sim.simulate_scan(vertices, faces, views="back", up=[0, 1, 0], front=[0, 0, 1],
-                             n_points=5000, noise_mm=0, outliers=0)
+    back = sim.simulate_scan(
+        vertices, faces, views="back", up=[0, 1, 0], front=[0, 0, 1], n_points=5000, noise_mm=0, outliers=0
+    )
     assert np.any(back.points[:, 2] < -0.39)  # seen from behind, it is
 
 
 def test_range_noise_is_along_the_ray_with_the_requested_size():
     vertices, faces = box([-0.5, -0.9, -0.05], [0.5, 0.9, 0.05])
-    scan = sim.simulate_scan(vertices, faces, views="front", up=[0, 1, 0], front=[0, 0, 1],
-                             n_points=20000, noise_mm=2.0, outliers=0, seed=4)
+    scan = sim.simulate_scan(
+        vertices, faces, views="front", up=[0, 1, 0], front=[0, 0, 1], n_points=20000, noise_mm=2.0, outliers=0, seed=4
+    )
     front = np.abs(scan.points[:, 2] - 0.05) < 0.02
     ray = scan.points[front] - scan.scanners[0]
     ray /= np.linalg.norm(ray, axis=1, keepdims=True)

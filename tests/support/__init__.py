@@ -48,8 +48,7 @@ def run_bpy(script: str, timeout: float = 300, args=(), env=None):
             f"bpy child exited with {proc.returncode}\n--- stdout\n{proc.stdout[-4000:]}"
             f"\n--- stderr\n{proc.stderr[-4000:]}"
         )
-    results = [line[len(RESULT_MARK):] for line in proc.stdout.splitlines()
-               if line.startswith(RESULT_MARK)]
+    results = [line[len(RESULT_MARK) :] for line in proc.stdout.splitlines() if line.startswith(RESULT_MARK)]
     return json.loads(results[-1]) if results else None
 
 

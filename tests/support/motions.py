@@ -52,8 +52,7 @@ def scrambled_skeleton_text(base_asf: Path, seed: int, radians: bool = False) ->
     return text
 
 
-def random_motion_text(asf_text: str, n_frames: int, seed: int, radians: bool = False,
-                       first_frame: int = 1) -> str:
+def random_motion_text(asf_text: str, n_frames: int, seed: int, radians: bool = False, first_frame: int = 1) -> str:
     """A smooth random take for a skeleton given as ASF text (any dof orders)."""
     rng = np.random.default_rng(seed)
     segments = _dof_lines(asf_text)
@@ -90,6 +89,7 @@ def _dof_lines(asf_text):
 
 # ----------------------------------------------------------------------------- reference FK
 
+
 def _parse_reference(asf_text):
     units = re.search(r"length ([\d.eE+-]+)", asf_text)
     length_unit = float(units.group(1)) if units else 1.0
@@ -107,16 +107,27 @@ def _parse_reference(asf_text):
         length = float(re.search(r"length ([^\n]+)", block).group(1).split()[0])
         axis = re.search(r"axis ([^\n]+)", block).group(1).split()
         dof = re.search(r"dof ([^\n]+)", block)
-        bones[name] = dict(direction=direction / np.linalg.norm(direction), length=length,
-                           axis=[float(v) * deg for v in axis[:3]], axis_order=axis[3],
-                           dofs=dof.group(1).split() if dof else [])
+        bones[name] = dict(
+            direction=direction / np.linalg.norm(direction),
+            length=length,
+            axis=[float(v) * deg for v in axis[:3]],
+            axis_order=axis[3],
+            dofs=dof.group(1).split() if dof else [],
+        )
     hierarchy = {}
     for line in asf_text.split(":hierarchy")[1].splitlines():
         tokens = line.split()
         if tokens and tokens[0] not in ("begin", "end"):
             hierarchy[tokens[0]] = tokens[1:]
-    return dict(scale=0.0254 / length_unit, root_order=root_order, root_axis=root_axis,
-                orient=orient, position=position, bones=bones, hierarchy=hierarchy)
+    return dict(
+        scale=0.0254 / length_unit,
+        root_order=root_order,
+        root_axis=root_axis,
+        orient=orient,
+        position=position,
+        bones=bones,
+        hierarchy=hierarchy,
+    )
 
 
 def _euler(angles, order):
