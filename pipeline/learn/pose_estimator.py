@@ -25,7 +25,7 @@ Pose feature (``pose_feature``), used for the pose-side LLE graph and neighbour 
 
 Combining poses
     Neighbour poses are always combined per bone as rotations
-    (:func:`.rotations.weighted_rotation_mean`, chordal mean of the matrices projected
+    (:func:`pipeline.core.rotations.weighted_rotation_mean`, chordal mean of the matrices projected
     to SO(3)), never by averaging Euler angles.
 
 Quality
