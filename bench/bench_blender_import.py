@@ -16,10 +16,7 @@ import bpy
 import numpy as np
 
 from blender_addon import acclaim_blender as ab
-from pipeline.motion import (
-    acclaim,
-    kinematics,
-)
+from pipeline.motion import acclaim, kinematics
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -38,10 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.actor.build import load_actor
-from pipeline.capture.apply_model import (
-    predict_dataset,
-    training_pose_starts,
-)
+from pipeline.capture.apply_model import predict_dataset, training_pose_starts
 from pipeline.capture.refine_frame import SilhouetteRefiner
 from pipeline.learn.training import open_model
 from pipeline.motion.metrics import evaluate_motions

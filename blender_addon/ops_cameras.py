@@ -73,11 +73,7 @@ class MOCAP_OT_use_calibrated_camera(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (
-    MOCAP_OT_add_calibrated_cameras,
-    MOCAP_OT_export_calibrated_cameras,
-    MOCAP_OT_use_calibrated_camera,
-)
+classes = (MOCAP_OT_add_calibrated_cameras, MOCAP_OT_export_calibrated_cameras, MOCAP_OT_use_calibrated_camera)
 
 
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -13,14 +13,7 @@ import sys
 
 from .core import PipelineError
 
-COMMAND_GROUPS = (
-    "motion",
-    "render",
-    "actor",
-    "learn",
-    "capture",
-    "demo",
-)
+COMMAND_GROUPS = ("motion", "render", "actor", "learn", "capture", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:

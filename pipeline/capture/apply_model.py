@@ -8,12 +8,7 @@ import numpy as np
 from ..actor import load_actor
 from ..core import PipelineError, Progress, asf_to_world
 from ..learn import TrainedModel, dataset_features, rotations_to_motion
-from ..motion import (
-    Motion,
-    forward_kinematics,
-    retarget,
-    root_translation,
-)
+from ..motion import Motion, forward_kinematics, retarget, root_translation
 from ..render import Dataset, open_dataset
 from .refine_frame import SilhouetteRefiner
 from .refine_take import refine_sequence

@@ -9,10 +9,7 @@ import numpy as np
 
 from ..core import PipelineError, asf_to_world, axis_rotation, project_to_rotation, rotation_angle
 from ..learn import rotations_to_motion
-from ..motion import (
-    local_rotations,
-    root_translation,
-)
+from ..motion import local_rotations, root_translation
 from .refine_frame import SilhouetteRefiner
 from .root_tracking import world_to_asf_root
 

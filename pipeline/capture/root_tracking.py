@@ -122,11 +122,7 @@ class Triangulation:
     distances: dict  # camera → distance of the point from its centroid ray (m)
 
 
-def triangulate_centroids(
-    cameras,
-    centroids: dict,
-    inlier_distance: float = 0.15,
-) -> Triangulation | None:
+def triangulate_centroids(cameras, centroids: dict, inlier_distance: float = 0.15) -> Triangulation | None:
     """Least-squares point of the centroid rays of the views in ``centroids`` ({name: (u, v)}).
 
     With ≥ 3 views every pair proposes a point; the proposal within ``inlier_distance``

@@ -103,12 +103,7 @@ def _parse_colour(spec: str):
 
 # Clothing regions of the CMU bones (by name, so any actor fitted to a CMU-style template
 # gets them): the colour frames should look like a dressed person to the segmenter.
-REGION_COLOURS = {
-    "skin": (205, 160, 130),
-    "shirt": (70, 95, 150),
-    "trousers": (60, 60, 72),
-    "shoes": (40, 32, 28),
-}
+REGION_COLOURS = {"skin": (205, 160, 130), "shirt": (70, 95, 150), "trousers": (60, 60, 72), "shoes": (40, 32, 28)}
 
 
 def bone_region(bone: str) -> str:

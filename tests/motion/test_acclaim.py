@@ -8,15 +8,7 @@ from hypothesis import strategies as st
 from support import ASSETS, run_cli
 
 from pipeline.core.errors import FileFormatError
-from pipeline.motion.acclaim import (
-    find_asf_for_amc,
-    format_amc,
-    load_motion,
-    read_amc,
-    read_asf,
-    write_amc,
-    write_asf,
-)
+from pipeline.motion.acclaim import find_asf_for_amc, format_amc, load_motion, read_amc, read_asf, write_amc, write_asf
 
 TAKES = [
     ("02.asf", "02_01.amc"),

@@ -21,7 +21,7 @@ RESULT_MARK = "@@RESULT@@"
 
 _PRELUDE = f"""
 import json as _json, sys as _sys
-_sys.path[:0] = [{str(REPO)!r}, {str(REPO / 'tests')!r}]
+_sys.path[:0] = [{str(REPO)!r}, {str(REPO / "tests")!r}]
 def emit(value):
     print({RESULT_MARK!r} + _json.dumps(value), flush=True)
 """
