@@ -170,9 +170,8 @@ DEMO = {
     "synthetic": 0,  # poses sampled uniformly within the ASF limits (unnatural: they dilute)
     "mix": 1500,  # mix-and-match poses: body parts of different training frames, random yaw
     "method": "aligned",
-    # whole-body setting of experiments/experiment_aligned_params.py (chosen on the charleston1
-    # fold, never on the walk): 47.0° → 36.4° on the held-out folds against d 12, μ 100, k_lle 20;
-    # the mean of 40 poses instead of 5 LLE-weighted ones: 36.4° → 34.9° (docs/experiments/whole-body.md)
+    # the whole-body setting, chosen on one left-out take and never on the walk
+    # (docs/experiments/whole-body.md)
     "method_params": {"n-components": 96, "mu": 10000, "k-lle": 40, "k-gen": 40, "weights": "uniform"},
     "baselines": ["pca-knn", "ridge"],  # also trained, scored on the clean test silhouettes
     "test_take": "02_01.amc",
