@@ -6,7 +6,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ._core import expected_errors
 
-_CALIBRATION_GLOB = "*.toml;*.json;*.yml;*.yaml"
+_CALIBRATION_GLOB = "*.toml;*.json;*.yml;*.yaml;*.qca.txt;*.xml"
 
 
 def _worker():
@@ -17,7 +17,7 @@ def _worker():
 
 class MOCAP_OT_add_calibrated_cameras(bpy.types.Operator, ImportHelper):
     """Add one camera per calibrated camera of a Pose2Sim/Anipose Calib.toml, an EasyMocap
-    intri.yml (with extri.yml beside it) or a calibration .json"""
+    intri.yml (with extri.yml beside it), a Qualisys export (.qca.txt) or a calibration .json"""
 
     bl_idname = "mocap.add_calibrated_cameras"
     bl_label = "Add Calibrated Cameras"

@@ -175,7 +175,9 @@ class MOCAP_OT_capture(bpy.types.Operator):
 
     model: StringProperty(name="Model", subtype="DIR_PATH", description="Trained MODEL folder")
     cameras: StringProperty(
-        name="Calibration", subtype="FILE_PATH", description="Calib.toml, EasyMocap folder or calibration JSON"
+        name="Calibration",
+        subtype="FILE_PATH",
+        description="Calib.toml, EasyMocap folder, Qualisys .qca.txt or calibration JSON",
     )
     input_kind: EnumProperty(
         name="Input",

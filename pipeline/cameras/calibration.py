@@ -9,6 +9,8 @@ Formats:
   ``K_<name>``, ``dist_<name>``, optional ``H_<name>``/``W_<name>``; ``R_<name>``
   (Rodrigues) or ``Rot_<name>`` (matrix) and ``T_<name>``.
 - Our own JSON (``format`` / ``version`` header, matrices written out in full).
+- Qualisys (QTM) calibration exports (``Calib.qca.txt``), read only and recognised by their
+  ``<calibration>`` XML root whatever the file is called: see :func:`read_qualisys`.
 
 All share the calibration world (Z-up metres, floor at z = 0, x_cam = R X + t) and keep
 the camera order of the file. Every problem is a :class:`FileFormatError` naming the file
@@ -21,6 +23,7 @@ import json
 import math
 import re
 import tomllib
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import cv2
@@ -32,18 +35,23 @@ from .camera import DISTORTION_LENGTHS, Camera, is_rotation
 JSON_FORMAT = "silhouette-mocap-calibration"
 JSON_VERSION = 1
 
-FORMATS = ("toml", "easymocap", "json")
+FORMATS = ("toml", "easymocap", "json")  # written and read
+READ_ONLY_FORMATS = ("qualisys",)
+# Qualisys cameras look down their own -z with +y up; OpenCV's look down +z with +y down
+_QUALISYS_TO_OPENCV = np.diag([1.0, -1.0, -1.0])
 
 
 # --- entry points ---------------------------------------------------------------------------
 
 
 def detect_format(path) -> str:
-    """Which format ``path`` holds: "toml", "easymocap" or "json"."""
+    """Which format ``path`` holds: "toml", "easymocap", "json" or "qualisys" (by content)."""
     path = Path(path)
     name = path.name.lower()
     if path.is_dir() or name in ("intri.yml", "intri.yaml", "extri.yml", "extri.yaml"):
         return "easymocap"
+    if _is_qualisys(path):
+        return "qualisys"
     suffix = path.suffix.lower()
     if suffix == ".toml":
         return "toml"
@@ -54,7 +62,7 @@ def detect_format(path) -> str:
     raise FileFormatError(
         path,
         "unknown calibration format: expected a .toml (Pose2Sim/"
-        "Anipose), .json, or an EasyMocap intri.yml or its directory",
+        "Anipose), .json, a Qualisys export (.qca.txt) or an EasyMocap intri.yml or its directory",
     )
 
 
@@ -70,6 +78,8 @@ def load_calibration(path, image_size=None) -> list[Camera]:
         return read_toml(path)
     if kind == "json":
         return read_json(path)
+    if kind == "qualisys":
+        return read_qualisys(path)
     return read_easymocap(path, image_size=image_size)
 
 
@@ -90,6 +100,8 @@ def save_calibration(path, cameras, kind: str | None = None) -> None:
         write_json(path, cameras)
     elif kind == "easymocap":
         write_easymocap(path, cameras)
+    elif kind in READ_ONLY_FORMATS:
+        raise PipelineError(f"{path}: {kind} calibrations are read, not written; choose one of {FORMATS}")
     else:
         raise PipelineError(f"unknown calibration format {kind!r}; choose one of {FORMATS}")
 
@@ -431,5 +443,122 @@ def read_json(path) -> list[Camera]:
         if missing:
             raise FileFormatError(path, f"camera {name!r}: missing key(s) {', '.join(missing)}")
         cameras.append(_make_camera(path, name, entry["size"], entry["K"], entry["dist"], entry["R"], entry["t"]))
+    _unique_names(path, [c.name for c in cameras])
+    return cameras
+
+
+# --- Qualisys (QTM) -------------------------------------------------------------------------
+
+
+def _is_qualisys(path: Path) -> bool:
+    """Whether ``path`` is an XML file whose root element is ``<calibration>``."""
+    if not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(4096).decode("ascii", errors="replace")
+    except OSError:
+        return False
+    start = re.search(r"<(?![?!])([A-Za-z_][\w.-]*)", head)  # the first element, past <?xml ?> and comments
+    return bool(start) and start.group(1) == "calibration"
+
+
+def _qualisys_number(path, camera, element, key) -> float:
+    if element is None:
+        raise FileFormatError(path, f"camera {camera!r}: missing <{key.split('.')[0]}> element")
+    attr = key.split(".")[1]
+    value = element.get(attr)
+    if value is None:
+        raise FileFormatError(path, f"camera {camera!r}: <{element.tag}> has no {attr!r} attribute")
+    try:
+        number = float(value)
+    except ValueError:
+        raise FileFormatError(path, f"camera {camera!r}: {element.tag}.{attr} is not a number: {value!r}") from None
+    if not math.isfinite(number):
+        raise FileFormatError(path, f"camera {camera!r}: {element.tag}.{attr} is not finite")
+    return number
+
+
+def _qualisys_fov(path, name, cam, tag):
+    """(left, top, right, bottom) of a field-of-view element, in video pixels, inclusive."""
+    element = cam.find(tag)
+    return tuple(_qualisys_number(path, name, element, f"{tag}.{k}") for k in ("left", "top", "right", "bottom"))
+
+
+def read_qualisys(path) -> list[Camera]:
+    """Cameras of a Qualisys Track Manager calibration export (XML, ``<calibration>`` root).
+
+    QTM's conventions, and what becomes of them here:
+
+    - ``<intrinsic>`` is in sub-pixel sensor units: the sensor spans ``sensorMinU …
+      sensorMaxU`` for the full video field of view ``<fov_video_max>``, so one video pixel
+      is ``(sensorMaxU − sensorMinU) / (right − left)`` units (64 on current cameras). The
+      focal lengths and principal point are divided by it; the principal point is then
+      taken relative to the recorded field of view ``<fov_video>`` (a cropped video starts
+      at its ``left``/``top``). The image size is that field of view, bounds inclusive.
+    - Distortion ``radialDistortion1, 2``, ``tangentalDistortion1, 2`` and
+      ``radialDistortion3`` are OpenCV's ``k1 k2 p1 p2 k3`` on normalised coordinates, as
+      they are.
+    - ``<transform>`` gives the camera's position (x, y, z, millimetres) and its rotation
+      ``r11 … r33`` in the world; a Qualisys camera looks down its own −z with +y up. So
+      ``R = diag(1, −1, −1) · [r_ij]`` and ``t = −R · position / 1000`` in this product's
+      ``x_cam = R X + t`` (metres), the world kept as QTM's (Z up).
+
+    Inactive cameras (``active="0"``) are left out. A camera mounted rotated
+    (``viewrotation`` other than 0) is refused: its video is turned relative to the sensor.
+    """
+    path = Path(path)
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise FileFormatError(path, f"not valid XML: {exc}", line=exc.position[0]) from None
+    if root.tag != "calibration":
+        raise FileFormatError(path, f"not a Qualisys calibration (root element <{root.tag}>, expected <calibration>)")
+    cameras = []
+    for i, cam in enumerate(root.findall("cameras/camera")):
+        name = cam.get("serial") or f"#{i}"
+        if cam.get("active", "1").strip() == "0":
+            continue
+        if cam.get("viewrotation", "0").strip() not in ("0", ""):
+            raise FileFormatError(
+                path, f"camera {name!r}: viewrotation {cam.get('viewrotation')} (a rotated camera) is not supported"
+            )
+        left, top, right, bottom = _qualisys_fov(path, name, cam, "fov_video")
+        max_left, max_top, max_right, max_bottom = _qualisys_fov(path, name, cam, "fov_video_max")
+        intr = cam.find("intrinsic")
+        get = lambda key, el=intr: _qualisys_number(path, name, el, f"intrinsic.{key}")  # noqa: E731
+        if max_right <= max_left or max_bottom <= max_top:
+            raise FileFormatError(path, f"camera {name!r}: <fov_video_max> is empty")
+        per_px_u = (get("sensorMaxU") - get("sensorMinU")) / (max_right - max_left)
+        per_px_v = (get("sensorMaxV") - get("sensorMinV")) / (max_bottom - max_top)
+        if not (per_px_u > 0 and per_px_v > 0):
+            raise FileFormatError(path, f"camera {name!r}: the sensor range (sensorMin/Max) is empty")
+        K = np.array(
+            [
+                [
+                    get("focalLengthU") / per_px_u,
+                    get("skew") / per_px_u if intr.get("skew") else 0.0,
+                    get("centerPointU") / per_px_u - (left - max_left),
+                ],
+                [0.0, get("focalLengthV") / per_px_v, get("centerPointV") / per_px_v - (top - max_top)],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        dist = [
+            get("radialDistortion1"),
+            get("radialDistortion2"),
+            get("tangentalDistortion1"),
+            get("tangentalDistortion2"),
+            get("radialDistortion3"),
+        ]
+        transform = cam.find("transform")
+        number = lambda key, el=transform: _qualisys_number(path, name, el, f"transform.{key}")  # noqa: E731
+        rotation = np.array([[number(f"r{i}{j}") for j in (1, 2, 3)] for i in (1, 2, 3)])
+        position = np.array([number(k) for k in "xyz"]) / 1000.0
+        R = _QUALISYS_TO_OPENCV @ rotation
+        size = (right - left + 1, bottom - top + 1)
+        cameras.append(_make_camera(path, name, size, K, dist, R, -R @ position))
+    if not cameras:
+        raise FileFormatError(path, "no active <camera> in <cameras>")
     _unique_names(path, [c.name for c in cameras])
     return cameras

@@ -71,6 +71,11 @@ def test_bundled_rig_projects_like_opencv_in_blender(tmp_path):
 
 
 @pytest.mark.bpy
+def test_qualisys_export_projects_like_opencv_in_blender(tmp_path):
+    _check_rig(ASSETS / "calib" / "pose2sim_Calib.qca.txt", tmp_path)
+
+
+@pytest.mark.bpy
 def test_random_rig_projects_like_opencv_in_blender(tmp_path):
     rng = np.random.default_rng(42)
     cams = []

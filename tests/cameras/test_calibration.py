@@ -6,7 +6,7 @@ import pytest
 
 from pipeline.cameras.calibration import detect_format, format_toml, load_calibration, save_calibration
 from pipeline.cameras.camera import Camera
-from pipeline.core.errors import FileFormatError
+from pipeline.core.errors import FileFormatError, PipelineError
 
 BUNDLED = "calib/pose2sim_Calib_scene.toml"
 
@@ -196,3 +196,110 @@ def test_toml_quotes_names_that_are_not_bare_keys(tmp_path):
 def test_missing_file_is_a_file_format_error(tmp_path):
     with pytest.raises(FileFormatError, match="missing.toml: no such file"):
         load_calibration(tmp_path / "missing.toml")
+
+
+# --- Qualisys -------------------------------------------------------------------------------
+
+QUALISYS = "calib/pose2sim_Calib.qca.txt"  # the same physical rig as BUNDLED, calibrated by QTM
+
+
+def qualisys_xml(cams, per_px=32.0, crop=(16, 8), inactive=(), extra=""):
+    """A QTM export of ``cams``, written with QTM's conventions inverted: sensor units of
+    ``per_px`` per video pixel, the video cropped by ``crop`` (left, top) pixels from the
+    full field of view, the camera pose as its position in mm and its rotation in a frame
+    that looks down −z with +y up."""
+    flip = np.diag([1.0, -1.0, -1.0])
+    parts = ['<?xml version="1.0"?>\n<!-- exported -->\n<calibration type="regular">\n <cameras>']
+    for cam in cams:
+        w, h = cam.size
+        left, top = crop
+        full_w, full_h = w + 2 * left, h + 2 * top
+        rot = flip @ cam.R
+        pos = -cam.R.T @ cam.t * 1000.0
+        k1, k2, p1, p2, k3 = cam.dist
+        r = " ".join(f'r{i + 1}{j + 1}="{rot[i, j]!r}"' for i in range(3) for j in range(3))
+        parts.append(
+            f'  <camera active="{0 if cam.name in inactive else 1}" serial="{cam.name}" viewrotation="0">'
+            f'<fov_video left="{left}" top="{top}" right="{left + w - 1}" bottom="{top + h - 1}"/>'
+            f'<fov_video_max left="0" top="0" right="{full_w - 1}" bottom="{full_h - 1}"/>'
+            f'<transform x="{pos[0]!r}" y="{pos[1]!r}" z="{pos[2]!r}" {r}/>'
+            f'<intrinsic focalLengthU="{cam.K[0, 0] * per_px!r}" focalLengthV="{cam.K[1, 1] * per_px!r}" '
+            f'centerPointU="{(cam.K[0, 2] + left) * per_px!r}" centerPointV="{(cam.K[1, 2] + top) * per_px!r}" '
+            f'sensorMinU="0" sensorMaxU="{(full_w - 1) * per_px!r}" sensorMinV="0" '
+            f'sensorMaxV="{(full_h - 1) * per_px!r}" skew="0" radialDistortion1="{k1!r}" '
+            f'radialDistortion2="{k2!r}" radialDistortion3="{k3!r}" tangentalDistortion1="{p1!r}" '
+            f'tangentalDistortion2="{p2!r}" {extra}/></camera>'
+        )
+    parts.append(" </cameras>\n</calibration>\n")
+    return "\n".join(parts)
+
+
+def test_qualisys_export_of_the_bundled_rig_agrees_with_its_other_calibration(assets):
+    qtm = load_calibration(assets / QUALISYS)
+    other = load_calibration(assets / BUNDLED)
+    assert [c.name for c in qtm] == ["cam01", "cam02", "cam03", "cam04"]
+    for a, b in zip(qtm, other):
+        assert a.size == b.size == (1088, 1920)
+        centre_a, centre_b = -a.R.T @ a.t, -b.R.T @ b.t
+        assert np.linalg.norm(centre_a - centre_b) < 0.2, a.name
+        axis_deg = np.degrees(np.arccos(np.clip(a.R[2] @ b.R[2], -1.0, 1.0)))
+        assert axis_deg < 3.0, a.name
+        assert a.K[0, 0] == pytest.approx(b.K[0, 0], rel=0.02)
+        assert np.abs(a.K[:2, 2] - b.K[:2, 2]).max() < 60  # principal points of two calibrations
+        assert a.dist[:2] == pytest.approx(b.dist[:2], abs=0.15)
+
+
+def test_qualisys_conventions_give_back_the_cameras_they_were_written_from(tmp_path):
+    cams = synthetic_rig(seed=3)
+    path = tmp_path / "Calib.qca.txt"
+    path.write_text(qualisys_xml(cams))
+    back = load_calibration(path)
+    assert [c.name for c in back] == [c.name for c in cams]
+    for a, b in zip(cams, back):
+        assert a.allclose(b, atol=1e-9), (a, b)
+        points = np.random.default_rng(0).normal(0, 1, (20, 3)) + (-a.R.T @ a.t) + a.R[2] * 5
+        np.testing.assert_allclose(a.project(points), b.project(points), atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["rig.xml", "calibration.txt", "Calib"])
+def test_qualisys_is_recognised_by_its_root_element_not_its_name(assets, tmp_path, name):
+    path = tmp_path / name
+    path.write_bytes((assets / QUALISYS).read_bytes())
+    assert detect_format(path) == "qualisys"
+    assert [c.name for c in load_calibration(path)] == ["cam01", "cam02", "cam03", "cam04"]
+    (tmp_path / "other.xml").write_text('<?xml version="1.0"?><calibrationx/>')
+    with pytest.raises(FileFormatError, match="unknown calibration format"):
+        load_calibration(tmp_path / "other.xml")
+
+
+def test_qualisys_leaves_out_inactive_cameras(tmp_path):
+    cams = synthetic_rig(seed=1)
+    path = tmp_path / "c.qca.txt"
+    path.write_text(qualisys_xml(cams, inactive={"cam_1"}))
+    assert [c.name for c in load_calibration(path)] == ["cam_0", "cam_2"]
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (
+            lambda t: t.replace('focalLengthU="', 'focalLengthX="', 2).replace('focalLengthX="', 'focalLengthU="', 1),
+            "camera 'cam_1': <intrinsic> has no 'focalLengthU'",
+        ),
+        (lambda t: t.replace('viewrotation="0"', 'viewrotation="90"', 1), "camera 'cam_0': viewrotation 90"),
+        (lambda t: t.replace(' x="', ' x="many', 1), "camera 'cam_0': transform.x is not a number"),
+        (lambda t: t.replace("</cameras>", "</camera>"), "not valid XML"),
+        (lambda t: t.replace('active="1"', 'active="0"'), "no active <camera>"),
+    ],
+)
+def test_qualisys_errors_name_the_file_and_the_camera(tmp_path, edit, message):
+    path = tmp_path / "bad.qca.txt"
+    path.write_text(edit(qualisys_xml(synthetic_rig(seed=2))))
+    with pytest.raises(FileFormatError, match="bad.qca.txt") as info:
+        load_calibration(path)
+    assert message in str(info.value)
+
+
+def test_qualisys_is_read_not_written(tmp_path):
+    with pytest.raises(PipelineError, match="read, not written"):
+        save_calibration(tmp_path / "out.qca.txt", synthetic_rig(), kind="qualisys")
