@@ -2,32 +2,12 @@ import cv2
 import numpy as np
 import pytest
 from support import ASSETS
+from support.scenes import actor_on_floor, box_mesh, iou, look_at
 
 from pipeline.cameras.calibration import load_calibration
 from pipeline.cameras.camera import Camera
-from pipeline.core.axes import asf_to_world
 from pipeline.core.errors import PipelineError
-from pipeline.render.raster import RasterRenderer, fill_triangles, triangulate
-from pipeline.scan.pointcloud import read_obj
-
-
-def actor_on_floor(name="male", turn_deg=0.0):
-    """A bundled actor in the calibration world: ASF→world, turned about z, feet at z = 0."""
-    v, f = read_obj(ASSETS / "actors" / f"{name}.obj")
-    world = asf_to_world(v)
-    a = np.radians(turn_deg)
-    rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-    world = world @ rz.T
-    world[:, 2] -= world[:, 2].min()
-    return world, f
-
-
-def box_mesh(lo, hi):
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
-    verts = lo + corners * (hi - lo)
-    quads = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]
-    return verts, triangulate(quads)
+from pipeline.render.raster import RasterRenderer, fill_triangles
 
 
 def ray_cast_box(camera, lo, hi):
@@ -40,23 +20,6 @@ def ray_cast_box(camera, lo, hi):
     far = np.nanmin(np.maximum(t1, t2), axis=1)
     hit = far >= np.maximum(near, 0)
     return (hit.reshape(camera.height, camera.width) * 255).astype(np.uint8)
-
-
-def look_at(eye, target, up=(0, 0, 1)):
-    """World-to-camera R, t of an OpenCV camera at ``eye`` looking at ``target``."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    return R, -R @ eye
-
-
-def iou(a, b):
-    a, b = a > 0, b > 0
-    return (a & b).sum() / max((a | b).sum(), 1)
 
 
 def test_fill_matches_brute_force_point_in_triangle():

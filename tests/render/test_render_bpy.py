@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
-from support import run_bpy
-from test_raster import ASSETS
+from support import ASSETS, run_bpy
 
 from pipeline.cameras.calibration import load_calibration
 from pipeline.cameras.camera import Camera
@@ -11,9 +10,8 @@ from pipeline.render.render_bpy import choose_oversample, fit_view, misalignment
 # Shared by the bpy children: the bundled actor on the floor, IoU, and a look-at camera.
 _HELPERS = """
 import sys
-sys.path.insert(0, "tests/render")
 import numpy as np
-from test_raster import actor_on_floor, iou, look_at
+from support.scenes import actor_on_floor, iou, look_at
 from pipeline.cameras.calibration import load_calibration
 from pipeline.cameras.camera import Camera
 from pipeline.render.raster import RasterRenderer

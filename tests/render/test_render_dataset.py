@@ -17,8 +17,7 @@ import cv2
 import numpy as np
 import pytest
 from support import ASSETS, REPO, run_cli
-from test_raster import look_at
-from test_render_rgb import random_rig
+from support.scenes import look_at, random_rig
 
 from pipeline.actor.build import load_actor
 from pipeline.cameras.calibration import load_calibration, save_calibration

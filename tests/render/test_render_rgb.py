@@ -5,7 +5,7 @@ and Workbench agree on the shading."""
 import numpy as np
 import pytest
 from support import run_bpy
-from test_raster import ASSETS, actor_on_floor, box_mesh, look_at
+from support.scenes import RIG, actor_on_floor, box_mesh, look_at, noise_backgrounds, random_rig
 
 from pipeline.cameras.calibration import load_calibration
 from pipeline.cameras.camera import Camera
@@ -18,41 +18,6 @@ from pipeline.render.raster import (
     shade_faces,
     triangulate,
 )
-
-RIG = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
-
-
-def random_rig(seed, n=4, sizes=((160, 120), (120, 160), (144, 144)), focal=(0.9, 1.4)):
-    """Cameras 2.5-4 m from the origin looking at it, random intrinsics and distortion;
-    ``focal`` is the range of the focal length in units of the image's larger side."""
-    rng = np.random.default_rng(seed)
-    cams = []
-    for i in range(n):
-        a = rng.uniform(0, 2 * np.pi)
-        r = rng.uniform(2.5, 4.0)
-        eye = [r * np.cos(a), r * np.sin(a), rng.uniform(0.8, 2.0)]
-        R, t = look_at(eye, [0, 0, rng.uniform(0.7, 1.0)])
-        w, h = (int(v) for v in sizes[rng.integers(len(sizes))])
-        f = rng.uniform(*focal) * max(w, h)
-        K = [
-            [f, 0, w / 2 + rng.uniform(-0.03, 0.03) * w],
-            [0, f * rng.uniform(0.98, 1.02), h / 2 + rng.uniform(-0.03, 0.03) * h],
-            [0, 0, 1],
-        ]
-        dist = [
-            rng.uniform(-0.3, 0.1),
-            rng.uniform(-0.05, 0.1),
-            rng.uniform(-2e-3, 2e-3),
-            rng.uniform(-2e-3, 2e-3),
-            0.0,
-        ]
-        cams.append(Camera(f"cam{i}", (w, h), K, dist, R, t))
-    return cams
-
-
-def noise_backgrounds(cameras, seed=1):
-    rng = np.random.default_rng(seed)
-    return [rng.integers(0, 256, (c.height, c.width, 3), dtype=np.uint8) for c in cameras]
 
 
 @pytest.mark.parametrize("rig", ["bundled", "random"])
@@ -141,10 +106,8 @@ def test_bad_backgrounds_are_reported():
 def test_workbench_and_raster_colour_frames_agree():
     result = run_bpy("""
 import sys
-sys.path.insert(0, "tests/render")
 import numpy as np
-from test_raster import actor_on_floor
-from test_render_rgb import RIG, noise_backgrounds, random_rig
+from support.scenes import RIG, actor_on_floor, noise_backgrounds, random_rig
 from pipeline.cameras.calibration import load_calibration
 from pipeline.render.raster import RasterRenderer
 from pipeline.render.render_bpy import BpyRenderer
