@@ -117,7 +117,6 @@ def test_function_level_imports_say_why(module):
     nested = sorted({imp.node.lineno: imp for imp in ALL[module] if imp.nested}.items())
     previous_end = None
     for lineno, imp in nested:
-        block_start = lineno
         # a run of imports shares the comment above its first line
         j = lineno - 2
         while j >= 0 and not lines[j].strip():
@@ -129,7 +128,6 @@ def test_function_level_imports_say_why(module):
         assert j >= 0 and lines[j].strip().startswith("# deferred:"), (
             f"{imp.where()}: a function-level import needs a '# deferred: <why>' comment above it"
         )
-        assert block_start
 
 
 @pytest.mark.parametrize("module", sorted(ALL))
