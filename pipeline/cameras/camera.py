@@ -204,6 +204,20 @@ class Camera:
         K[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
         return Camera(self.name, (width, height), K, self.dist, self.R, self.t)
 
+    def cropped(self, box) -> Camera:
+        """The camera that sees only the window ``box`` = (x0, y0, x1, y1) of this one's
+        image (pixel indices, x1 and y1 excluded): same lens and pose, the principal point
+        moved by the window's corner. Footage with columns missing is such a camera."""
+        x0, y0, x1, y1 = (int(v) for v in box)
+        if not (0 <= x0 < x1 <= self.width and 0 <= y0 < y1 <= self.height):
+            raise PipelineError(
+                f"camera {self.name!r}: window {x0},{y0}–{x1},{y1} is not inside its {self.width}x{self.height} image"
+            )
+        K = self.K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        return Camera(self.name, (x1 - x0, y1 - y0), K, self.dist, self.R, self.t)
+
     def undistorted(self) -> Camera:
         return Camera(self.name, self.size, self.K, np.zeros(0), self.R, self.t)
 

@@ -88,7 +88,9 @@ class _View:
         self.unit = max((rows[-1] - rows[0] + 1) / 100.0, 1e-6)
         outside = (~mask).astype(np.uint8)
         self.dt = cv2.distanceTransform(outside, cv2.DIST_L2, 5).astype(float) / self.unit
-        eroded = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=0)
+        # beyond the image border is unknown, not background: a silhouette cut by the border
+        # has no contour there, so the coverage term does not pull limbs to the border
+        eroded = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=1)
         ys, xs = np.nonzero(mask & ~eroded.astype(bool))
         step = max(1, len(xs) // max(n_contour, 1))
         self.contour = np.stack([xs[::step], ys[::step]], axis=1).astype(float)
@@ -97,25 +99,20 @@ class _View:
         self.grad = (gx, gy)
 
     def inside(self, pixels, gradient: bool = True):
-        """Outside distance (units) at each pixel (P, 2) and its gradient (P, 2): bilinear in
-        the image, plus the straight-line distance beyond its border. ``gradient=False``:
-        the distance alone."""
+        """Outside distance (units) at each pixel (P, 2) and its gradient (P, 2), bilinear.
+        A point that projects beyond the image costs nothing: the camera does not see there,
+        so a limb out of view is not pulled back into the frame. ``gradient=False``: the
+        distance alone."""
         x, y = pixels[:, 0], pixels[:, 1]
         h, w = self.dt.shape
-        cx, cy = np.clip(x, 0, w - 1), np.clip(y, 0, h - 1)
-        coords = [cy, cx]
-        value = map_coordinates(self.dt, coords, order=1, mode="nearest")
-        ex, ey = x - cx, y - cy
+        seen = (x >= -0.5) & (x <= w - 0.5) & (y >= -0.5) & (y <= h - 0.5)
+        coords = [np.clip(y, 0, h - 1), np.clip(x, 0, w - 1)]
+        value = np.where(seen, map_coordinates(self.dt, coords, order=1, mode="nearest"), 0.0)
         if not gradient:
-            return value + np.hypot(ex, ey) / self.unit
+            return value
         grad = np.stack([map_coordinates(g, coords, order=1, mode="nearest") for g in self.grad], axis=1)
-        beyond = np.hypot(ex, ey)
-        out = beyond > 0
-        # along a clipped axis the image value is constant; the border distance takes over
-        grad[ex != 0, 0] = 0.0
-        grad[ey != 0, 1] = 0.0
-        grad[out] += np.stack([ex[out], ey[out]], axis=1) / beyond[out, None] / self.unit
-        return value + beyond / self.unit, grad
+        grad[~seen] = 0.0
+        return value, grad
 
     def coverage(self, pixels):
         """Distance (units) from each contour pixel to the nearest projected point, the

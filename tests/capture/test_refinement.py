@@ -87,6 +87,27 @@ def test_refinement_undoes_a_20_degree_perturbation(actor):
     assert concatenate_motions([refined, refined], [1, 2]).n_frames == 2
 
 
+def test_a_camera_that_cuts_the_body_off_neither_pulls_the_legs_into_view_nor_loses_them(actor):
+    """One camera sees only the upper half of the body (a window of its image, as footage
+    with rows missing would). Beyond its border is unknown: the refinement lands where it
+    lands with the whole view, and the legs it cannot see are not dragged up into it."""
+    cameras, truth, offset, masks = _scene(actor)
+    rows = np.nonzero(masks[0].any(axis=1))[0]
+    cut_at = int(rows[0] + 0.5 * (rows[-1] - rows[0]))
+    cut_cameras = [cameras[0].cropped((0, 0, cameras[0].width, cut_at)), *cameras[1:]]
+    cut_masks = [masks[0][:cut_at], *masks[1:]]
+    assert cut_masks[0][-1].any()  # the silhouette runs off the bottom edge
+    bad = _perturb(actor, truth)
+    refiner = SilhouetteRefiner(max_nfev=25).fit(actor)
+    whole, _ = refiner.refine(bad, cameras, masks, offset=offset)
+    cut, _ = refiner.refine(bad, cut_cameras, cut_masks, offset=offset)
+    legs = ["lfemur", "ltibia", "rfemur", "rtibia"]
+    for bones in (None, legs):
+        error_whole = evaluate_motions(actor.skeleton, truth, whole, bones=bones)["bone_axis_deg"]
+        error_cut = evaluate_motions(actor.skeleton, truth, cut, bones=bones)["bone_axis_deg"]
+        assert error_cut < error_whole + 1.0, (bones, error_whole, error_cut)
+
+
 def test_refinement_checks_its_input(actor):
     cameras, truth, offset, masks = _scene(actor)
     with pytest.raises(PipelineError):
