@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..actor import load_actor
 from ..cameras import load_calibration
 from ..core import PipelineError, Progress, atomic_directory, run_blender_job
 from ..learn import TrainedModel, open_model, rotations_to_motion
@@ -23,6 +24,7 @@ from .footage import open_image_folders, open_videos, parse_camera_files, read_b
 from .refine_take import refine_sequence
 from .root_tracking import RootTracker, world_to_asf_root
 from .segmentation import silhouette_stream
+from .silhouette_check import SilhouetteAgreement, judge_capture
 from .temporal_smoothing import confidence_from_quality, smooth_rotations, smooth_translations
 
 SEGMENT_SCALE_MIN = 0.25  # segment at no less than 1/4 of the calibrated size (see segmentation)
@@ -105,24 +107,28 @@ def capture(
     if refine and refine_passes < 1:
         raise PipelineError(f"--refine-passes must be 1 or more, got {refine_passes}")
     model = open_model(model_path)
-    cams, model_scale = _model_cameras(model, load_calibration(cameras_path))
+    calibration = load_calibration(cameras_path)
+    cams, model_scale = _model_cameras(model, calibration)
     work_scale = min(1.0, max(model_scale, SEGMENT_SCALE_MIN))
+    if videos is not None and not isinstance(videos, dict):
+        videos = parse_camera_files(videos)
+    judges = _judging_cameras(calibration, model.camera_names, videos, frames_dir or masks_dir)
+    notes = []
+    if background is not None and judges:
+        judges, notes = _with_plates(judges, background)
     if videos is not None:
-        footage = open_videos(
-            cams,
-            parse_camera_files(videos) if not isinstance(videos, dict) else videos,
-            scale=work_scale,
-            first_frame=first_frame,
-        )
+        footage = open_videos(cams + judges, videos, scale=work_scale, first_frame=first_frame)
     elif frames_dir is not None:
-        footage = open_image_folders(cams, frames_dir, "images", scale=work_scale)
+        footage = open_image_folders(cams + judges, frames_dir, "images", scale=work_scale)
     else:
-        footage = open_image_folders(cams, masks_dir, "masks", scale=work_scale)
+        footage = open_image_folders(cams + judges, masks_dir, "masks", scale=work_scale)
+    for note in notes:
+        footage.quality.note(note)
     is_colour = not footage.is_mask
     plates = None
     if is_colour:
         if background is not None:
-            plates = read_background_plates(cams, background, scale=work_scale)
+            plates = read_background_plates(cams + judges, background, scale=work_scale)
         elif not background_frames:
             raise PipelineError(
                 "colour footage needs a background: --background DIR with "
@@ -142,7 +148,7 @@ def capture(
     results = {"frames": [], "rotations": [], "world": [], "quality": [], "views": []}
     with atomic_directory(out) as tmp:
         mask_dir = tmp / "masks"
-        for name in names:
+        for name in footage.names:
             (mask_dir / name).mkdir(parents=True)
         stream = silhouette_stream(
             footage, plates=plates, background_frames=None if plates is not None else background_frames
@@ -193,7 +199,7 @@ def capture(
         frames, masks_work = [], []
         for frame, masks in stream:
             row = [masks.get(n) for n in names]
-            for n, m in zip(names, row):
+            for n, m in masks.items():
                 if m is not None:
                     cv2.imwrite(str(mask_dir / n / f"{frame:06d}.png"), m)
             frames.append(int(frame))
@@ -238,7 +244,10 @@ def capture(
         write_amc(raw, model.skeleton, tmp / "capture_raw.amc")
         write_amc(final, model.skeleton, tmp / "capture.amc")
         write_bvh(model.skeleton, final, tmp / "capture.bvh", fps=fps)
-        report = _quality_report(frame_ids, names, present, qual, lost, weights, footage.quality)
+        agreement = _judge(model, final, footage.cameras, mask_dir)
+        report = _quality_report(
+            frame_ids, names, present, qual, lost, weights, footage.quality, agreement, [c.name for c in judges]
+        )
         (tmp / "quality.json").write_text(json.dumps(report, indent=1) + "\n")
     if blend:
         run_blender_job(
@@ -252,12 +261,58 @@ def capture(
     return report["summary"]
 
 
-def _quality_report(frame_ids, names, present, qual, lost, weights, record) -> dict:
+def _judging_cameras(calibration, used, videos, folder) -> list:
+    """Calibrated cameras with footage that the model does not use, in calibration order:
+    they are segmented from their own footage and judge the capture."""
+    if videos is not None:
+        return [c for c in calibration if c.name not in used and c.name in videos]
+    return [c for c in calibration if c.name not in used and (Path(folder) / c.name).is_dir()]
+
+
+def _with_plates(judges, folder) -> tuple[list, list[str]]:
+    """The judging cameras that have a clean plate in ``folder``, and a note for each that
+    has none (it is then left out: a model camera's plate is required, a judge's is not)."""
+    kept, notes = [], []
+    for cam in judges:
+        try:
+            read_background_plates([cam], folder)
+        except PipelineError as error:
+            notes.append(f"camera {cam.name!r} is not judged: {error}")
+            continue
+        kept.append(cam)
+    return kept, notes
+
+
+def _judge(model, motion, cameras, mask_dir) -> SilhouetteAgreement | None:
+    """The captured motion's silhouettes against the segmented masks in every camera with
+    footage (None when the model keeps no actor to pose)."""
+    if model.actor_dir is None:
+        return None
+    actor = load_actor(model.actor_dir)
+
+    def observed(frame, name):
+        path = mask_dir / name / f"{frame:06d}.png"
+        return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+
+    with Progress(motion.n_frames, label="judge", unit="frames") as progress:
+
+        def count(frame, rendered):
+            progress.update(1)
+
+        return judge_capture(actor, model.skeleton, motion, cameras, observed, on_frame=count)
+
+
+def _quality_report(frame_ids, names, present, qual, lost, weights, record, agreement=None, judges=()) -> dict:
     frames = []
     for i, frame in enumerate(frame_ids):
         cams = {}
         for c, name in enumerate(names):
             cams[name] = {"silhouette": bool(present[i, c]), "flags": record.camera_flags(int(frame), name)}
+        for name in judges:
+            cams[name] = {"used": False, "flags": record.camera_flags(int(frame), name)}
+        if agreement is not None:
+            for name in cams:
+                cams[name]["iou"] = agreement.frame(int(frame), name)
         flags = []
         if not present[i].any():
             flags.append("no_silhouette_interpolated")
@@ -282,5 +337,7 @@ def _quality_report(frame_ids, names, present, qual, lost, weights, record) -> d
         "off_manifold_frames": int(np.sum(qual["off_manifold"])),
         "root_interpolated_frames": int(lost.sum()),
         "median_distance_ratio": float(np.median(qual["distance_ratio"])),
+        "iou": agreement.summary() if agreement is not None else None,
+        "unused_cameras": list(judges),
     }
     return {"summary": summary, "notes": list(getattr(record, "notes", [])), "frames": frames}

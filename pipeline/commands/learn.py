@@ -49,6 +49,13 @@ def register(subparsers):
     p.add_argument("--mu", type=float, help="weight of the pose graph against the image graph")
     p.add_argument("--mode", choices=("fast", "exact"), help="default placement of new frames")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--cameras",
+        nargs="+",
+        metavar="NAME",
+        help="train on these of the dataset's cameras only (default all); a capture can then "
+        "judge itself in a camera the model does not use",
+    )
     p.set_defaults(func=_train)
 
     q = subparsers.add_parser(
@@ -140,6 +147,7 @@ def _train(args) -> int:
         extra_motions=args.extra_poses,
         synthetic=args.synthetic,
         seed=args.seed,
+        cameras=args.cameras,
         **params,
     )
     print(

@@ -150,13 +150,42 @@ def method_defaults(method: str, rotations, names) -> tuple[dict, str]:
     return {}, ""
 
 
+def chosen_cameras(dataset: Dataset, cameras=None) -> tuple[list[str], list]:
+    """The camera names a model trains on (all the dataset's, or the ``cameras`` named, in
+    the order given) and their image sizes; an unknown or repeated name is an error."""
+    if cameras is None:
+        return list(dataset.camera_names), list(dataset.image_sizes)
+    cameras = list(cameras)
+    if not cameras:
+        raise PipelineError("--cameras names no camera")
+    for name in cameras:
+        if name not in dataset.camera_names:
+            raise PipelineError(
+                f"{dataset.path}: no camera {name!r} to train on (its cameras: {', '.join(dataset.camera_names)})"
+            )
+        if cameras.count(name) > 1:
+            raise PipelineError(f"--cameras names camera {name!r} twice")
+    sizes = [dataset.image_sizes[dataset.camera_names.index(n)] for n in cameras]
+    return cameras, sizes
+
+
 def train_model(
-    dataset_paths, out, method: str = "aligned", extra_motions=(), synthetic: int = 0, seed: int = 0, **params
+    dataset_paths,
+    out,
+    method: str = "aligned",
+    extra_motions=(),
+    synthetic: int = 0,
+    seed: int = 0,
+    cameras=None,
+    **params,
 ) -> TrainedModel:
     """Fit an estimator on one or more datasets of the same actor and cameras; write MODEL.
-    Parameters not given take :func:`method_defaults` where the data calls for them."""
+    ``cameras``: train on these of the datasets' views only (default all), e.g. to keep one
+    camera out for judging a capture. Parameters not given take :func:`method_defaults`
+    where the data calls for them."""
     datasets = [open_dataset(p) for p in dataset_paths]
     _check_compatible(datasets)
+    camera_names, image_sizes = chosen_cameras(datasets[0], cameras)
     skeleton = datasets[0].skeleton
     names = ["root", *skeleton.topological_order()]
     defaults = {
@@ -171,7 +200,7 @@ def train_model(
     prep = estimator.preprocessor()
     total = sum(d.n_frames for d in datasets)
     with Progress(total, label="features", unit="frames") as progress:
-        parts = [dataset_features(d, prep, datasets[0].camera_names, progress) for d in datasets]
+        parts = [dataset_features(d, prep, camera_names, progress) for d in datasets]
     features = np.concatenate([p[0] for p in parts])
     extra = None
     extra_sets = []
@@ -193,8 +222,8 @@ def train_model(
         "format": TRAINING_FORMAT,
         "format_version": TRAINING_FORMAT_VERSION,
         "method": method,
-        "cameras": datasets[0].camera_names,
-        "image_sizes": datasets[0].image_sizes,
+        "cameras": camera_names,
+        "image_sizes": image_sizes,
         "bones": names,
         "datasets": [str(Path(p).resolve()) for p in dataset_paths],
         "n_frames": int(features.shape[0]),

@@ -6,6 +6,7 @@ Takes an actor, poses and cameras; gives a DATASET of silhouettes (and colour im
 """
 
 from .dataset import Dataset, open_dataset
+from .raster import RasterRenderer
 from .render_dataset import render_dataset
 
-__all__ = ["Dataset", "open_dataset", "render_dataset"]
+__all__ = ["Dataset", "RasterRenderer", "open_dataset", "render_dataset"]
