@@ -15,6 +15,7 @@ by construction.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from ..core import asf_to_world
@@ -58,10 +59,12 @@ class SilhouetteAgreement:
         return out
 
 
-def posed_world_vertices(actor, skeleton, motion, frame: int) -> np.ndarray:
-    """World vertices (V, 3) of ``actor`` in frame index ``frame`` of ``motion`` (on
-    ``skeleton``, root translation included)."""
-    return asf_to_world(actor.pose_vertices(motion.select([frame]), skeleton)[0])
+def posed_world_vertices(actor, skeleton, motion, batch: int = 32):
+    """World vertices (V, 3) of ``actor`` posed by each frame of ``motion`` (on ``skeleton``,
+    root translation included), skinned ``batch`` frames at a time."""
+    for start in range(0, motion.n_frames, batch):
+        rows = list(range(start, min(start + batch, motion.n_frames)))
+        yield from asf_to_world(actor.pose_vertices(motion.select(rows), skeleton))
 
 
 def judge_capture(actor, skeleton, motion, cameras, observed, on_frame=None) -> SilhouetteAgreement:
@@ -70,10 +73,45 @@ def judge_capture(actor, skeleton, motion, cameras, observed, on_frame=None) -> 
     (frame_id, {camera: rendered mask})`` sees every rendered frame (overlays)."""
     agreement = SilhouetteAgreement([c.name for c in cameras])
     renderer = RasterRenderer(cameras)
-    for f, frame_id in enumerate(motion.frame_ids):
-        rendered = renderer.render(posed_world_vertices(actor, skeleton, motion, f), actor.faces)
+    posed = posed_world_vertices(actor, skeleton, motion)
+    for frame_id, vertices in zip(motion.frame_ids, posed):
+        rendered = renderer.render(vertices, actor.faces)
         for cam, mask in zip(renderer.cameras, rendered):
             agreement.add(int(frame_id), cam.name, mask, observed(int(frame_id), cam.name))
         if on_frame is not None:
             on_frame(int(frame_id), {cam.name: mask for cam, mask in zip(renderer.cameras, rendered)})
     return agreement
+
+
+def pick_frames(frame_ids, count: int = 4) -> list[int]:
+    """``count`` frame numbers spread evenly over a take (all of them if it is shorter)."""
+    frame_ids = list(frame_ids)
+    if len(frame_ids) <= count:
+        return [int(f) for f in frame_ids]
+    return [int(frame_ids[i]) for i in np.linspace(0, len(frame_ids) - 1, count).round().astype(int)]
+
+
+OUTLINE_BGR = (0, 220, 255)  # the posed model's outline: yellow
+SKELETON_BGR = (40, 40, 230)  # its bones: red
+
+
+def overlay_view(image, camera, rendered, starts, ends, label: str = "") -> np.ndarray:
+    """One camera's frame (BGR, or a mask) with the posed model's outline (the contour of its
+    ``rendered`` silhouette), its skeleton (world bone ``starts``/``ends``, (J, 3)) and a
+    label drawn over it, at the camera's size."""
+    image = np.asarray(image)
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    out = np.ascontiguousarray(image.copy())
+    width = max(1, int(round(out.shape[0] / 400)))
+    contours, _ = cv2.findContours((np.asarray(rendered) > 0).astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(out, contours, -1, OUTLINE_BGR, width, cv2.LINE_AA)
+    a, b = camera.project(starts), camera.project(ends)
+    for p, q in zip(a, b):
+        if np.all(np.isfinite(p)) and np.all(np.isfinite(q)) and np.all(np.abs(np.r_[p, q]) < 1e5):
+            cv2.line(out, tuple(int(v) for v in p), tuple(int(v) for v in q), SKELETON_BGR, width + 1, cv2.LINE_AA)
+    if label:
+        scale = out.shape[0] / 600
+        cv2.putText(out, label, (5, int(22 * scale) + 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6 * scale, (0, 0, 0), 3)
+        cv2.putText(out, label, (5, int(22 * scale) + 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6 * scale, (255, 255, 255), 1)
+    return out

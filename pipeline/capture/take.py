@@ -16,17 +16,18 @@ import numpy as np
 
 from ..actor import load_actor
 from ..cameras import load_calibration
-from ..core import PipelineError, Progress, atomic_directory, run_blender_job
+from ..core import PipelineError, Progress, asf_to_world, atomic_directory, run_blender_job
 from ..learn import TrainedModel, open_model, rotations_to_motion
-from ..motion import write_amc, write_asf, write_bvh
+from ..motion import forward_kinematics, write_amc, write_asf, write_bvh
 from .apply_model import BodyPoints, fill_position_gaps, refiner_for_model
 from .footage import open_image_folders, open_videos, parse_camera_files, read_background_plates
 from .refine_take import refine_sequence
 from .root_tracking import RootTracker, world_to_asf_root
 from .segmentation import silhouette_stream
-from .silhouette_check import SilhouetteAgreement, judge_capture
+from .silhouette_check import SilhouetteAgreement, judge_capture, overlay_view, pick_frames
 from .temporal_smoothing import confidence_from_quality, smooth_rotations, smooth_translations
 
+OVERLAY_FRAMES = 4  # frames of the take drawn with the posed model over every camera (TAKE_DIR/overlays)
 SEGMENT_SCALE_MIN = 0.25  # segment at no less than 1/4 of the calibrated size (see segmentation)
 
 
@@ -244,9 +245,13 @@ def capture(
         write_amc(raw, model.skeleton, tmp / "capture_raw.amc")
         write_amc(final, model.skeleton, tmp / "capture.amc")
         write_bvh(model.skeleton, final, tmp / "capture.bvh", fps=fps)
-        agreement = _judge(model, final, footage.cameras, mask_dir)
+        record = footage.quality  # the overlays read the footage again, which starts a new record
+        shown = pick_frames(frame_ids, OVERLAY_FRAMES)
+        agreement, rendered = _judge(model, final, footage.cameras, mask_dir, shown)
+        if rendered:
+            _write_overlays(tmp / "overlays", footage, final, model.skeleton, rendered, agreement, judges)
         report = _quality_report(
-            frame_ids, names, present, qual, lost, weights, footage.quality, agreement, [c.name for c in judges]
+            frame_ids, names, present, qual, lost, weights, record, agreement, [c.name for c in judges]
         )
         (tmp / "quality.json").write_text(json.dumps(report, indent=1) + "\n")
     if blend:
@@ -283,12 +288,14 @@ def _with_plates(judges, folder) -> tuple[list, list[str]]:
     return kept, notes
 
 
-def _judge(model, motion, cameras, mask_dir) -> SilhouetteAgreement | None:
+def _judge(model, motion, cameras, mask_dir, shown) -> tuple[SilhouetteAgreement | None, dict]:
     """The captured motion's silhouettes against the segmented masks in every camera with
-    footage (None when the model keeps no actor to pose)."""
+    footage, and the rendered masks of the ``shown`` frames ({frame: {camera: mask}});
+    (None, {}) when the model keeps no actor to pose."""
     if model.actor_dir is None:
-        return None
+        return None, {}
     actor = load_actor(model.actor_dir)
+    kept = {}
 
     def observed(frame, name):
         path = mask_dir / name / f"{frame:06d}.png"
@@ -296,10 +303,40 @@ def _judge(model, motion, cameras, mask_dir) -> SilhouetteAgreement | None:
 
     with Progress(motion.n_frames, label="judge", unit="frames") as progress:
 
-        def count(frame, rendered):
+        def keep(frame, rendered):
+            if frame in shown:
+                kept[frame] = rendered
             progress.update(1)
 
-        return judge_capture(actor, model.skeleton, motion, cameras, observed, on_frame=count)
+        agreement = judge_capture(actor, model.skeleton, motion, cameras, observed, on_frame=keep)
+    return agreement, kept
+
+
+def _write_overlays(folder, footage, motion, skeleton, rendered, agreement, judges) -> None:
+    """``folder/<frame>.jpg`` for each frame in ``rendered``: every camera's footage side by
+    side with the posed model's outline and skeleton, and its IoU (the cameras the model does
+    not use marked so)."""
+    folder.mkdir()
+    pose = forward_kinematics(skeleton, motion)
+    row_of = {int(f): i for i, f in enumerate(motion.frame_ids)}
+    unused = {c.name for c in judges}
+    for frame, images in footage.frames():
+        if frame not in rendered:
+            continue
+        row = row_of[frame]
+        starts, ends = asf_to_world(pose.starts[row]), asf_to_world(pose.ends[row])
+        views = []
+        for cam in footage.cameras:
+            image = images.get(cam.name)
+            if image is None:
+                image = np.zeros((cam.height, cam.width, 3), np.uint8)
+            iou = agreement.frame(frame, cam.name)
+            label = f"{cam.name} IoU {iou:.2f}" if iou is not None else f"{cam.name} no silhouette"
+            label += " unused" if cam.name in unused else ""
+            views.append(overlay_view(image, cam, rendered[frame][cam.name], starts, ends, label))
+        height = max(v.shape[0] for v in views)
+        views = [np.pad(v, ((0, height - v.shape[0]), (0, 4), (0, 0))) for v in views]
+        cv2.imwrite(str(folder / f"{frame:06d}.jpg"), np.concatenate(views, axis=1), [cv2.IMWRITE_JPEG_QUALITY, 88])
 
 
 def _quality_report(frame_ids, names, present, qual, lost, weights, record, agreement=None, judges=()) -> dict:

@@ -45,6 +45,10 @@ def test_a_camera_the_model_does_not_use_judges_the_capture(trained, tmp_path):
         _ok(run_cli("capture", tmp_path / "model3", "--cameras", CALIB, "--masks", tmp_path / name, "--out", take))
         reports[name] = json.loads((take / "quality.json").read_text())
         assert sorted(p.name for p in (take / "masks").iterdir()) == sorted(cams)
+        overlays = sorted((take / "overlays").glob("*.jpg"))
+        assert len(overlays) == 4
+        strip = cv2.imread(str(overlays[0]))
+        assert strip.shape[0] == test.image_sizes[0][1] * 4  # masks are segmented at 1/4 of the calibrated size
 
     good = reports["masks"]
     assert good["summary"]["unused_cameras"] == [held]
