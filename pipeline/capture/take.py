@@ -19,7 +19,7 @@ from ..core import PipelineError, Progress, atomic_directory, run_blender_job
 from ..learn import TrainedModel, open_model, rotations_to_motion
 from ..motion import write_amc, write_asf, write_bvh
 from .apply_model import BodyPoints, fill_position_gaps, refiner_for_model
-from .footage import open_image_folders, open_videos, parse_camera_files, read_background_plates
+from .footage import open_image_folders, open_videos, parse_camera_files, parse_camera_offsets, read_background_plates
 from .refine_take import refine_sequence
 from .root_tracking import RootTracker, world_to_asf_root
 from .segmentation import silhouette_stream
@@ -84,7 +84,7 @@ def capture(
     background_frames=None,
     blend=None,
     smooth: float = 1.0,
-    fps: float = 120.0,
+    fps: float | None = None,
     mode: str = "fast",
     batch: int = 128,
     first_frame: int = 0,
@@ -92,37 +92,55 @@ def capture(
     refine_starts: int = 0,
     refine_passes: int = 3,
     refine_search: bool = True,
+    offsets=None,
+    references=None,
+    trim: bool = False,
 ) -> dict:
     """Run a whole capture; returns a summary dict. ``smooth`` is in seconds-free units:
-    the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off)."""
+    the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off).
+
+    ``fps`` None takes the videos' rate (image folders: the footage module's default);
+    ``offsets`` ({camera: K} or ``--offset`` items), ``references`` ({camera: file} or
+    ``--reference`` items) and ``trim`` are passed on to the footage (see
+    :mod:`pipeline.capture.footage`)."""
     sources = [s is not None for s in (videos, frames_dir, masks_dir)]
     if sum(sources) != 1:
         raise PipelineError("give exactly one of --videos, --frames or --masks")
     if smooth < 0 or not math.isfinite(smooth):
         raise PipelineError(f"--smooth must be 0 or more, got {smooth}")
-    if fps <= 0:
+    if fps is not None and not fps > 0:
         raise PipelineError(f"--fps must be positive, got {fps}")
     if refine and refine_passes < 1:
         raise PipelineError(f"--refine-passes must be 1 or more, got {refine_passes}")
     model = open_model(model_path)
     cams, model_scale = _model_cameras(model, load_calibration(cameras_path))
     work_scale = min(1.0, max(model_scale, SEGMENT_SCALE_MIN))
+    if offsets is not None and not isinstance(offsets, dict):
+        offsets = parse_camera_offsets(offsets)
+    if references is not None and not isinstance(references, dict):
+        references = parse_camera_files(references, "--reference")
+    options = dict(scale=work_scale, fps=fps, offsets=offsets, references=references, trim=trim)
     if videos is not None:
         footage = open_videos(
             cams,
             parse_camera_files(videos) if not isinstance(videos, dict) else videos,
-            scale=work_scale,
             first_frame=first_frame,
+            **options,
         )
     elif frames_dir is not None:
-        footage = open_image_folders(cams, frames_dir, "images", scale=work_scale)
+        footage = open_image_folders(cams, frames_dir, "images", **options)
     else:
-        footage = open_image_folders(cams, masks_dir, "masks", scale=work_scale)
+        footage = open_image_folders(cams, masks_dir, "masks", **options)
+    fps = footage.fps
+    footage_record = footage.describe()
     is_colour = not footage.is_mask
     plates = None
     if is_colour:
         if background is not None:
-            plates = read_background_plates(cams, background, scale=work_scale)
+            footage_record["background_plates"] = {}
+            plates = read_background_plates(
+                cams, background, scale=work_scale, references=references, record=footage_record["background_plates"]
+            )
         elif not background_frames:
             raise PipelineError(
                 "colour footage needs a background: --background DIR with "
@@ -239,6 +257,7 @@ def capture(
         write_amc(final, model.skeleton, tmp / "capture.amc")
         write_bvh(model.skeleton, final, tmp / "capture.bvh", fps=fps)
         report = _quality_report(frame_ids, names, present, qual, lost, weights, footage.quality)
+        report["footage"] = footage_record
         (tmp / "quality.json").write_text(json.dumps(report, indent=1) + "\n")
     if blend:
         run_blender_job(

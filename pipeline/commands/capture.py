@@ -39,10 +39,31 @@ def register(subparsers):
         metavar="STRENGTH",
         help="temporal smoothing: 1 removes wiggles faster than 1/12 s; 0 turns it off",
     )
-    p.add_argument("--fps", type=float, default=120.0, help="frame rate of the footage (default 120)")
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=None,
+        help="frame rate of the footage; default: the videos' own rate (image folders: 120)",
+    )
     p.add_argument("--mode", choices=("fast", "exact"), default="fast", help="placement of new frames")
     add_refine_arguments(p)
     p.add_argument("--first-frame", type=int, default=0, help="frame number of a video's first frame")
+    p.add_argument(
+        "--offset",
+        nargs="+",
+        metavar="CAM=K",
+        help="CAM's frame n+K is simultaneous with the other cameras' frame n (K may be negative)",
+    )
+    p.add_argument(
+        "--reference",
+        nargs="+",
+        metavar="CAM=FILE",
+        help="a video or image of CAM at the calibrated size in the same room (e.g. another take), "
+        "to place footage or plates of another size by registration",
+    )
+    p.add_argument(
+        "--trim", action="store_true", help="capture only the frames every camera has (videos of different lengths)"
+    )
     p.set_defaults(func=_capture)
 
 
@@ -64,6 +85,9 @@ def _capture(args) -> int:
         fps=args.fps,
         mode=args.mode,
         first_frame=args.first_frame,
+        offsets=args.offset,
+        references=args.reference,
+        trim=args.trim,
         refine=args.refine,
         refine_starts=args.refine_starts,
         refine_passes=args.refine_passes,
