@@ -18,8 +18,8 @@ hypotheses are tried, each over every whole-pixel offset:
 Both compare gradient images (robust to exposure changes between takes) by normalised
 cross-correlation over the part of the image every candidate covers, using the median of
 several frames of each side so a moving person counts little. The best candidate must
-score at least :data:`MIN_SCORE` and beat every candidate that is not its direct
-neighbour, in either hypothesis, by :data:`MIN_MARGIN`; otherwise, or when the difference
+score at least :data:`MIN_SCORE` and beat the other hypothesis and any second peak of
+its own by :data:`MIN_MARGIN`; otherwise, or when the difference
 is more than :data:`MAX_MISMATCH` of a side, the footage is refused with a
 :class:`FileFormatError` that names the camera, the file, both sizes and what to do.
 """
@@ -40,8 +40,9 @@ from ..core import FileFormatError
 MAX_MISMATCH = 0.02
 # The registration's best candidate needs this correlation of the gradient images …
 MIN_SCORE = 0.3
-# … and this lead over every candidate that is not its direct neighbour (neighbouring
-# offsets of a slightly blurred video correlate almost as well as the best).
+# … and this lead over every other explanation: the best of the other hypothesis and any
+# second peak of its own (the offsets next to a peak correlate almost as well: shoulders
+# of one peak, not rivals).
 MIN_MARGIN = 0.1
 # Frames whose median stands for a video (or a folder) in the registration.
 REGISTRATION_FRAMES = 9
@@ -192,7 +193,11 @@ def hypotheses(size, calibrated) -> list[dict]:
 
 
 def register(source_grey, reference_grey, size, calibrated) -> tuple[dict, list[dict]]:
-    """Score every offset of every hypothesis; returns (best, all candidates)."""
+    """Score every offset of every hypothesis; returns (best, all candidates).
+
+    A crop or pad is tried at whole-pixel offsets by slicing; a rescaled frame is warped
+    at each half-pixel offset (its placement is resampled anyway, and a half-pixel error
+    costs a fine texture most of its correlation)."""
     W, H = calibrated
     ref_g = _gradients(reference_grey)
     candidates = []
@@ -200,56 +205,60 @@ def register(source_grey, reference_grey, size, calibrated) -> tuple[dict, list[
         if not hyp["small"]:
             continue
         scale, axis, diff = hyp["scale"], hyp["axis"], hyp["diff"]
-        cal = (W, H)[axis]
+        cal, other = (W, H)[axis], (H, W)[axis]
         extent = cal - diff
         lo, hi = (0, int(math.floor(diff))) if diff > 0 else (int(math.ceil(diff)), 0)
-        # the source in calibrated geometry at offset 0, on a canvas big enough for it
-        canvas = (int(math.ceil(scale * size[0])), int(math.ceil(scale * size[1])))
-        if scale == 1.0:
-            placed = source_grey
-        else:
-            placed = warp_to_calibrated(source_grey, scale, (0.0, 0.0), canvas)
-        src_g = _gradients(placed)
         # the calibrated span every candidate covers (so all are compared on equal terms)
         a = max(0, hi) + _EDGE
         b = int(math.floor(min(cal, lo + extent))) - _EDGE
-        other = (H, W)[axis]
-        if axis == 0:
-            ref_vec = _unit([g[_EDGE : other - _EDGE, a:b] for g in ref_g])
-        else:
-            ref_vec = _unit([g[a:b, _EDGE : other - _EDGE] for g in ref_g])
-        scores = []
-        for off in range(lo, hi + 1):
+
+        def span(g, shift=0):
             if axis == 0:
-                src_vec = _unit([g[_EDGE : other - _EDGE, a - off : b - off] for g in src_g])
+                return g[_EDGE : other - _EDGE, a - shift : b - shift]
+            return g[a - shift : b - shift, _EDGE : other - _EDGE]
+
+        ref_vec = _unit([span(g) for g in ref_g])
+        if scale == 1.0:
+            src_g = _gradients(source_grey)
+            steps = [float(o) for o in range(lo, hi + 1)]
+        else:
+            steps = [lo + 0.5 * i for i in range(2 * (hi - lo) + 1)]
+        for off in steps:
+            if scale == 1.0:
+                parts = [span(g, int(off)) for g in src_g]
             else:
-                src_vec = _unit([g[a - off : b - off, _EDGE : other - _EDGE] for g in src_g])
-            scores.append(float(np.dot(ref_vec, src_vec)))
-        for i, score in enumerate(scores):
-            candidates.append({"axis": axis, "scale": scale, "offset": lo + i, "score": score, "_scores": scores})
+                shift = [0.0, 0.0]
+                shift[axis] = off
+                parts = [span(g) for g in _gradients(warp_to_calibrated(source_grey, scale, shift, (W, H)))]
+            candidates.append(
+                {"axis": axis, "scale": scale, "offset": off, "score": float(np.dot(ref_vec, _unit(parts)))}
+            )
     if not candidates:
         return None, []
-    best = max(candidates, key=lambda c: c["score"])
-    rivals = [
-        c["score"]
-        for c in candidates
-        if c is not best and not (c["axis"] == best["axis"] and abs(c["offset"] - best["offset"]) <= 1)
-    ]
-    best = dict(best)
+    best = dict(max(candidates, key=lambda c: c["score"]))
+    # The rivals are other explanations: the other hypothesis, and a second peak of the
+    # best one (a repeating texture); the best one's own shoulders are not.
+    rivals = []
+    for axis in {c["axis"] for c in candidates}:
+        row = [c for c in candidates if c["axis"] == axis]
+        if axis != best["axis"]:
+            rivals.append(max(c["score"] for c in row))
+            continue
+        for i, c in enumerate(row):
+            left = row[i - 1]["score"] if i > 0 else -np.inf
+            right = row[i + 1]["score"] if i + 1 < len(row) else -np.inf
+            if c["score"] >= max(left, right) and abs(c["offset"] - best["offset"]) > 1:
+                rivals.append(c["score"])
     best["runner_up"] = max(rivals) if rivals else -1.0
-    # sub-pixel peak only where the frame is resampled anyway (a crop is whole pixels)
-    scores = best.pop("_scores")
-    best["subpixel"] = float(best["offset"])
-    if best["scale"] != 1.0:
-        lo = min(c["offset"] for c in candidates if c["axis"] == best["axis"])
-        i = best["offset"] - lo
-        if 0 < i < len(scores) - 1:
-            left, mid, right = scores[i - 1], scores[i], scores[i + 1]
-            curve = left - 2 * mid + right
+    best["subpixel"] = best["offset"]
+    if best["scale"] != 1.0:  # a parabola through the peak and its half-pixel neighbours
+        around = {c["offset"]: c["score"] for c in candidates if c["axis"] == best["axis"]}
+        left, right = around.get(best["offset"] - 0.5), around.get(best["offset"] + 0.5)
+        if left is not None and right is not None:
+            curve = left - 2 * best["score"] + right
             if curve < 0:
-                best["subpixel"] = best["offset"] + float(np.clip(0.5 * (left - right) / curve, -0.5, 0.5))
-    table = [{k: v for k, v in c.items() if k != "_scores"} for c in candidates]
-    return best, table
+                best["subpixel"] = best["offset"] + 0.5 * float(np.clip(0.5 * (left - right) / curve, -0.5, 0.5))
+    return best, candidates
 
 
 def mismatch_hint(size, calibrated) -> str:
