@@ -14,11 +14,32 @@ frame is yielded for every number any camera has; a camera without that frame gi
 ``None`` and the gap goes into the :class:`QualityRecord`. Files that cannot be decoded
 are reported and treated as missing.
 
-Images whose size differs from the calibration are resized to it when the aspect ratio
-agrees (a proxy or downscaled export; reported as ``rescaled``) and rejected with a
-:class:`PipelineError` otherwise. ``scale`` sets a working resolution for the whole take
-(e.g. 0.25 to segment at a quarter of the calibrated size); :attr:`Footage.cameras` are
-the calibrated cameras at that resolution, so projections stay exact.
+Sizes are decided per camera from evidence when the footage is opened (rules in
+:mod:`pipeline.capture.footage_size`): the calibrated size is used as it is; an exact
+uniform scale of it (a 544x960 proxy of 1088x1920) is resized (``scaled``); any other size
+is placed by registering the footage against a *reference* of the same camera at the
+calibrated size in the same static room (``references``, the ``--reference CAM=FILE``
+option: a video or an image, e.g. another take) — a crop or pad goes in without
+resampling, zeros where the footage has no pixels, and :meth:`Footage.valid_region` says
+which part of each working image is real. Without a reference, without one clear
+registration peak, or for another aspect ratio, the footage is refused with an error
+naming the camera, the file and both sizes. ``scale`` sets a working resolution for the
+whole take (e.g. 0.25 to segment at a quarter of the calibrated size);
+:attr:`Footage.cameras` are the calibrated cameras at that resolution, so projections stay
+exact. Background plates follow the same rules (:func:`read_background_plates`).
+
+Frame rate: an explicit ``fps`` wins; otherwise the videos' own rate. Videos whose rates
+disagree beyond rounding (59.94 and 60 agree, 30 and 60 do not) are refused, ``fps`` or
+not, because frames are paired by number. Image folders carry no rate: without ``fps``
+they get :data:`DEFAULT_FPS` (120, what the command line always used), said in the notes.
+
+``offsets`` (``--offset CAM=K``): camera CAM's frame n + K is simultaneous with the other
+cameras' frame n (its frame numbers are lowered by K; K may be negative). Videos that
+differ in length after the offsets are refused unless ``trim`` (``--trim``) keeps only the
+frames every camera has; folders with gaps are reported frame by frame as before, and
+``trim`` limits them to the common range too. :meth:`Footage.describe` records all of it
+(per camera: size, calibrated size, decision, scale, offset, valid region, reference,
+registration score and runner-up; the rate and its source; offsets; frame range).
 
 Memory is bounded: videos are decoded one frame at a time and folders are listed but read
 one file per camera per frame. A :class:`Footage` can be iterated more than once (each pass
@@ -64,7 +85,8 @@ class QualityRecord:
     """Problems found per frame and camera by every capture stage.
 
     ``flags[frame][camera]`` is a list of ``(flag, detail)``. Flags used by the pipeline:
-    ``missing``, ``unreadable``, ``rescaled`` (footage); ``empty``, ``too_large``,
+    ``missing``, ``unreadable`` (footage; size decisions are take-wide, in
+    :meth:`Footage.describe`); ``empty``, ``too_large``,
     ``touches_border`` (segmentation); ``outlier_view`` (root tracking). ``notes`` holds
     take-wide remarks (a video shorter than its header says, …).
     """

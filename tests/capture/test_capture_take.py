@@ -148,6 +148,9 @@ def test_capture_from_masks_with_gaps_and_a_blend(trained, tmp_path):
         assert (take / name).is_file()
     assert len(list((take / "masks" / cams[1]).glob("*.png"))) == test.n_frames - 1
     quality = json.loads((take / "quality.json").read_text())
+    # masks written at twice the calibrated size: an exact uniform scale, recorded
+    assert quality["footage"]["cameras"][cams[0]]["decision"] == "scaled"
+    assert quality["footage"]["fps"] == 20 and quality["footage"]["fps_source"] == "given"
     frame = next(f for f in quality["frames"] if f["frame"] == fid)
     assert frame["cameras"][cams[1]]["silhouette"] is False and "missing" in frame["cameras"][cams[1]]["flags"]
     raw = _evaluate(trained, take / "capture_raw.amc")
@@ -293,6 +296,8 @@ def test_capture_from_colour_videos_and_learned_background(trained, tmp_path):
     summary = json.loads(proc.stdout)
     assert summary["frames"] == data.n_frames + 5
     quality = json.loads((tmp_path / "take" / "quality.json").read_text())
+    # --fps wins over the videos' own 20 fps, and both are recorded
+    assert quality["footage"]["fps"] == 40 and quality["footage"]["video_fps"][data.camera_names[0]] == 20
     empty_plate_frames = [f for f in quality["frames"][:5]]
     assert all(not any(c["silhouette"] for c in f["cameras"].values()) for f in empty_plate_frames)
     seen = [f for f in quality["frames"][5:] if all(c["silhouette"] for c in f["cameras"].values())]
@@ -416,3 +421,50 @@ def test_predict_with_refinement_improves_a_poor_estimate(trained, tmp_path):
     )
     assert bad.returncode == 2 and "passes" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "none.amc").exists()
+
+
+def test_capture_refuses_footage_that_does_not_match_its_calibration(trained, tmp_path):
+    """Videos 8 columns narrower than the calibration, videos at other rates or lengths,
+    unknown cameras: one line naming the camera and what to do, no traceback, no take."""
+    test = open_dataset(trained / "test")
+    cams = test.camera_names
+
+    def videos(size_of, fps_of=lambda c: 30, frames_of=lambda c: 2):
+        out = []
+        for cam in cams:
+            path = tmp_path / f"{cam}_{size_of(cam)[0]}_{fps_of(cam)}_{frames_of(cam)}.avi"
+            writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps_of(cam), size_of(cam))
+            for _ in range(frames_of(cam)):
+                writer.write(np.full((size_of(cam)[1], size_of(cam)[0], 3), 90, np.uint8))
+            writer.release()
+            out.append(f"{cam}={path}")
+        return out
+
+    def refused(*extra, words):
+        proc = run_cli(
+            "capture",
+            trained / "model",
+            "--cameras",
+            CALIB,
+            "--background-frames",
+            "1",
+            "--out",
+            tmp_path / "t",
+            *extra,
+        )
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+        for word in words:
+            assert word in lines[0], lines[0]
+        assert not (tmp_path / "t").exists()
+
+    exact = videos(lambda c: (136, 240))  # the calibration's 1088x1920 at 1/8: an exact scale
+    narrow = videos(lambda c: (1080, 1920) if c == cams[1] else (136, 240))
+    refused("--videos", *narrow, words=[cams[1], "1080x1920", "1088x1920", f"--reference {cams[1]}=FILE"])
+    rates = videos(lambda c: (136, 240), fps_of=lambda c: 60 if c == cams[2] else 30)
+    refused("--videos", *rates, words=[cams[2], "60 fps", "30 fps"])
+    lengths = videos(lambda c: (136, 240), frames_of=lambda c: 3 if c == cams[0] else 2)
+    refused("--videos", *lengths, words=[f"{cams[0]} has 3 frames", "--trim"])
+    refused("--videos", *exact, "--offset", "nocam=2", words=["'nocam'", cams[0]])
+    refused("--videos", *exact, "--offset", f"{cams[0]}=x", words=["--offset expects CAMERA=FRAMES"])
