@@ -165,6 +165,11 @@ def capture(
     refiner = None
     if refine:
         refiner = refiner_for_model(model, search=refine_search)
+    # what each camera really sees: footage placed into its calibrated frame has a strip
+    # without pixels, which is unknown, not background; root tracking, refinement and
+    # judging work on the window of real pixels, as a camera of that size would
+    regions = {n: footage.valid_region(n) for n in footage.names}
+    seen = {c.name: c.cropped(regions[c.name]) if regions[c.name] != (0, 0, *c.size) else c for c in footage.cameras}
     total = footage.frame_numbers()
     progress = Progress(len(total) if total else 0, label="capture", unit="frames")
     out = Path(out)
@@ -187,17 +192,13 @@ def capture(
             rotations, quality = estimator.predict_with_quality(views, mode=mode)
             points = body(rotations)
             world = []
+            windows = [[_window(m, regions[n]) for m, n in zip(row, names)] for row in masks_work]
             for i, frame in enumerate(frames):
                 pos = tracker.locate(
-                    footage.cameras,
-                    {n: masks_work[i][c] for c, n in enumerate(names)},
-                    points[i],
-                    frame,
-                    footage.quality,
+                    [seen[n] for n in names], dict(zip(names, windows[i])), points[i], frame, footage.quality
                 )[0]
                 world.append(np.full(3, np.nan) if pos is None else np.asarray(pos))
             if refiner is not None:
-                by_name = {c.name: c for c in footage.cameras}
                 # the track goes on from the last frame of the batch before
                 previous = results["rotations"][-1][-1] if results["rotations"] else None
                 starts = estimator.candidates(views, refine_starts) if refine_starts > 0 else None
@@ -206,8 +207,8 @@ def capture(
                     model,
                     rotations,
                     np.array(world),
-                    [by_name[n] for n in names],
-                    masks_work,
+                    [seen[n] for n in names],
+                    windows,
                     refine_passes,
                     start_rotations=starts,
                     previous=previous,
@@ -221,6 +222,7 @@ def capture(
 
         frames, masks_work = [], []
         for frame, masks in stream:
+            masks = {n: _outside_cleared(m, regions[n]) for n, m in masks.items()}
             row = [masks.get(n) for n in names]
             for n, m in masks.items():
                 if m is not None:
@@ -269,9 +271,11 @@ def capture(
         write_bvh(model.skeleton, final, tmp / "capture.bvh", fps=fps)
         record = footage.quality  # the overlays read the footage again, which starts a new record
         shown = pick_frames(frame_ids, OVERLAY_FRAMES)
-        agreement, rendered = _judge(model, final, footage.cameras, mask_dir, shown)
+        agreement, rendered = _judge(model, final, [seen[n] for n in footage.names], mask_dir, shown, regions)
         if rendered:
-            _write_overlays(tmp / "overlays", footage, final, model.skeleton, rendered, agreement, judges)
+            _write_overlays(
+                tmp / "overlays", footage, final, model.skeleton, rendered, agreement, judges, seen, regions
+            )
         report = _quality_report(
             frame_ids, names, present, qual, lost, weights, record, agreement, [c.name for c in judges]
         )
@@ -311,10 +315,29 @@ def _with_plates(judges, folder, references=None) -> tuple[list, list[str]]:
     return kept, notes
 
 
-def _judge(model, motion, cameras, mask_dir, shown) -> tuple[SilhouetteAgreement | None, dict]:
+def _window(mask, region):
+    """The part of a working-scale mask inside ``region`` (x0, y0, x1, y1); None stays None."""
+    if mask is None:
+        return None
+    x0, y0, x1, y1 = region
+    return mask[y0:y1, x0:x1]
+
+
+def _outside_cleared(mask, region):
+    """The mask with everything outside ``region`` (footage without pixels there) set to 0."""
+    if mask is None or tuple(region) == (0, 0, mask.shape[1], mask.shape[0]):
+        return mask
+    x0, y0, x1, y1 = region
+    out = np.zeros_like(mask)
+    out[y0:y1, x0:x1] = mask[y0:y1, x0:x1]
+    return out
+
+
+def _judge(model, motion, cameras, mask_dir, shown, regions) -> tuple[SilhouetteAgreement | None, dict]:
     """The captured motion's silhouettes against the segmented masks in every camera with
-    footage, and the rendered masks of the ``shown`` frames ({frame: {camera: mask}});
-    (None, {}) when the model keeps no actor to pose."""
+    footage (``cameras``: each seeing the window ``regions[name]`` of its working image),
+    and the rendered masks of the ``shown`` frames ({frame: {camera: mask}}); (None, {})
+    when the model keeps no actor to pose."""
     if model.actor_dir is None:
         return None, {}
     actor = load_actor(model.actor_dir)
@@ -322,7 +345,7 @@ def _judge(model, motion, cameras, mask_dir, shown) -> tuple[SilhouetteAgreement
 
     def observed(frame, name):
         path = mask_dir / name / f"{frame:06d}.png"
-        return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+        return _window(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), regions[name]) if path.is_file() else None
 
     with Progress(motion.n_frames, label="judge", unit="frames") as progress:
 
@@ -335,10 +358,10 @@ def _judge(model, motion, cameras, mask_dir, shown) -> tuple[SilhouetteAgreement
     return agreement, kept
 
 
-def _write_overlays(folder, footage, motion, skeleton, rendered, agreement, judges) -> None:
-    """``folder/<frame>.jpg`` for each frame in ``rendered``: every camera's footage side by
-    side with the posed model's outline and skeleton, and its IoU (the cameras the model does
-    not use marked so)."""
+def _write_overlays(folder, footage, motion, skeleton, rendered, agreement, judges, seen, regions) -> None:
+    """``folder/<frame>.jpg`` for each frame in ``rendered``: every camera's footage (the
+    window of real pixels, seen by ``seen[name]``) side by side with the posed model's
+    outline and skeleton, and its IoU (the cameras the model does not use marked so)."""
     folder.mkdir()
     pose = forward_kinematics(skeleton, motion)
     row_of = {int(f): i for i, f in enumerate(motion.frame_ids)}
@@ -349,8 +372,9 @@ def _write_overlays(folder, footage, motion, skeleton, rendered, agreement, judg
         row = row_of[frame]
         starts, ends = asf_to_world(pose.starts[row]), asf_to_world(pose.ends[row])
         views = []
-        for cam in footage.cameras:
-            image = images.get(cam.name)
+        for name in footage.names:
+            cam = seen[name]
+            image = _window(images.get(name), regions[name])
             if image is None:
                 image = np.zeros((cam.height, cam.width, 3), np.uint8)
             iou = agreement.frame(frame, cam.name)

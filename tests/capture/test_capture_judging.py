@@ -72,3 +72,56 @@ def test_training_on_a_camera_the_dataset_lacks_is_one_clear_line(trained, tmp_p
     assert proc.returncode == 2
     assert "nosuchcam" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_camera_with_columns_missing_is_placed_and_its_strip_is_unknown(trained, tmp_path):
+    """One camera's footage lacks its first 4 columns. Registered against a picture of the
+    room, it is placed back into the calibrated frame; the strip without pixels is unknown,
+    so the masks are empty there and the camera still agrees with the capture."""
+    import numpy as np
+
+    from pipeline.cameras.calibration import load_calibration, save_calibration
+
+    rig = tmp_path / "quarter.toml"
+    save_calibration(rig, [c.scaled(0.25) for c in load_calibration(CALIB)])
+    rng = np.random.default_rng(3)
+    room = np.full((480, 272, 3), 90, np.uint8)
+    for _ in range(80):  # furniture: sharp-edged blocks of colour
+        x, y = rng.integers(0, 272), rng.integers(0, 480)
+        w, h = rng.integers(8, 60, size=2)
+        colour = tuple(int(v) for v in rng.integers(0, 255, 3))
+        cv2.rectangle(room, (int(x), int(y)), (int(x + w), int(y + h)), colour, -1)
+    cv2.imwrite(str(tmp_path / "room.png"), room)
+    _ok(
+        run_cli(
+            "render", "--actor", trained / "actor", "--cameras", rig, "--out", tmp_path / "rgb",
+            "--motion", ASSETS / "cmu" / "02_01.amc", "--frames", "100:160:6", "--scale", "1", "--rgb",
+            "--background", tmp_path / "room.png",
+        )
+    )  # fmt: skip
+    data = open_dataset(tmp_path / "rgb")
+    cams = data.camera_names
+    (tmp_path / "plates").mkdir()
+    for cam in cams:
+        (tmp_path / "frames" / cam).mkdir(parents=True)
+        cv2.imwrite(str(tmp_path / "plates" / f"{cam}.png"), room)
+        for fid, image in zip(data.frame_ids, data.rgb(cam)):
+            image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)[:, 4:] if cam == cams[0] else image[..., ::-1]
+            cv2.imwrite(str(tmp_path / "frames" / cam / f"{int(fid):05d}.png"), image)
+    take = tmp_path / "take"
+    _ok(
+        run_cli(
+            "capture", trained / "model", "--cameras", rig, "--frames", tmp_path / "frames",
+            "--background", tmp_path / "plates", "--reference", f"{cams[0]}={tmp_path / 'room.png'}",
+            "--out", take, "--fps", "20",
+        )
+    )  # fmt: skip
+    quality = json.loads((take / "quality.json").read_text())
+    placed = quality["footage"]["cameras"][cams[0]]
+    # 4 calibrated columns are 1 at the working scale (the model's quarter of this rig)
+    assert placed["decision"] == "placed" and placed["offset"] == [4.0, 0.0], placed
+    assert placed["valid_region"] == [1, 0, *placed["working_size"]], placed
+    masks = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in sorted((take / "masks" / cams[0]).glob("*.png"))]
+    assert masks and not any(m[:, :1].any() for m in masks) and all(m[:, 1:].any() for m in masks)
+    iou = quality["summary"]["iou"]
+    assert iou[cams[0]] > 0.6 and iou[cams[0]] > min(iou[c] for c in cams[1:]) - 0.1, iou
