@@ -9,6 +9,7 @@ In background mode (``blender --background``) the same operator simply waits.
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import re
@@ -73,7 +74,7 @@ def capture_command(
     out,
     background="",
     smooth=1.0,
-    fps=120.0,
+    fps=0.0,
     blend="",
     refine=False,
     refine_passes=3,
@@ -93,7 +94,9 @@ def capture_command(
         cmd += ["--frames" if input_kind == "FRAMES" else "--masks", str(source)]
     if background:
         cmd += ["--background", background]
-    cmd += ["--out", out, "--smooth", str(smooth), "--fps", str(fps)]
+    cmd += ["--out", out, "--smooth", str(smooth)]
+    if fps and fps > 0:  # 0: the videos' own rate (image folders: the pipeline's default)
+        cmd += ["--fps", str(fps)]
     if blend:
         cmd += ["--blend", blend]
     if refine:
@@ -101,6 +104,14 @@ def capture_command(
         if not refine_search:
             cmd.append("--no-refine-search")
     return cmd
+
+
+def take_fps(take_dir) -> float | None:
+    """The frame rate a capture used, from its quality.json (None if it does not say)."""
+    try:
+        return float(json.loads((Path(take_dir) / "quality.json").read_text())["footage"]["fps"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def apply_take(context, filepath, fps=None):
@@ -194,7 +205,12 @@ class MOCAP_OT_capture(bpy.types.Operator):
     )
     out: StringProperty(name="Take Folder", subtype="DIR_PATH", description="TAKE_DIR to write")
     smooth: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=10.0)
-    fps: FloatProperty(name="Frame Rate", default=120.0, min=0.01)
+    fps: FloatProperty(
+        name="Frame Rate",
+        default=0.0,
+        min=0.0,
+        description="Frames per second of the footage; 0 takes the videos' own rate",
+    )
     refine: BoolProperty(
         name="Refine",
         default=True,
@@ -262,7 +278,7 @@ class MOCAP_OT_capture(bpy.types.Operator):
             return {"CANCELLED"}
         take = Path(bpy.path.abspath(self.out)) / "capture.amc"
         try:
-            obj, action = apply_take(context, take, fps=self.fps)
+            obj, action = apply_take(context, take, fps=self.fps or take_fps(take.parent))
         except Exception as exc:  # noqa: BLE001 - reported to the user, never a traceback
             self.report({"ERROR"}, f"Capture finished but the take could not be applied: {exc}")
             return {"CANCELLED"}

@@ -79,3 +79,4 @@ emit({{"props": props, "cmd": cmd, "quick": quick, "plain": plain}})
     assert result["cmd"][-3:] == ["--refine", "--refine-passes", "2"]
     assert result["quick"][-4:] == ["--refine", "--refine-passes", "3", "--no-refine-search"]
     assert "--refine" not in result["plain"]
+    assert "--fps" not in result["plain"]  # the frame rate comes from the videos unless set
