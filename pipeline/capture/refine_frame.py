@@ -9,10 +9,11 @@ not depend on the image resolution):
 
 * **inside**: every surface point of the body projects inside every silhouette (true of
   all points, visible or occluded), so each projected point costs the observed mask's
-  outside distance transform there (bilinear, 0 inside the silhouette);
+  outside distance transform there (bilinear, 0 inside the silhouette); a point beyond the
+  image border costs nothing, since the camera cannot say where it should be;
 * **coverage**: every observed silhouette contour pixel should have a projected model point
   near it (the distance to the nearest one), which pulls limbs out to where the footage
-  shows them;
+  shows them; where the image border cuts the silhouette there is no contour;
 * **prior**: the channel values stay close to the starting pose's (σ in degrees / metres;
   for a ball joint, the angle it turned from the start).
 
