@@ -36,8 +36,12 @@ import cv2
 import numpy as np
 
 from ..core import PipelineError
+from .visual_hull import VisualHull
 
 METHODS = ("median", "mog2")
+REFINEMENTS = (None, "grabcut")
+
+_CHI2_3_MEDIAN = 2.366  # median of a χ² variable with 3 degrees of freedom
 
 # MOG2's labels in its output mask.
 _MOG2_SHADOW = 127
@@ -145,7 +149,16 @@ class BackgroundSegmenter:
         min_area_fraction: float = 0.0005,
         max_area_fraction: float = 0.6,
         max_samples: int = 30,
+        adaptive_noise: bool = True,
+        max_noise_gain: float = 4.0,
+        refine: str | None = "grabcut",
+        seed_factor: float = 1.7,
+        seed_erode: float = 0.008,
+        refine_band: float = 0.012,
+        refine_iterations: int = 3,
     ):
+        if refine not in REFINEMENTS:
+            raise PipelineError(f"unknown edge refinement {refine!r}; choose grabcut or none")
         self.method = method
         self.threshold = threshold
         self.shadow_suppression = shadow_suppression
@@ -161,6 +174,13 @@ class BackgroundSegmenter:
         self.min_area_fraction = min_area_fraction
         self.max_area_fraction = max_area_fraction
         self.max_samples = max_samples
+        self.adaptive_noise = adaptive_noise
+        self.max_noise_gain = max_noise_gain
+        self.refine = refine
+        self.seed_factor = seed_factor
+        self.seed_erode = seed_erode
+        self.refine_band = refine_band
+        self.refine_iterations = refine_iterations
 
     # --- fitting ------------------------------------------------------------------------
 
@@ -218,6 +238,29 @@ class BackgroundSegmenter:
             self.backgrounds_[cam] = _CameraBackground(median, noise)
         return self
 
+    def fit_take(self, footage) -> BackgroundSegmenter:
+        """Learn each camera's background from the whole take (no plate): frames spread
+        evenly over it, so a performer who moves about but never leaves still uncovers
+        most of the background for the per-pixel median. ``footage`` is a Footage (read
+        once more from its start afterwards)."""
+        numbers = footage.frame_numbers()
+        if numbers:
+            step = max(1, math.ceil(len(numbers) / self.max_samples))
+            wanted = set(numbers[::step])
+            frames = ((f, images) for f, images in footage if f in wanted)
+            return self.fit_frames(frames, len(wanted))
+        # Unknown length (a video without a frame count): keep every frame, thinning the
+        # kept ones by half whenever there are twice too many.
+        kept: list = []
+        stride = 1
+        for count, (frame, images) in enumerate(footage):
+            if count % stride == 0:
+                kept.append((frame, images))
+                if len(kept) >= 2 * self.max_samples:
+                    kept = kept[::2]
+                    stride *= 2
+        return self.fit_frames(iter(kept), len(kept))
+
     # --- segmentation -------------------------------------------------------------------
 
     def _background(self, camera: str) -> _CameraBackground:
@@ -228,8 +271,7 @@ class BackgroundSegmenter:
             raise PipelineError(f"camera {camera!r}: no background (no plate, or no readable frame while learning)")
         return bg
 
-    def foreground(self, camera: str, image) -> np.ndarray:
-        """Raw foreground (bool, H×W) before cleanup."""
+    def _prepared(self, camera: str, image):
         bg = self._background(camera)
         img = _as_float(image)
         if img.shape[:2] != bg.shape:
@@ -238,21 +280,99 @@ class BackgroundSegmenter:
             )
         if self.compensate_illumination:
             img = img / illumination_gain(img, bg.image)
-        if bg.mog2 is not None:
-            frame = np.clip(img, 0, 255).astype(np.uint8)
-            labels = bg.mog2.apply(frame, learningRate=0)
-            return labels == 255 if self.shadow_suppression else labels > 0
+        return bg, img
+
+    def score(self, camera: str, image) -> np.ndarray:
+        """Squared difference image−background over its noise variance (float, H×W);
+        shadow pixels score 0 (see :meth:`score_and_shadow`)."""
+        z, shadow = self.score_and_shadow(camera, image)
+        z[shadow] = 0.0
+        return z
+
+    def score_and_shadow(self, camera: str, image):
+        """The score before shadow suppression and the shadow-like pixels (bool). With ``adaptive_noise`` the variance is rescaled per frame
+        so that the median pixel (background, as the person covers far less than half the
+        image) scores the median of a χ² with 3 degrees of freedom."""
+        bg, img = self._prepared(camera, image)
         diff = img - bg.image
-        limit2 = np.square(self.threshold * bg.sigma(self.noise_floor, self.edge_shake))
-        fg = np.einsum("hwc,hwc->hw", diff, diff) > limit2
+        sigma2 = np.square(bg.sigma(self.noise_floor, self.edge_shake))
+        z = np.einsum("hwc,hwc->hw", diff, diff) / sigma2
+        if self.adaptive_noise:
+            # JPEG and the sensor make a frame differ from its plate by more than the
+            # plate's own high-frequency content suggests; the frame itself tells by how much.
+            # A ratio beyond ``max_noise_gain``² is no noise: the camera moved or the light
+            # changed, which must stay visible (flagged too_large), so it is left alone.
+            ratio = float(np.median(z[::2, ::2])) / _CHI2_3_MEDIAN
+            if 0 < ratio <= self.max_noise_gain**2:
+                z /= max(ratio, 1.0 / self.max_noise_gain**2)
         if self.shadow_suppression:
             alpha = np.einsum("hwc,hwc->hw", img, bg.image) / bg.norm2
             # |I − αB|² = |I|² − α²|B|² for the projection αB of I onto B.
             chroma2 = np.einsum("hwc,hwc->hw", img, img) - np.square(alpha) * bg.norm2
+            limit2 = np.square(self.threshold) * sigma2
             same_chroma = (chroma2 < limit2) | (chroma2 < np.square(self.shadow_chroma * alpha) * bg.norm2)
             shadow = same_chroma & (alpha >= self.shadow_darkest) & (alpha < 1.0)
-            fg &= ~shadow
-        return fg
+        else:
+            shadow = np.zeros(z.shape, bool)
+        return z, shadow
+
+    def foreground(self, camera: str, image) -> np.ndarray:
+        """Raw foreground (bool, H×W) before cleanup."""
+        bg = self._background(camera)
+        if bg.mog2 is not None:
+            _, img = self._prepared(camera, image)
+            frame = np.clip(img, 0, 255).astype(np.uint8)
+            labels = bg.mog2.apply(frame, learningRate=0)
+            return labels == 255 if self.shadow_suppression else labels > 0
+        return self.score(camera, image) > self.threshold**2
+
+    def refine_edges(self, camera: str, image, mask, z, shadow=None) -> np.ndarray:
+        """GrabCut around a cleaned mask, seeded by confident fore- and background.
+
+        Sure foreground: the eroded mask of pixels scoring above ``seed_factor``² times the
+        threshold; probable foreground: the mask and the shadow-like pixels near it that
+        differ from the background; probable background: a band around it;
+        sure background elsewhere. GrabCut's colour models run on an image whose first
+        channel is the difference to the background (so clothes of the background's colour
+        still stand out) and whose others are the frame's blue and green, and its graph cut
+        snaps the boundary to the edges of both. The cleaned mask's halo (JPEG ringing,
+        closing) and its misses on colour-close background are what it corrects.
+        """
+        if not mask.any():
+            return mask
+        shadow = np.zeros(mask.shape, bool) if shadow is None else shadow
+        bg, img = self._prepared(camera, image)
+        height, width = mask.shape
+        band = max(2, int(round(self.refine_band * height)))
+        ys, xs = np.nonzero(mask)
+        x0, x1 = max(0, xs.min() - 2 * band), min(width, xs.max() + 2 * band + 1)
+        y0, y1 = max(0, ys.min() - 2 * band), min(height, ys.max() + 2 * band + 1)
+        strong = self.clean((z > np.square(self.seed_factor * self.threshold)) & ~shadow)
+        erode = _odd_kernel(self.seed_erode, height)
+        if erode is not None:
+            strong = cv2.erode(strong, erode)
+        labels = np.full(mask.shape, cv2.GC_BGD, np.uint8)
+        labels[cv2.dilate(mask, np.ones((2 * band + 1, 2 * band + 1), np.uint8)) > 0] = cv2.GC_PR_BGD
+        labels[mask > 0] = cv2.GC_PR_FGD
+        # Clothes darker than the background in its own hue look like shadow: near the
+        # silhouette they are left to GrabCut's colour models instead of being dropped.
+        labels[(labels == cv2.GC_PR_BGD) & shadow & (z > self.threshold**2)] = cv2.GC_PR_FGD
+        labels[strong > 0] = cv2.GC_FGD
+        fallback = self.clean((z > self.threshold**2) & ~shadow)
+        if not (labels == cv2.GC_FGD).any():
+            return fallback
+        diff = np.abs(img - bg.image).mean(axis=2) * 3.0
+        guide = np.concatenate([diff[..., None], img[..., :2]], axis=2)
+        guide = np.ascontiguousarray(np.clip(guide[y0:y1, x0:x1], 0, 255).astype(np.uint8))
+        sub = np.ascontiguousarray(labels[y0:y1, x0:x1])
+        models = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        try:
+            cv2.grabCut(guide, sub, None, models[0], models[1], self.refine_iterations, cv2.GC_INIT_WITH_MASK)
+        except cv2.error:  # a degenerate seed set (one colour only): keep the cleaned mask
+            return fallback
+        out = np.zeros_like(mask)
+        out[y0:y1, x0:x1] = np.where((sub == cv2.GC_FGD) | (sub == cv2.GC_PR_FGD), 255, 0).astype(np.uint8)
+        return self.clean(out > 0)
 
     def clean(self, foreground) -> np.ndarray:
         """Morphology, connected components and hole filling; uint8 mask 0/255."""
@@ -302,7 +422,14 @@ class BackgroundSegmenter:
 
     def segment(self, camera: str, image) -> tuple[np.ndarray, list[tuple[str, str]]]:
         """Cleaned mask (uint8 0/255) of one camera image and its flags."""
-        mask = self.clean(self.foreground(camera, image))
+        bg = self._background(camera)
+        if bg.mog2 is not None:
+            mask = self.clean(self.foreground(camera, image))
+            return mask, self.flags(mask)
+        z, shadow = self.score_and_shadow(camera, image)
+        mask = self.clean((z > self.threshold**2) & ~shadow)
+        if self.refine == "grabcut":
+            mask = self.refine_edges(camera, image, mask, z, shadow)
         return mask, self.flags(mask)
 
     def segment_frame(self, frame: int, images: dict, quality=None) -> dict:
@@ -340,14 +467,21 @@ def silhouette_stream(
     plates: dict | None = None,
     background_frames: int | None = None,
     segmenter: BackgroundSegmenter | None = None,
+    whole_take: bool = False,
+    multi_view: bool = False,
 ):
     """(frame_number, {camera: mask or None}) for a whole take, whatever the input kind.
 
     ``footage`` is a :class:`pipeline.capture.footage.Footage`. Ready-made masks pass through
     and are only checked; colour footage is segmented against ``plates`` ({camera:
-    image}, see :func:`pipeline.capture.footage.read_background_plates`) or against a background
-    learned from the first ``background_frames`` frames (after which the take is read
-    again from its start). Flags go into ``footage.quality``.
+    image}, see :func:`pipeline.capture.footage.read_background_plates`), against a background
+    learned from the first ``background_frames`` frames, or (``whole_take``) from frames
+    spread over the whole take; either way the take is then read again from its start.
+    ``multi_view`` cuts each mask to the visual hull of all views
+    (:class:`pipeline.capture.visual_hull.VisualHull`), which drops what one camera alone
+    sees (a bystander) and flags a view that disagrees with the others
+    ``segmentation_failed`` (its mask is then the hull's projection). Flags go into
+    ``footage.quality``.
     """
     if footage.is_mask:
         checker = segmenter or BackgroundSegmenter()
@@ -361,17 +495,25 @@ def silhouette_stream(
     segmenter = segmenter or BackgroundSegmenter()
     if plates is not None:
         segmenter.fit_plates(plates)
+    elif whole_take:
+        segmenter.fit_take(footage)
     elif background_frames:
         segmenter.fit_frames(footage.frames(limit=background_frames), background_frames)
     else:
         raise PipelineError(
             "colour footage needs a background: clean plates (--background "
-            "DIR) or a number of frames to learn it from (--background-frames N)"
+            "DIR), a number of frames to learn it from (--background-frames N) or the whole take"
         )
     missing = [n for n in footage.names if n not in segmenter.backgrounds_]
     if missing:
         raise PipelineError(
             f"camera {missing[0]!r}: no background (no readable frame among the frames it was to be learned from)"
         )
+    hull = VisualHull(footage.cameras) if multi_view else None
     for frame, images in footage:
-        yield frame, segmenter.segment_frame(frame, images, footage.quality)
+        masks = segmenter.segment_frame(frame, images, footage.quality)
+        if hull is not None:
+            masks, failed = hull.consistent(masks)
+            for cam, detail in failed.items():
+                footage.quality.add(frame, cam, "segmentation_failed", detail)
+        yield frame, masks
