@@ -10,6 +10,8 @@ like the shirt and trousers; gravel: grey like the trousers; coffee: browns like
 Methods:
 - ``plate_basic``: the plate subtraction as it was (fixed noise model, no edge refinement);
 - ``plate``: per-frame adaptive noise + GrabCut edge refinement (the default now);
+  ``_noshadow``: the same without Horprasert shadow suppression (which takes the dark
+  clothes over a darker background of the same hue for shadow);
 - ``plate+hull``: then cut to the multi-view visual hull (pipeline.capture.visual_hull);
 - ``take_median``: no plate, per-pixel median over frames spread across the take (+ the
   same refinement); ``take_median+hull``: then the hull;
@@ -45,8 +47,15 @@ CASES = {
     "no plate, bystander in cam 2": {"bystander": 1, "plate": False},
 }
 METHODS = {
-    "plate": ["plate_basic", "plate", "plate+hull"],
-    "no plate": ["take_median", "take_median+hull", "mediapipe_pose", "mediapipe_pose+hull"],
+    "plate": ["plate_basic", "plate", "plate_noshadow", "plate_noshadow+hull"],
+    "no plate": [
+        "take_median",
+        "take_median_noshadow",
+        "take_median_noshadow+hull",
+        "mediapipe_pose",
+        "mediapipe_pose+hull",
+        "mediapipe_selfie",
+    ],
 }
 
 
@@ -102,10 +111,11 @@ def run(method, take):
     if base == "plate_basic":
         seg = BackgroundSegmenter(adaptive_noise=False, refine=None).fit_plates(dict(enumerate(take["plates"])))
         masks = segment_all(seg, take)
-    elif base == "plate":
-        masks = segment_all(BackgroundSegmenter().fit_plates(dict(enumerate(take["plates"]))), take)
-    elif base == "take_median":
-        masks = segment_all(take_median(take), take)
+    elif base in ("plate", "plate_noshadow"):
+        seg = BackgroundSegmenter(shadow_suppression=base == "plate")
+        masks = segment_all(seg.fit_plates(dict(enumerate(take["plates"]))), take)
+    elif base in ("take_median", "take_median_noshadow"):
+        masks = segment_all(take_median(take, shadow_suppression=base == "take_median"), take)
     elif base.startswith("mediapipe_"):
         masks = mediapipe_masks(take, base.split("_")[1])
         if masks is None:

@@ -103,7 +103,9 @@ def actor_dir(body: str) -> Path:
     return path
 
 
-def render_actor(body, motion, frames, cameras, scale, backgrounds, path_radius=(0.3, 0.25), phase=0.0, shift=LOOP_CENTRE):
+def render_actor(
+    body, motion, frames, cameras, scale, backgrounds, path_radius=(0.3, 0.25), phase=0.0, shift=LOOP_CENTRE
+):
     """Masks [C](F,H,W) and RGB frames [C](F,H,W,3) of ``body`` walking a small loop."""
     actor = load_actor(actor_dir(body))
     poses = poses_from_motions(actor.skeleton, [ASSETS / "cmu" / motion], frames=frames, placement="centre")

@@ -290,9 +290,11 @@ class BackgroundSegmenter:
         return z
 
     def score_and_shadow(self, camera: str, image):
-        """The score before shadow suppression and the shadow-like pixels (bool). With ``adaptive_noise`` the variance is rescaled per frame
-        so that the median pixel (background, as the person covers far less than half the
-        image) scores the median of a χ² with 3 degrees of freedom."""
+        """The score before shadow suppression and the shadow-like pixels (bool).
+
+        With ``adaptive_noise`` the variance is rescaled per frame so that the median pixel
+        (background, as the person covers far less than half the image) scores the median
+        of a χ² with 3 degrees of freedom."""
         bg, img = self._prepared(camera, image)
         diff = img - bg.image
         sigma2 = np.square(bg.sigma(self.noise_floor, self.edge_shake))

@@ -40,7 +40,12 @@ def axes_meeting_point(cameras) -> np.ndarray:
 
 def default_bounds(cameras, half_width: float = 2.5, height: float = 2.3) -> np.ndarray:
     centre = axes_meeting_point(cameras)
-    return np.array([[centre[0] - half_width, centre[1] - half_width, 0.0], [centre[0] + half_width, centre[1] + half_width, height]])
+    return np.array(
+        [
+            [centre[0] - half_width, centre[1] - half_width, 0.0],
+            [centre[0] + half_width, centre[1] + half_width, height],
+        ]
+    )
 
 
 class VisualHull:
@@ -119,8 +124,8 @@ class VisualHull:
         """Each view's mask cut to the hull's projection, and the views that failed.
 
         ``margin`` (in voxel footprints) dilates the projection so the view keeps its own
-        boundary. A view is failed when less than ``fail_below`` of its mask's area is
-        supported by the hull, or when it has no mask where the hull projects; a failed
+        boundary. A view is failed when less than ``fail_below`` of its mask's area
+        (none if the mask is empty) is supported by the hull where the hull projects; a failed
         view gets the hull's projection instead, which is fatter than the true silhouette
         (the other views' cones) but puts the person in the right place.
         Returns ``({camera: mask or None}, {camera: detail})``.
@@ -140,7 +145,7 @@ class VisualHull:
             area = np.count_nonzero(mask)
             hull_area = np.count_nonzero(hull)
             support = np.count_nonzero(kept) / area if area else 0.0
-            if hull_area and (support < fail_below or np.count_nonzero(kept) < fail_below * hull_area * 0.5):
+            if hull_area and support < fail_below:
                 failed[name] = f"{100 * support:.0f}% of the silhouette agrees with the other views"
                 out[name] = hull
             else:

@@ -224,3 +224,84 @@ def test_silhouette_stream_for_each_input_kind(tmp_path, scene):
     out = dict(silhouette_stream(masks))
     assert iou(out[3]["b"], truths[3]) == 1.0
     assert masks.quality.counts() == {}
+
+
+def _rig_views():
+    from support.scenes import actor_on_floor, random_rig
+
+    from pipeline.render.raster import RasterRenderer
+
+    cams = random_rig(11, n=4, sizes=((160, 200),), focal=(0.9, 1.1))
+    verts, faces = actor_on_floor("male", turn_deg=40)
+    masks = RasterRenderer(cams).render(verts, faces)
+    return cams, {c.name: (m > 0).astype(np.uint8) * 255 for c, m in zip(cams, masks)}
+
+
+def test_visual_hull_drops_a_one_view_bystander_and_flags_a_failed_view():
+    from pipeline.capture.visual_hull import VisualHull
+
+    cams, truth = _rig_views()
+    hull = VisualHull(cams, voxel=0.03)
+    noisy = {n: m.copy() for n, m in truth.items()}
+    first = cams[0].name
+    noisy[first][5:35, 5:25] = 255  # a bystander (or a flicker) only this camera sees
+    cut, failed = hull.consistent(noisy)
+    assert failed == {}
+    assert iou(noisy[first], truth[first]) < 0.8  # the blob matters
+    for name in truth:
+        assert iou(cut[name], truth[name]) >= 0.95, name
+    assert cut[first][5:35, 5:25].max() == 0
+    # One camera's segmentation lost the person: flagged, and it gets the hull's projection
+    # (fatter than the silhouette, but in the right place).
+    lost = dict(truth)
+    lost[cams[1].name] = np.zeros_like(truth[cams[1].name])
+    cut, failed = hull.consistent(lost)
+    assert list(failed) == [cams[1].name]
+    got = cut[cams[1].name] > 0
+    assert (got & (truth[cams[1].name] > 0)).sum() >= 0.95 * (truth[cams[1].name] > 0).sum()
+    assert iou(cut[cams[2].name], truth[cams[2].name]) >= 0.95
+    # Without the tolerance the lost view empties every other view too.
+    strict = VisualHull(cams, voxel=0.03, tolerance=0)
+    assert not strict.carve(lost).any()
+
+
+def test_grabcut_refinement_beats_the_plain_difference_on_colour_close_clothes(scene):
+    _, truth = scene
+    bg = background_image(3)
+    # A block close to the clothes' blue under the legs, sensor noise and JPEG.
+    bg[300:480, 200:420] = (95.0, 110.0, 150.0)
+    frame = render_frame(bg, truth, seed=2, noise=4.0)
+    ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    frame = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    plate = np.clip(bg + np.random.default_rng(5).normal(0, 4, bg.shape), 0, 255).astype(np.uint8)
+    refined = BackgroundSegmenter().fit_plates({"cam": plate})
+    plain = BackgroundSegmenter(adaptive_noise=False, refine=None).fit_plates({"cam": plate})
+    a = iou(refined.segment("cam", frame)[0], truth)
+    b = iou(plain.segment("cam", frame)[0], truth)
+    assert a >= 0.85 and a > b + 0.02, (a, b)
+
+
+def test_background_from_the_whole_take_and_multi_view_stream(tmp_path):
+    from pipeline.capture.footage import open_image_folders
+    from pipeline.capture.segmentation import silhouette_stream
+
+    cams, truth = _rig_views()
+    rng = np.random.default_rng(0)
+    backgrounds = {c.name: cv2.resize(background_image(20 + i), (c.width, c.height)) for i, c in enumerate(cams)}
+    for c in cams:
+        (tmp_path / c.name).mkdir()
+        for f in range(6):
+            img = backgrounds[c.name].copy()
+            m = np.roll(truth[c.name], (f - 3) * 12, axis=1) > 0  # the person moves sideways
+            img[m] = (60, 90, 170)
+            img = np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
+            cv2.imwrite(str(tmp_path / c.name / f"{f:03d}.png"), img)
+    footage = open_image_folders(cams, tmp_path)
+    out = dict(silhouette_stream(footage, whole_take=True))
+    m = np.roll(truth[cams[0].name], 0, axis=1)
+    assert iou(out[3][cams[0].name], m) >= 0.9
+    # The shifted person is not consistent across views: the hull flags or cuts it, but
+    # frame 3 (unshifted) stays whole.
+    out = dict(silhouette_stream(footage, whole_take=True, multi_view=True))
+    assert iou(out[3][cams[0].name], m) >= 0.9
+    assert not footage.quality.has(3, cams[0].name, "segmentation_failed")
