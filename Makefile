@@ -12,6 +12,7 @@ $(STAMP): requirements.txt pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet --no-deps mediapipe==0.10.14
 	$(PY) -m pip install --quiet --no-deps -e .
 	@touch $(STAMP)
 

@@ -87,7 +87,8 @@ class QualityRecord:
     ``flags[frame][camera]`` is a list of ``(flag, detail)``. Flags used by the pipeline:
     ``missing``, ``unreadable`` (footage; size decisions are take-wide, in
     :meth:`Footage.describe`); ``empty``, ``too_large``,
-    ``touches_border`` (segmentation); ``outlier_view`` (root tracking). ``notes`` holds
+    ``touches_border``, ``segmentation_failed`` (segmentation; the last from the multi-view
+    check); ``outlier_view`` (root tracking). ``notes`` holds
     take-wide remarks (a video shorter than its header says, …).
     """
 

@@ -36,7 +36,7 @@ from ..cameras import Camera
 from ..core import ASF_TO_WORLD, PipelineError
 
 # Views with these flags have no usable silhouette at all.
-UNUSABLE_FLAGS = ("missing", "unreadable", "empty", "too_large")
+UNUSABLE_FLAGS = ("missing", "unreadable", "empty", "too_large", "segmentation_failed")
 
 BOX_SIDES = ("left", "top", "right", "bottom")
 

@@ -471,6 +471,7 @@ def silhouette_stream(
     segmenter: BackgroundSegmenter | None = None,
     whole_take: bool = False,
     multi_view: bool = False,
+    hull_cameras=None,
 ):
     """(frame_number, {camera: mask or None}) for a whole take, whatever the input kind.
 
@@ -482,8 +483,12 @@ def silhouette_stream(
     ``multi_view`` cuts each mask to the visual hull of all views
     (:class:`pipeline.capture.visual_hull.VisualHull`), which drops what one camera alone
     sees (a bystander) and flags a view that disagrees with the others
-    ``segmentation_failed`` (its mask is then the hull's projection). Flags go into
-    ``footage.quality``.
+    ``segmentation_failed`` (its mask is then the hull's projection); ``hull_cameras``
+    (names) carve it from those cameras only, the others' masks passing unchanged (a camera
+    kept out to judge the capture must not be shaped by the others). A ``segmenter`` that
+    needs no background (``needs_background`` False, e.g.
+    :class:`pipeline.capture.person_segmentation.PersonSegmenter`) segments each frame as
+    it comes. Flags go into ``footage.quality``.
     """
     if footage.is_mask:
         checker = segmenter or BackgroundSegmenter()
@@ -495,7 +500,9 @@ def silhouette_stream(
             yield frame, masks
         return
     segmenter = segmenter or BackgroundSegmenter()
-    if plates is not None:
+    if not getattr(segmenter, "needs_background", True):
+        pass
+    elif plates is not None:
         segmenter.fit_plates(plates)
     elif whole_take:
         segmenter.fit_take(footage)
@@ -506,16 +513,18 @@ def silhouette_stream(
             "colour footage needs a background: clean plates (--background "
             "DIR), a number of frames to learn it from (--background-frames N) or the whole take"
         )
-    missing = [n for n in footage.names if n not in segmenter.backgrounds_]
+    missing = [n for n in footage.names if n not in getattr(segmenter, "backgrounds_", footage.names)]
     if missing:
         raise PipelineError(
             f"camera {missing[0]!r}: no background (no readable frame among the frames it was to be learned from)"
         )
-    hull = VisualHull(footage.cameras) if multi_view else None
+    carved = [c for c in footage.cameras if hull_cameras is None or c.name in hull_cameras]
+    hull = VisualHull(carved) if multi_view else None
     for frame, images in footage:
         masks = segmenter.segment_frame(frame, images, footage.quality)
         if hull is not None:
-            masks, failed = hull.consistent(masks)
+            cut, failed = hull.consistent({c.name: masks.get(c.name) for c in carved})
+            masks.update(cut)
             for cam, detail in failed.items():
                 footage.quality.add(frame, cam, "segmentation_failed", detail)
         yield frame, masks

@@ -21,6 +21,7 @@ from ..learn import TrainedModel, open_model, rotations_to_motion
 from ..motion import forward_kinematics, write_amc, write_asf, write_bvh
 from .apply_model import BodyPoints, fill_position_gaps, refiner_for_model
 from .footage import open_image_folders, open_videos, parse_camera_files, parse_camera_offsets, read_background_plates
+from .person_segmentation import PersonSegmenter
 from .refine_take import refine_sequence
 from .root_tracking import RootTracker, world_to_asf_root
 from .segmentation import silhouette_stream
@@ -28,6 +29,7 @@ from .silhouette_check import SilhouetteAgreement, judge_capture, overlay_view, 
 from .temporal_smoothing import confidence_from_quality, smooth_rotations, smooth_translations
 
 OVERLAY_FRAMES = 4  # frames of the take drawn with the posed model over every camera (TAKE_DIR/overlays)
+SEGMENTATIONS = ("background", "person")
 SEGMENT_SCALE_MIN = 0.25  # segment at no less than 1/4 of the calibrated size (see segmentation)
 
 
@@ -85,6 +87,9 @@ def capture(
     masks_dir=None,
     background=None,
     background_frames=None,
+    background_take: bool = False,
+    segmentation: str = "background",
+    carve: bool = False,
     blend=None,
     smooth: float = 1.0,
     fps: float | None = None,
@@ -101,6 +106,11 @@ def capture(
 ) -> dict:
     """Run a whole capture; returns a summary dict. ``smooth`` is in seconds-free units:
     the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off).
+
+    ``segmentation``: "background" (subtraction against ``background`` plates, the first
+    ``background_frames`` frames or, ``background_take``, frames spread over the take) or
+    "person" (a learned person segmenter, no background needed); ``carve`` cuts the model's
+    views to their visual hull (what one camera alone sees, a bystander, is dropped).
 
     ``fps`` None takes the videos' rate (image folders: the footage module's default);
     ``offsets`` ({camera: K} or ``--offset`` items), ``references`` ({camera: file} or
@@ -140,9 +150,16 @@ def capture(
         footage.quality.note(note)
     fps = footage.fps
     footage_record = footage.describe()
+    if segmentation not in SEGMENTATIONS:
+        raise PipelineError(f"--segmentation must be one of {', '.join(SEGMENTATIONS)}, not {segmentation!r}")
     is_colour = not footage.is_mask
     plates = None
-    if is_colour:
+    segmenter = None
+    if is_colour and segmentation == "person":
+        if background is not None or background_frames or background_take:
+            raise PipelineError("--segmentation person needs no background: leave out --background and its kin")
+        segmenter = PersonSegmenter()
+    elif is_colour:
         if background is not None:
             footage_record["background_plates"] = {}
             plates = read_background_plates(
@@ -152,10 +169,10 @@ def capture(
                 references=references,
                 record=footage_record["background_plates"],
             )
-        elif not background_frames:
+        elif not background_frames and not background_take:
             raise PipelineError(
-                "colour footage needs a background: --background DIR with "
-                "<camera>.png clean plates, or --background-frames N"
+                "colour footage needs a background: --background DIR with <camera>.png clean plates, "
+                "--background-frames N, --background-take, or --segmentation person (a learned segmenter)"
             )
     model_sizes = [tuple(s) for s in model.info["image_sizes"]]
     names = model.camera_names
@@ -179,7 +196,13 @@ def capture(
         for name in footage.names:
             (mask_dir / name).mkdir(parents=True)
         stream = silhouette_stream(
-            footage, plates=plates, background_frames=None if plates is not None else background_frames
+            footage,
+            plates=plates,
+            background_frames=None if plates is not None else background_frames,
+            segmenter=segmenter,
+            whole_take=background_take and plates is None,
+            multi_view=carve,
+            hull_cameras=names,
         )
 
         def flush(frames, masks_work):
@@ -192,7 +215,15 @@ def capture(
             rotations, quality = estimator.predict_with_quality(views, mode=mode)
             points = body(rotations)
             world = []
-            windows = [[_window(m, regions[n]) for m, n in zip(row, names)] for row in masks_work]
+            # a view the multi-view check failed holds the hull's projection: good enough for
+            # the estimator's crop, too fat to fit a pose or place the root against
+            windows = [
+                [
+                    None if footage.quality.has(f, n, "segmentation_failed") else _window(m, regions[n])
+                    for m, n in zip(row, names)
+                ]
+                for f, row in zip(frames, masks_work)
+            ]
             for i, frame in enumerate(frames):
                 pos = tracker.locate(
                     [seen[n] for n in names], dict(zip(names, windows[i])), points[i], frame, footage.quality

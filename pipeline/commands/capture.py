@@ -26,6 +26,24 @@ def register(subparsers):
     background.add_argument(
         "--background-frames", type=int, metavar="N", help="learn the background from the first N frames"
     )
+    background.add_argument(
+        "--background-take",
+        action="store_true",
+        help="learn the background from frames spread over the whole take (the performer must move)",
+    )
+    p.add_argument(
+        "--segmentation",
+        choices=("background", "person"),
+        default="background",
+        help="background: subtract a background (plates or learnt); person: a learned person "
+        "segmenter, no plate needed (mediapipe; for real footage)",
+    )
+    p.add_argument(
+        "--carve",
+        action="store_true",
+        help="cut every view's silhouette to what the cameras agree on (visual hull): drops a "
+        "bystander seen by one camera, flags a view that disagrees",
+    )
     p.add_argument("--out", required=True, metavar="TAKE_DIR")
     p.add_argument(
         "--blend",
@@ -80,6 +98,9 @@ def _capture(args) -> int:
         masks_dir=args.masks,
         background=args.background,
         background_frames=args.background_frames,
+        background_take=args.background_take,
+        segmentation=args.segmentation,
+        carve=args.carve,
         blend=args.blend,
         smooth=args.smooth,
         fps=args.fps,
