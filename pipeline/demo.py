@@ -493,9 +493,181 @@ def write_report(out: Path, cfg: dict = DEMO) -> None:
     print(error_table(rows), flush=True)
 
 
+# The real part: the Pose2Sim participant balancing on one leg, four real cameras, no plate.
+REAL = {
+    "calibration": "calib/pose2sim_Calib.qca.txt",  # Qualisys' own calibration of the rig
+    "take": "real/pose2sim_demo/balancing",
+    # the same cameras in the same room, another trial: where the take's videos do not
+    # have the calibrated size, registering against these places them
+    "reference": "real/pose2sim_demo/static",
+    "cameras": ["cam01", "cam02", "cam03", "cam04"],
+    "segmentation": ["--segmentation", "person"],
+    "refine_passes": 3,
+    # the captures from three cameras, each judged in the fourth: one pass, no search
+    "held_out_passes": 1,
+}
+
+
+def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
+    """The real take captured with a model of the demo's scanned actor trained in the real
+    rig, and judged without ground truth: the posed actor's silhouette against the segmented
+    one in every camera, and four captures from three cameras judged in the fourth."""
+    calib = ASSETS / real["calibration"]
+    actor_dir = out / "actor" / "scanned_actor"
+    root = out / "real"
+    train = root / "datasets" / "train"
+    cams = real["cameras"]
+    videos = [f"{c}={ASSETS / real['take'] / c}.mp4" for c in cams]
+    references = [f"{c}={ASSETS / real['reference'] / c}.mp4" for c in cams]
+
+    def cli(*args):
+        code = main([str(a) for a in args])
+        if code:
+            raise RuntimeError(f"step failed: python -m pipeline {' '.join(map(str, args))}")
+
+    def do_train_set():
+        cli(
+            "render", "--actor", actor_dir, "--cameras", calib, "--out", train, "--overwrite",
+            "--motion", *[ASSETS / "cmu" / t for t in cfg["training_takes"]],
+            "--frames", cfg["training_frames"], *(["--mix", cfg["mix"]] if cfg.get("mix") else []),
+            "--scale", cfg["train_scale"], "--workers", 2,
+        )  # fmt: skip
+
+    def train_model(target, subset=None):
+        params = [a for k, v in cfg.get("method_params", {}).items() for a in (f"--{k}", v)]
+        cli("train", train, "--out", target, *params, *(["--cameras", *subset] if subset else []))
+
+    def capture(model, take, passes, search=True, blend=None):
+        cli(
+            "capture", model, "--cameras", calib, "--videos", *videos, "--reference", *references,
+            *real["segmentation"], "--out", take, "--refine", "--refine-passes", passes,
+            *([] if search else ["--no-refine-search"]), *(["--blend", blend] if blend else []),
+        )  # fmt: skip
+
+    def do_models():
+        train_model(root / "model")
+        for cam in cams:
+            train_model(root / f"model_without_{cam}", [c for c in cams if c != cam])
+
+    def do_capture():
+        capture(root / "model", root / "take", real["refine_passes"], blend=root / "scene.blend")
+
+    def do_held_out():
+        for cam in cams:
+            capture(root / f"model_without_{cam}", root / f"take_without_{cam}", real["held_out_passes"], False)
+
+    def do_report():
+        write_real_report(root, real)
+
+    settings = {k: real[k] for k in ("calibration", "take", "segmentation")}
+    return [
+        Step(
+            "render the training silhouettes in the real rig",
+            [train / "manifest.json"],
+            do_train_set,
+            {k: cfg.get(k) for k in ("training_takes", "training_frames", "mix", "train_scale")} | settings,
+        ),
+        Step(
+            "train the real rig's model, and one without each camera",
+            [root / "model" / "training.json", *[root / f"model_without_{c}" / "training.json" for c in cams]],
+            do_models,
+            {"params": cfg.get("method_params", {}), "cameras": cams},
+        ),
+        Step(
+            "capture the real take (balancing, four cameras, no plate)",
+            [root / "take" / "capture.amc", root / "scene.blend"],
+            do_capture,
+            {"passes": real["refine_passes"]},
+        ),
+        Step(
+            "capture it from three cameras, each judged in the fourth",
+            [root / f"take_without_{c}" / "quality.json" for c in cams],
+            do_held_out,
+            {"passes": real["held_out_passes"]},
+        ),
+        Step("write the real take's report", [root / "report.html"], do_report, {"v": 1}),
+    ]
+
+
+def write_real_report(root: Path, real: dict = REAL) -> dict:
+    """``root/report.html`` and ``root/iou.json``: how well the real take's capture explains
+    every camera's silhouette, and each camera's IoU when the capture did not use it."""
+    quality = json.loads((root / "take" / "quality.json").read_text())
+    iou = quality["summary"]["iou"]
+    rows = [{"camera": c, "IoU, all four cameras used": iou[c]} for c in real["cameras"]]
+    held = {}
+    for row in rows:
+        cam = row["camera"]
+        other = json.loads((root / f"take_without_{cam}" / "quality.json").read_text())["summary"]["iou"]
+        held[cam] = other[cam]
+        row["IoU, captured without it"] = other[cam]
+    mean_held = float(np.mean(list(held.values())))
+    rows.append(
+        {
+            "camera": "overall / mean",
+            "IoU, all four cameras used": iou["overall"],
+            "IoU, captured without it": mean_held,
+        }
+    )
+    figures = root / "figures"
+    figures.mkdir(exist_ok=True)
+    shown = []
+    for path in sorted((root / "take" / "overlays").glob("*.jpg")):
+        shutil.copy2(path, figures / f"take_{path.name}")
+        shown.append(f"figures/take_{path.name}")
+    held_shown = []
+    for cam in real["cameras"]:
+        overlays = sorted((root / f"take_without_{cam}" / "overlays").glob("*.jpg"))
+        if overlays:
+            pick = overlays[len(overlays) // 2]
+            shutil.copy2(pick, figures / f"without_{cam}_{pick.name}")
+            held_shown.append(f"figures/without_{cam}_{pick.name}")
+    footage = quality.get("footage", {}).get("cameras", {})
+    decisions = "; ".join(f"{c}: {footage[c].get('decision')}" for c in real["cameras"] if c in footage)
+    write_html(
+        root / "report.html",
+        "Silhouette Mocap demo: a real take",
+        [
+            (
+                "Setup",
+                "The Pose2Sim demo participant balancing on one leg, filmed by four real cameras calibrated by "
+                "Qualisys (calib/pose2sim_Calib.qca.txt), in a cluttered lab with a bystander and no clean plate. "
+                "The model is the demo's scanned actor (not the participant: there is no scan of them) trained in "
+                f"this rig. Footage sizes: {decisions}. There is no ground truth: each camera is judged by the IoU "
+                "of the posed actor's silhouette with the segmented one, and the held-out column by captures from "
+                "the other three cameras.",
+                [],
+            ),
+            ("The capture over the footage", "Outline (yellow) and skeleton (red) of the posed actor.", shown),
+            (
+                "Captured without one camera",
+                "Each strip: the capture from three cameras, drawn in all four.",
+                held_shown,
+            ),
+            ("Capture quality", json.dumps(quality["summary"]), []),
+        ],
+        {"IoU per camera": rows},
+    )
+    result = {"iou": iou, "held_out_iou": held, "mean_held_out_iou": mean_held}
+    dump_json(root / "iou.json", result)
+    print(error_table_iou(rows), flush=True)
+    return result
+
+
+def error_table_iou(rows) -> str:
+    lines = [f"{'camera':<16}{'all four':>10}{'without it':>12}"]
+    for r in rows:
+        lines.append(f"{r['camera']:<16}{r['IoU, all four cameras used']:>10.3f}{r['IoU, captured without it']:>12.3f}")
+    return "\n".join(lines)
+
+
 def run_demo(out) -> int:
     out = Path(out)
     runner = StepRunner(out)
-    runner.run(motion_steps(out) + capture_steps(out))
-    print(f"demo outputs in {out}: capture.amc, capture.bvh, scene.blend, report.html", flush=True)
+    runner.run(motion_steps(out) + capture_steps(out) + real_steps(out))
+    print(
+        f"demo outputs in {out}: capture.amc, capture.bvh, scene.blend, report.html; "
+        f"the real take in {out / 'real'}: take/, scene.blend, report.html",
+        flush=True,
+    )
     return 0
