@@ -100,6 +100,13 @@ class StepRunner:
             print(f"{prefix}: done in {time.monotonic() - start:.1f} s", flush=True)
 
 
+def cli(*args) -> None:
+    """``python -m pipeline ARGS`` in this process; a failure stops the demo naming the step."""
+    code = main([str(a) for a in args])
+    if code:
+        raise RuntimeError(f"step failed: python -m pipeline {' '.join(map(str, args))}")
+
+
 def motion_steps(out: Path) -> list[Step]:
     """A bundled CMU take as a Blender scene, a BVH file and a round-tripped AMC."""
     asf, amc = ASSETS / "cmu" / "02.asf", ASSETS / "cmu" / "02_01.amc"
@@ -197,11 +204,6 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
     plates = out / "footage" / "plates"
     frames = out / "footage" / "frames"
     take = out / "take"
-
-    def cli(*args):
-        code = main([str(a) for a in args])
-        if code:
-            raise RuntimeError(f"step failed: python -m pipeline {' '.join(map(str, args))}")
 
     def do_scan():
         cli(
@@ -519,11 +521,6 @@ def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
     cams = real["cameras"]
     videos = [f"{c}={ASSETS / real['take'] / c}.mp4" for c in cams]
     references = [f"{c}={ASSETS / real['reference'] / c}.mp4" for c in cams]
-
-    def cli(*args):
-        code = main([str(a) for a in args])
-        if code:
-            raise RuntimeError(f"step failed: python -m pipeline {' '.join(map(str, args))}")
 
     def do_train_set():
         cli(

@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from ..core import PipelineError
-from .segmentation import BackgroundSegmenter
+from .segmentation import BackgroundSegmenter, segment_views
 
 MEDIAPIPE_VERSION = "0.10.14"
 
@@ -138,17 +138,7 @@ class PersonSegmenter:
 
     def segment_frame(self, frame: int, images: dict, quality=None) -> dict:
         """Masks {camera: mask or None} for one synchronised frame; flags go to ``quality``."""
-        out = {}
-        for cam, image in images.items():
-            if image is None:
-                out[cam] = None
-                continue
-            mask, flags = self.segment(cam, image)
-            if quality is not None:
-                for flag, detail in flags:
-                    quality.add(frame, cam, flag, detail)
-            out[cam] = mask
-        return out
+        return segment_views(self.segment, frame, images, quality)
 
     def close(self) -> None:
         for tracker in self.__dict__.pop("trackers_", {}).values():

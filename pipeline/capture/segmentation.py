@@ -437,17 +437,23 @@ class BackgroundSegmenter:
     def segment_frame(self, frame: int, images: dict, quality=None) -> dict:
         """Masks {camera: mask or None} for one synchronised frame; flags go to ``quality``
         (a :class:`pipeline.capture.footage.QualityRecord`) when given."""
-        out = {}
-        for cam, image in images.items():
-            if image is None:
-                out[cam] = None
-                continue
-            mask, flags = self.segment(cam, image)
-            if quality is not None:
-                for flag, detail in flags:
-                    quality.add(frame, cam, flag, detail)
-            out[cam] = mask
-        return out
+        return segment_views(self.segment, frame, images, quality)
+
+
+def segment_views(segment, frame: int, images: dict, quality=None) -> dict:
+    """{camera: mask or None} of one synchronised frame, each image through ``segment(camera,
+    image) → (mask, flags)``; the flags go to ``quality`` (a QualityRecord) when given."""
+    out = {}
+    for cam, image in images.items():
+        if image is None:
+            out[cam] = None
+            continue
+        mask, flags = segment(cam, image)
+        if quality is not None:
+            for flag, detail in flags:
+                quality.add(frame, cam, flag, detail)
+        out[cam] = mask
+    return out
 
 
 def mask_flags(mask, min_area_fraction: float = 0.0005, max_area_fraction: float = 0.6):
