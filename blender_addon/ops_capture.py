@@ -79,6 +79,7 @@ def capture_command(
     refine=False,
     refine_passes=3,
     refine_search=True,
+    segmentation="BACKGROUND",
 ) -> list[str]:
     cmd = [python, "-m", "pipeline", "capture", model, "--cameras", cameras]
     source = Path(input_path)
@@ -92,7 +93,9 @@ def capture_command(
         cmd += [f"{p.stem}={p}" for p in videos]
     else:
         cmd += ["--frames" if input_kind == "FRAMES" else "--masks", str(source)]
-    if background:
+    if segmentation == "PERSON" and input_kind != "MASKS":
+        cmd += ["--segmentation", "person"]
+    elif background:
         cmd += ["--background", background]
     cmd += ["--out", out, "--smooth", str(smooth)]
     if fps and fps > 0:  # 0: the videos' own rate (image folders: the pipeline's default)
@@ -203,6 +206,14 @@ class MOCAP_OT_capture(bpy.types.Operator):
     background: StringProperty(
         name="Clean Plates", subtype="DIR_PATH", description="Optional folder with <camera>.png background plates"
     )
+    segmentation: EnumProperty(
+        name="Segmentation",
+        items=[
+            ("BACKGROUND", "Clean Plates", "Subtract the clean plates (the folder below)"),
+            ("PERSON", "Find the Person", "A learned person segmenter: no plate needed (real footage)"),
+        ],
+        default="BACKGROUND",
+    )
     out: StringProperty(name="Take Folder", subtype="DIR_PATH", description="TAKE_DIR to write")
     smooth: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=10.0)
     fps: FloatProperty(
@@ -254,6 +265,7 @@ class MOCAP_OT_capture(bpy.types.Operator):
             refine=self.refine,
             refine_passes=self.refine_passes,
             refine_search=self.refine_search,
+            segmentation=self.segmentation,
         )
 
     def _start(self, context):

@@ -73,10 +73,14 @@ cmd = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r
 quick = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r}, "T", refine=True,
                                     refine_search=False)
 plain = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r}, "T")
-emit({{"props": props, "cmd": cmd, "quick": quick, "plain": plain}})
+person = ops_capture.capture_command("py", "M", "C.toml", "FRAMES", {str(tmp_path)!r}, "T", background="P",
+                                     segmentation="PERSON")
+emit({{"props": props, "cmd": cmd, "quick": quick, "plain": plain, "person": person}})
 """)
     assert result["props"] == {"refine": True, "refine_passes": 3, "refine_search": True}
     assert result["cmd"][-3:] == ["--refine", "--refine-passes", "2"]
     assert result["quick"][-4:] == ["--refine", "--refine-passes", "3", "--no-refine-search"]
     assert "--refine" not in result["plain"]
     assert "--fps" not in result["plain"]  # the frame rate comes from the videos unless set
+    person = result["person"]
+    assert person[person.index("--segmentation") + 1] == "person" and "--background" not in person
