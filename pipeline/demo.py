@@ -647,15 +647,8 @@ def write_real_report(root: Path, real: dict = REAL) -> dict:
     )
     result = {"iou": iou, "held_out_iou": held, "mean_held_out_iou": mean_held}
     dump_json(root / "iou.json", result)
-    print(error_table_iou(rows), flush=True)
+    print(error_table(rows), flush=True)
     return result
-
-
-def error_table_iou(rows) -> str:
-    lines = [f"{'camera':<16}{'all four':>10}{'without it':>12}"]
-    for r in rows:
-        lines.append(f"{r['camera']:<16}{r['IoU, all four cameras used']:>10.3f}{r['IoU, captured without it']:>12.3f}")
-    return "\n".join(lines)
 
 
 def run_demo(out) -> int:

@@ -88,20 +88,23 @@ class PersonSegmenter:
         self.min_size = min_size
         self.cleanup = cleanup
 
-    def _tracker(self, camera: str):
+    def _process(self, camera: str, rgb):
+        """The camera's tracker run on one RGB frame; the tracker starts on the camera's
+        first frame, and its graph says so on stderr, which is silenced then."""
         trackers = self.__dict__.setdefault("trackers_", {})
-        if camera not in trackers:
-            if self.model_complexity not in (0, 1):
-                raise PipelineError(f"model_complexity must be 0 or 1 (in the wheel), not {self.model_complexity}")
-            pose = _pose_solution()
-            with _native_stderr_silenced():
-                trackers[camera] = pose.Pose(
-                    static_image_mode=False,
-                    model_complexity=int(self.model_complexity),
-                    enable_segmentation=True,
-                    smooth_segmentation=True,
-                )
-        return trackers[camera]
+        if camera in trackers:
+            return trackers[camera].process(rgb)
+        if self.model_complexity not in (0, 1):
+            raise PipelineError(f"model_complexity must be 0 or 1 (in the wheel), not {self.model_complexity}")
+        pose = _pose_solution()
+        with _native_stderr_silenced():
+            trackers[camera] = pose.Pose(
+                static_image_mode=False,
+                model_complexity=int(self.model_complexity),
+                enable_segmentation=True,
+                smooth_segmentation=True,
+            )
+            return trackers[camera].process(rgb)
 
     def probability(self, camera: str, image) -> np.ndarray:
         """Person probability (H, W) float32 of one BGR frame of ``camera``; frames of a
@@ -114,15 +117,7 @@ class PersonSegmenter:
         work = image[..., :3]
         if grow > 1.0:
             work = cv2.resize(work, (round(width * grow), round(height * grow)), interpolation=cv2.INTER_LINEAR)
-        tracker = self._tracker(camera)
-        rgb = np.ascontiguousarray(cv2.cvtColor(work, cv2.COLOR_BGR2RGB))
-        started = self.__dict__.setdefault("started_", set())
-        if camera in started:
-            result = tracker.process(rgb)
-        else:  # the graph starts on its first frame, and says so on stderr
-            with _native_stderr_silenced():
-                result = tracker.process(rgb)
-            started.add(camera)
+        result = self._process(camera, np.ascontiguousarray(cv2.cvtColor(work, cv2.COLOR_BGR2RGB)))
         if result.segmentation_mask is None:
             return np.zeros((height, width), np.float32)
         prob = np.asarray(result.segmentation_mask, np.float32)
@@ -143,4 +138,3 @@ class PersonSegmenter:
     def close(self) -> None:
         for tracker in self.__dict__.pop("trackers_", {}).values():
             tracker.close()
-        self.__dict__.pop("started_", None)

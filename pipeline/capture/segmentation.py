@@ -132,6 +132,8 @@ class BackgroundSegmenter:
     for a whole synchronised frame.
     """
 
+    needs_background = True  # for silhouette_stream: fit a background before segmenting
+
     def __init__(
         self,
         method: str = "median",
@@ -470,6 +472,26 @@ def iou(a, b) -> float:
     return 1.0 if union == 0 else np.count_nonzero(a & b) / union
 
 
+def _fit_background(segmenter, footage, plates, background_frames, whole_take) -> None:
+    """Fit ``segmenter``'s background: the plates, the whole take or its first frames."""
+    if plates is not None:
+        segmenter.fit_plates(plates)
+    elif whole_take:
+        segmenter.fit_take(footage)
+    elif background_frames:
+        segmenter.fit_frames(footage.frames(limit=background_frames), background_frames)
+    else:
+        raise PipelineError(
+            "colour footage needs a background: clean plates (--background "
+            "DIR), a number of frames to learn it from (--background-frames N) or the whole take"
+        )
+    missing = [n for n in footage.names if n not in segmenter.backgrounds_]
+    if missing:
+        raise PipelineError(
+            f"camera {missing[0]!r}: no background (no readable frame among the frames it was to be learned from)"
+        )
+
+
 def silhouette_stream(
     footage,
     plates: dict | None = None,
@@ -506,24 +528,8 @@ def silhouette_stream(
             yield frame, masks
         return
     segmenter = segmenter or BackgroundSegmenter()
-    if not getattr(segmenter, "needs_background", True):
-        pass
-    elif plates is not None:
-        segmenter.fit_plates(plates)
-    elif whole_take:
-        segmenter.fit_take(footage)
-    elif background_frames:
-        segmenter.fit_frames(footage.frames(limit=background_frames), background_frames)
-    else:
-        raise PipelineError(
-            "colour footage needs a background: clean plates (--background "
-            "DIR), a number of frames to learn it from (--background-frames N) or the whole take"
-        )
-    missing = [n for n in footage.names if n not in getattr(segmenter, "backgrounds_", footage.names)]
-    if missing:
-        raise PipelineError(
-            f"camera {missing[0]!r}: no background (no readable frame among the frames it was to be learned from)"
-        )
+    if segmenter.needs_background:
+        _fit_background(segmenter, footage, plates, background_frames, whole_take)
     carved = [c for c in footage.cameras if hull_cameras is None or c.name in hull_cameras]
     hull = VisualHull(carved) if multi_view else None
     for frame, images in footage:

@@ -125,6 +125,8 @@ def capture(
         raise PipelineError(f"--fps must be positive, got {fps}")
     if refine and refine_passes < 1:
         raise PipelineError(f"--refine-passes must be 1 or more, got {refine_passes}")
+    if segmentation not in SEGMENTATIONS:
+        raise PipelineError(f"--segmentation must be one of {', '.join(SEGMENTATIONS)}, not {segmentation!r}")
     model = open_model(model_path)
     calibration = load_calibration(cameras_path)
     cams, model_scale = _model_cameras(model, calibration)
@@ -136,9 +138,9 @@ def capture(
     if references is not None and not isinstance(references, dict):
         references = parse_camera_files(references, "--reference")
     judges = _judging_cameras(calibration, model.camera_names, videos, frames_dir or masks_dir)
-    notes = []
+    notes, judge_plates, judge_plate_record = [], {}, {}
     if background is not None and judges:
-        judges, notes = _with_plates(judges, background, references)
+        judges, judge_plates, notes = _with_plates(judges, background, work_scale, references, judge_plate_record)
     options = dict(scale=work_scale, fps=fps, offsets=offsets, references=references, trim=trim)
     if videos is not None:
         footage = open_videos(cams + judges, videos, first_frame=first_frame, **options)
@@ -150,8 +152,6 @@ def capture(
         footage.quality.note(note)
     fps = footage.fps
     footage_record = footage.describe()
-    if segmentation not in SEGMENTATIONS:
-        raise PipelineError(f"--segmentation must be one of {', '.join(SEGMENTATIONS)}, not {segmentation!r}")
     is_colour = not footage.is_mask
     plates = None
     segmenter = None
@@ -163,12 +163,10 @@ def capture(
         if background is not None:
             footage_record["background_plates"] = {}
             plates = read_background_plates(
-                cams + judges,
-                background,
-                scale=work_scale,
-                references=references,
-                record=footage_record["background_plates"],
+                cams, background, scale=work_scale, references=references, record=footage_record["background_plates"]
             )
+            plates.update(judge_plates)
+            footage_record["background_plates"].update(judge_plate_record)
         elif not background_frames and not background_take:
             raise PipelineError(
                 "colour footage needs a background: --background DIR with <camera>.png clean plates, "
@@ -332,18 +330,19 @@ def _judging_cameras(calibration, used, videos, folder) -> list:
     return [c for c in calibration if c.name not in used and (Path(folder) / c.name).is_dir()]
 
 
-def _with_plates(judges, folder, references=None) -> tuple[list, list[str]]:
-    """The judging cameras that have a clean plate in ``folder``, and a note for each that
-    has none (it is then left out: a model camera's plate is required, a judge's is not)."""
-    kept, notes = [], []
+def _with_plates(judges, folder, scale, references, record) -> tuple[list, dict, list[str]]:
+    """The judging cameras that have a clean plate in ``folder``, their plates (at ``scale``;
+    the decisions go into ``record``), and a note for each that has none (it is then left
+    out: a model camera's plate is required, a judge's is not)."""
+    kept, plates, notes = [], {}, []
     for cam in judges:
         try:
-            read_background_plates([cam], folder, references=references)
+            plates.update(read_background_plates([cam], folder, scale=scale, references=references, record=record))
         except PipelineError as error:
             notes.append(f"camera {cam.name!r} is not judged: {error}")
             continue
         kept.append(cam)
-    return kept, notes
+    return kept, plates, notes
 
 
 def _window(mask, region):
@@ -397,7 +396,10 @@ def _write_overlays(folder, footage, motion, skeleton, rendered, agreement, judg
     pose = forward_kinematics(skeleton, motion)
     row_of = {int(f): i for i, f in enumerate(motion.frame_ids)}
     unused = {c.name for c in judges}
+    last = max(rendered)
     for frame, images in footage.frames():
+        if frame > last:
+            break
         if frame not in rendered:
             continue
         row = row_of[frame]

@@ -27,41 +27,13 @@ def trained(tmp_path_factory):
             root / "actor",
         )
     )
-    _ok(
-        run_cli(
-            "render",
-            "--actor",
-            root / "actor",
-            "--cameras",
-            CALIB,
-            "--out",
-            root / "train",
-            "--motion",
-            ASSETS / "cmu" / "02_01.amc",
-            ASSETS / "cmu" / "charleston1.amc",
-            "--frames",
-            "1::3",
-            "--scale",
-            "0.0625",
-        )
-    )
-    # The test take: walk frames between the training ones.
-    _ok(
-        run_cli(
-            "render",
-            "--actor",
-            root / "actor",
-            "--cameras",
-            CALIB,
-            "--out",
-            root / "test",
-            "--motion",
-            ASSETS / "cmu" / "02_01.amc",
-            "--frames",
-            "2:300:6",
-            "--scale",
-            "0.0625",
-        )
-    )
+    walk = ASSETS / "cmu" / "02_01.amc"
+
+    def render(name, frames, *motions):
+        args = ["--actor", root / "actor", "--cameras", CALIB, "--out", root / name, "--frames", frames]
+        _ok(run_cli("render", *args, "--motion", *motions, "--scale", "0.0625"))
+
+    render("train", "1::3", walk, ASSETS / "cmu" / "charleston1.amc")
+    render("test", "2:300:6", walk)  # the test take: walk frames between the training ones
     _ok(run_cli("train", root / "train", "--out", root / "model", "--k-lle", "12", "--k-gen", "4"))
     return root
