@@ -6,6 +6,6 @@ any motion.
 """
 
 from .build import build_actor, load_actor, summary_lines
-from .skinning import LinearBlendSkin, bone_frames
+from .skinning import LinearBlendSkin, bone_frames, sparse_influences
 
-__all__ = ["LinearBlendSkin", "bone_frames", "build_actor", "load_actor", "summary_lines"]
+__all__ = ["LinearBlendSkin", "bone_frames", "build_actor", "load_actor", "sparse_influences", "summary_lines"]

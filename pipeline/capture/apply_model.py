@@ -101,12 +101,13 @@ def predict_dataset(
     refine_starts: int = 0,
     refine_passes: int = 3,
     refine_search: bool = True,
+    refine_impl: str = "fast",
 ) -> tuple[Motion, dict]:
     """Poses of every frame of a dataset, with the root placed from the silhouettes;
     ``refine`` then fits each pose to the silhouettes (:mod:`pipeline.capture.refine_frame`,
     ``refine_passes`` tracking passes, the limb search and the reversed-heading track unless
     ``refine_search`` is off), also starting from the ``refine_starts`` nearest training
-    poses."""
+    poses; ``refine_impl`` as :class:`SilhouetteRefiner`'s ``impl``."""
     if refine and refine_passes < 1:
         raise PipelineError(f"--refine-passes must be 1 or more, got {refine_passes}")
     dataset = open_dataset(dataset_path)
@@ -120,7 +121,7 @@ def predict_dataset(
         starts = model.estimator.candidates(features, refine_starts) if refine_starts > 0 else None
         with Progress(dataset.n_frames * refine_passes, label="refine", unit="frames") as progress:
             rotations, world, _ = refine_sequence(
-                refiner_for_model(model, search=refine_search),
+                refiner_for_model(model, search=refine_search, impl=refine_impl),
                 model,
                 rotations,
                 world,

@@ -51,6 +51,7 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
@@ -68,6 +69,8 @@ from ..motion import (
     forward_kinematics,
     retarget,
 )
+from .damped_least_squares import solve_bounded
+from .posed_skin import PosedSkin
 from .root_tracking import RootTracker, world_to_asf_root
 
 
@@ -98,6 +101,25 @@ class _View:
 
         gy, gx = np.gradient(self.dt)
         self.grad = (gx, gy)
+        self._field = None
+
+    def inside_field(self, pixels):
+        """:meth:`inside` in one bilinear look-up of the distance and its gradient (float32),
+        and the mask of the pixels the camera sees."""
+        if self._field is None:
+            self._field = np.dstack([self.dt, *self.grad]).astype(np.float32)
+        h, w = self.dt.shape
+        x, y = pixels[:, 0], pixels[:, 1]
+        seen = (x >= -0.5) & (x <= w - 0.5) & (y >= -0.5) & (y <= h - 0.5)
+        n = len(pixels)
+        rows = -(-n // _REMAP_WIDTH)  # OpenCV's maps must stay under 32,767 rows and columns
+        xy = np.zeros((rows * _REMAP_WIDTH, 2), np.float32)
+        xy[:n] = pixels
+        look = cv2.remap(
+            self._field, xy.reshape(rows, _REMAP_WIDTH, 2), None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        ).reshape(-1, 3)[:n]
+        look[~seen] = 0.0
+        return look[:, 0].astype(float), look[:, 1:].astype(float)
 
     def inside(self, pixels, gradient: bool = True):
         """Outside distance (units) at each pixel (P, 2) and its gradient (P, 2), bilinear.
@@ -219,6 +241,7 @@ class SilhouetteRefiner:
         place_starts: bool = True,
         tumble_cost: float = np.inf,
         tumble_typical: float = 2.0,
+        impl: str = "fast",
     ):
         self.bones = tuple(bones)
         self.n_points = n_points
@@ -241,6 +264,7 @@ class SilhouetteRefiner:
         self.place_starts = place_starts
         self.tumble_cost = tumble_cost
         self.tumble_typical = tumble_typical
+        self.impl = impl
 
     # ------------------------------------------------------------------ setup
     def fit(self, actor, poses: Motion | None = None) -> SilhouetteRefiner:
@@ -271,6 +295,15 @@ class SilhouetteRefiner:
             self.held_ = {(s, i): float(values[0, k]) for k, (s, i, _, _) in enumerate(self.layout_) if held[k]}
             self.layout_ = [entry for entry, h in zip(self.layout_, held) if not h]
         self.balls_ = self._balls() if self.ball_joints else []
+        if self.impl not in _IMPLS:
+            raise PipelineError(f"refinement implementation {self.impl!r}: expected one of {', '.join(_IMPLS)}")
+        self.posed_ = None
+        self.known_skeleton_ = (None, False)
+        if self.impl == "fast":
+            try:
+                self.posed_ = PosedSkin(actor.skeleton, self.skin_, self.layout_, self.balls_, self.held_)
+            except PipelineError:
+                self.posed_ = None  # a skeleton the analytic model does not cover: differences
         self.parts_ = []
         if poses is not None and self.part_candidates > 0 and poses.n_frames:
             self.parts_ = self._limb_candidates(poses)
@@ -417,6 +450,36 @@ class SilhouetteRefiner:
         residuals = np.concatenate(res)
         return residuals if derivatives is None else (residuals, np.concatenate(jac, axis=0))
 
+    def _data_terms_fast(self, views, points, derivatives):
+        """:meth:`_data_terms` for derivatives (P, n, 3), with the pinhole derivative of the
+        projection (the lens distortion's own slope left out: it changes the solver's steps a
+        little, not the cost it minimises) and one look-up of the distance and its gradient."""
+        p = len(points)
+        s = self.saturation
+        res, jac = [], []
+        for view in views:
+            cam = view.camera
+            xc = points @ cam.R.T + cam.t
+            pix = cam.project_camera_points(xc)
+            inv = 1.0 / np.where(np.abs(xc[:, 2]) > 1e-9, xc[:, 2], 1e-9)
+            fx, fy = cam.K[0, 0], cam.K[1, 1]
+            du = fx * inv[:, None] * (cam.R[0][None] - (xc[:, 0] * inv)[:, None] * cam.R[2][None])  # (P, 3)
+            dv = fy * inv[:, None] * (cam.R[1][None] - (xc[:, 1] * inv)[:, None] * cam.R[2][None])
+            value, grad = view.inside_field(pix)
+            value, slope = _saturate(value, s)
+            res.append(value / np.sqrt(p))
+            w = slope / np.sqrt(p)
+            row = (grad[:, 0] * w)[:, None] * du + (grad[:, 1] * w)[:, None] * dv  # (P, 3)
+            jac.append(np.matmul(derivatives, row[:, :, None])[:, :, 0])
+            dist, idx, direction = view.coverage(pix)
+            c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
+            dist, slope = _saturate(dist, s)
+            res.append(c * dist)
+            w = c * slope / view.unit
+            row = (direction[:, 0] * w)[:, None] * du[idx] + (direction[:, 1] * w)[:, None] * dv[idx]
+            jac.append(np.matmul(derivatives[idx], row[:, :, None])[:, :, 0])
+        return np.concatenate(res), np.concatenate(jac, axis=0)
+
     def _sigmas(self):
         scale = self.skeleton_.scale
         return np.array(
@@ -454,14 +517,18 @@ class SilhouetteRefiner:
         best = int(np.argmin(cost[1:]))
         return xs[best], float(cost[1 + best]), float(cost[0])
 
-    def _search_limbs(self, base, x, views, offset, lo, hi):
+    def _search_limbs(self, base, x, views, offset, lo, hi, fast: bool = False):
         """``x`` with each limb in turn replaced by the candidate configuration of lowest
         data cost (the current one included, so the cost never rises). Only the limb's own
         points move, so only they are skinned and scored; the coverage distances of the
-        rest of the body are computed once per limb."""
+        rest of the body are computed once per limb. ``fast``: every candidate's coverage
+        in one array operation, from every ``_SEARCH_POINT_STEP``-th point of the limb."""
         p = len(self.skin_.rest_vertices)
         s = self.saturation
         for cols, values, moving, skin in self.parts_:
+            if fast:
+                x = self._search_limb_batch(base, x, views, offset, lo, hi, cols, values, moving, skin)
+                continue
             xs = np.repeat(x[None], len(values) + 1, axis=0)
             xs[1:, cols] = np.clip(x[cols] + _wrap(values - x[cols]), lo[cols], hi[cols])
             pose = forward_kinematics(self.skeleton_, self._motion(base, xs))
@@ -485,6 +552,63 @@ class SilhouetteRefiner:
                     cost[k] += c * np.sum(_saturate(d, s)[0] ** 2)
             x = xs[int(np.argmin(cost))]
         return x
+
+    def _search_limb_batch(self, base, x, views, offset, lo, hi, cols, values, moving, skin):
+        """One limb of :meth:`_search_limbs`, coarse to fine: every candidate's coverage
+        from every ``_SEARCH_POINT_STEP``-th point of the limb to every
+        ``_SEARCH_CONTOUR_STEP``-th contour pixel in one array operation, then the
+        ``_SEARCH_KEEP`` best (and the current configuration) scored exactly, as
+        :meth:`_search_limbs` scores every one. The inside term is exact in both."""
+        p = len(self.skin_.rest_vertices)
+        s = self.saturation
+        xs = np.repeat(x[None], len(values) + 1, axis=0)
+        xs[1:, cols] = np.clip(x[cols] + _wrap(values - x[cols]), lo[cols], hi[cols])
+        pose = forward_kinematics(self.skeleton_, self._motion(base, xs))
+        pts = skin.deform(
+            pose.rotations, pose.starts, transform=ASF_TO_WORLD, offsets=np.broadcast_to(offset, (len(xs), 3))
+        )  # (K, m, 3)
+        fixed = self._points(base, x[None], offset)[0][~moving]
+        k, m = pts.shape[:2]
+        inside, coarse, looked = np.zeros(k), np.zeros(k), []
+        for view in views:
+            pix = view.camera.project(pts.reshape(-1, 3))
+            value = _saturate(view.inside_field(pix)[0], s)[0].reshape(k, m)
+            inside += np.sum(value**2, axis=1) / p
+            rest = (
+                cKDTree(view.camera.project(fixed)).query(view.contour, k=1)[0]
+                if len(fixed)
+                else np.full(len(view.contour), np.inf)
+            )
+            contour = view.contour[::_SEARCH_CONTOUR_STEP]
+            limb = pix.reshape(k, m, 2)[:, ::_SEARCH_POINT_STEP].reshape(-1, 2)
+            nearest = np.sqrt(cdist(contour, limb, "sqeuclidean").reshape(len(contour), k, -1).min(axis=2)).T
+            d = np.minimum(rest[::_SEARCH_CONTOUR_STEP][None], nearest) / view.unit
+            coarse += self.coverage_weight / max(len(contour), 1) * np.sum(_saturate(d, s)[0] ** 2, axis=1)
+            looked.append((view, pix.reshape(k, m, 2), rest))
+        keep = np.union1d(np.argsort(inside + coarse)[:_SEARCH_KEEP], [0])
+        cost = inside[keep].copy()
+        for view, pix, rest in looked:
+            c = self.coverage_weight / max(len(view.contour), 1)
+            for i, j in enumerate(keep):
+                d = np.minimum(rest, cKDTree(pix[j]).query(view.contour, k=1)[0]) / view.unit
+                cost[i] += c * np.sum(_saturate(d, s)[0] ** 2)
+        return xs[keep[int(np.argmin(cost))]]
+
+    def _solve_fast(self, base, x0, views, offset, sigma, z_lo, z_hi):
+        """One start solved with the analytic Jacobian (:class:`PosedSkin`) and the small
+        bounded Levenberg–Marquardt solver: (cost, channels, evaluations)."""
+        to_channels, z0 = self._solved_space(x0)
+        frame = self.posed_.frame(self._motion(base, x0[None]), x0)
+        prior = 1.0 / sigma
+
+        def fun(z):
+            pts, derivatives = frame.points(z, offset)
+            data, data_jac = self._data_terms_fast(views, pts, derivatives)
+            return np.concatenate([data, (z - z0) * prior]), np.vstack([data_jac, np.diag(prior)])
+
+        with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
+            z, cost, nfev = solve_bounded(fun, z0, z_lo, z_hi, sigma, max_nfev=self.max_nfev)
+        return cost, to_channels(z[None])[0], nfev
 
     def _placed(self, base, x_starts, offset, cameras, masks):
         """The starts after the first moved (root translation) to where the root tracker
@@ -540,6 +664,11 @@ class SilhouetteRefiner:
         if len(masks) != len(cameras):
             raise PipelineError(f"{len(cameras)} cameras but {len(masks)} masks")
         own = skeleton is None or skeleton is self.skeleton_
+        if not own and self.impl == "fast":
+            # a model carries its own copy of its actor's skeleton: the same, read twice
+            if self.known_skeleton_[0] is not skeleton:
+                self.known_skeleton_ = (skeleton, _same_skeleton(skeleton, self.skeleton_))
+            own = self.known_skeleton_[1]
 
         def to_actor(m):
             return m if own else retarget(skeleton, m, self.skeleton_)
@@ -589,6 +718,8 @@ class SilhouetteRefiner:
             return 0.5 * float(np.sum(self._data_terms(views, self._points(base, x[None], offset)[0]) ** 2))
 
         def solve(x0):
+            if self.posed_ is not None:
+                return self._solve_fast(base, x0, views, offset, sigma, z_lo, z_hi)
             to_channels, z0 = self._solved_space(x0)
 
             def fun(z):
@@ -634,7 +765,7 @@ class SilhouetteRefiner:
             x_starts = self._placed(base, x_starts, offset, cameras, masks)
         for s, x0 in enumerate(x_starts):
             if (s == 0 or s == turned) and search and self.parts_:
-                x0 = self._search_limbs(base, x0, views, offset, lo_start, hi_start)
+                x0 = self._search_limbs(base, x0, views, offset, lo_start, hi_start, fast=self.impl == "fast")
             # each start is held near itself: the prior regularises what silhouettes cannot
             # see (spine twist, clavicles), and a far-off estimate must not drag a good
             # start (the neighbour's answer) towards it, nor a bad neighbour a good estimate
@@ -680,6 +811,35 @@ class SilhouetteRefiner:
         return concatenate_motions(frames, motion.frame_ids), infos
 
 
+def _same_skeleton(a: Skeleton, b: Skeleton) -> bool:
+    """Whether two skeletons pose alike from the same channels (the same segments, channels,
+    axes, directions and lengths), so a motion needs no retargeting between them."""
+
+    def bone(x):
+        return (
+            x.name,
+            tuple(x.dofs),
+            x.axis_order,
+            tuple(np.round(x.axis, 9)),
+            tuple(np.round(x.direction, 9)),
+            round(float(x.length), 9),
+        )
+
+    def skeleton(s):
+        root = s.root
+        return (
+            s.scale,
+            tuple(root.order),
+            root.axis_order,
+            tuple(np.round(root.position, 9)),
+            tuple(np.round(root.orientation, 9)),
+            sorted(bone(x) for x in s.bones.values()),
+            sorted((k, tuple(v)) for k, v in s.children.items()),
+        )
+
+    return skeleton(a) == skeleton(b)
+
+
 def _saturate(distances, s):
     """s·tanh(d / s) and its slope: distances beyond ~s (segmentation blobs, shadows, holes)
     stop pulling; s = 0 leaves them as they are."""
@@ -709,6 +869,11 @@ def _cube_turns() -> np.ndarray:
 _TURNS = _cube_turns()
 _BALL_MIDDLE_DEG = 15.0
 _HOLD_MIN_POSES = 10  # fewer poses say too little of which channels a performer never moves
+_IMPLS = ("fast", "legacy")
+_REMAP_WIDTH = 1024
+# the fast limb search's first, coarse ranking: every 8th point of the limb, every 4th contour
+# pixel; then the best 8 are scored exactly
+_SEARCH_POINT_STEP, _SEARCH_CONTOUR_STEP, _SEARCH_KEEP = 8, 4, 8
 
 
 def _farthest_points(values, k: int) -> np.ndarray:

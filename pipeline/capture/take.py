@@ -100,6 +100,7 @@ def capture(
     refine_starts: int = 0,
     refine_passes: int = 3,
     refine_search: bool = True,
+    refine_impl: str = "fast",
     offsets=None,
     references=None,
     trim: bool = False,
@@ -179,7 +180,7 @@ def capture(
     body = BodyPoints(model)
     refiner = None
     if refine:
-        refiner = refiner_for_model(model, search=refine_search)
+        refiner = refiner_for_model(model, search=refine_search, impl=refine_impl)
     # what each camera really sees: footage placed into its calibrated frame has a strip
     # without pixels, which is unknown, not background; root tracking, refinement and
     # judging work on the window of real pixels, as a camera of that size would

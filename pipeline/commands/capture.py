@@ -113,6 +113,7 @@ def _capture(args) -> int:
         refine_starts=args.refine_starts,
         refine_passes=args.refine_passes,
         refine_search=args.refine_search,
+        refine_impl=args.refine_impl,
     )
     print(json.dumps(summary, indent=2))
     return 0

@@ -105,6 +105,14 @@ def add_refine_arguments(parser) -> None:
         "for 'aligned'; not for 'ridge') and keeps the best fit (costs more)",
     )
     parser.add_argument(
+        "--refine-impl",
+        choices=("fast", "legacy"),
+        default="fast",
+        help="with --refine: fast (exact derivatives, a small Levenberg-Marquardt solver, the "
+        "limb search in one batch; default) or legacy (numerical derivatives and scipy's "
+        "least_squares, as in version 0.1.0)",
+    )
+    parser.add_argument(
         "--refine-passes",
         type=int,
         default=3,
@@ -172,6 +180,7 @@ def _predict(args) -> int:
         refine_starts=args.refine_starts,
         refine_passes=args.refine_passes,
         refine_search=args.refine_search,
+        refine_impl=args.refine_impl,
     )
     write_amc(motion, model.skeleton, args.out)
     if args.quality:

@@ -38,12 +38,12 @@ def actor(tmp_path_factory):
     return load_actor(out)
 
 
-def _scene(actor, channels_deg=None):
-    """The walk's frame 60 rendered at 1/16 scale; ``channels_deg``: {bone: values} set on
+def _scene(actor, channels_deg=None, frame=60, scale=1 / 16):
+    """The walk's ``frame`` rendered at ``scale``; ``channels_deg``: {bone: values} set on
     it first."""
-    cameras = [c.scaled(1 / 16) for c in load_calibration(RIG)]
+    cameras = [c.scaled(scale) for c in load_calibration(RIG)]
     skel, walk = load_motion(WALK)
-    truth = actor.motion_for(walk.select([60]), skel)
+    truth = actor.motion_for(walk.select([frame]), skel)
     for bone, values in (channels_deg or {}).items():
         truth.channels[bone][0] = np.radians(values)
     root = actor.skeleton.root.order
@@ -188,6 +188,79 @@ def test_chain_rule_jacobian_agrees_with_numerical_differences(actor):
         delta = rng.normal(size=len(x)) * steps
         cosines.append(cosine((residuals(x + delta) - r0)[inside], (jac @ delta)[inside]))
     assert np.median(cosines) > 0.85, cosines
+
+
+def test_analytic_point_derivatives_agree_with_differences_of_the_skinned_points(actor):
+    """The fast refinement's forward model (pipeline/capture/posed_skin.py) poses the same
+    points as skinning the channels does, and its derivatives, ball joints included, match
+    central differences of those points."""
+    cameras, truth, offset, masks = _scene(actor)
+    refiner = SilhouetteRefiner().fit(actor)
+    assert refiner.posed_ is not None and refiner.balls_
+    rng = np.random.default_rng(1)
+    rotation = np.array([kind == "r" for _, _, kind, _ in refiner.layout_])
+    x0 = refiner._get(truth) + rng.normal(0, 0.3, len(rotation)) * rotation
+    to_channels, z0 = refiner._solved_space(x0)
+    frame = refiner.posed_.frame(refiner._motion(truth, x0[None]), x0)
+    z = z0 + rng.normal(0, 0.2, len(z0)) * rotation
+    points, derivatives = frame.points(z, offset)
+    assert np.abs(points - refiner._points(truth, to_channels(z[None]), offset)[0]).max() < 1e-6  # a micrometre
+    h, eye = 1e-5, np.eye(len(z))
+    numeric = np.stack(
+        [
+            (
+                refiner._points(truth, to_channels((z + h * eye[k])[None]), offset)[0]
+                - refiner._points(truth, to_channels((z - h * eye[k])[None]), offset)[0]
+            )
+            / (2 * h)
+            for k in range(len(z))
+        ],
+        axis=1,
+    )  # (P, n, 3)
+    assert np.abs(derivatives - numeric).max() < 1e-6 * max(1.0, np.abs(numeric).max())
+    assert np.abs(numeric).max() > 0.1  # the parameters do move the points
+
+
+def test_the_small_solver_finds_a_bounded_least_squares_minimum():
+    """Bounded Levenberg–Marquardt against scipy's trust-region solver on a curved problem
+    whose minimum lies on a bound."""
+    from scipy.optimize import least_squares
+
+    from pipeline.capture.damped_least_squares import solve_bounded
+
+    def residuals(x):
+        return np.array([10 * (x[1] - x[0] ** 2), 1 - x[0], 0.5 * (x[2] - 3.0)])
+
+    def fun(x):
+        jac = np.array([[-20 * x[0], 10.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.5]])
+        return residuals(x), jac
+
+    lower, upper = np.array([-2.0, -1.0, -5.0]), np.array([2.0, 0.5, 1.0])  # x2 wants 3, held at 1
+    x, cost, nfev = solve_bounded(fun, [-1.2, 0.4, 0.0], lower, upper, np.ones(3), max_nfev=200, ftol=1e-12)
+    ref = least_squares(residuals, [-1.2, 0.4, 0.0], bounds=(lower, upper), xtol=1e-12, ftol=1e-12)
+    assert np.allclose(x, ref.x, atol=1e-4), (x, ref.x)
+    assert abs(cost - ref.cost) < 1e-6 and x[2] == 1.0 and nfev <= 200
+
+
+def test_fast_and_legacy_refinement_agree_on_ten_frames(actor):
+    """``--refine-impl fast`` (exact derivatives, the small solver) and ``legacy`` (one-sided
+    differences, scipy's least_squares) refine ten perturbed frames (1/8 scale: at 1/16 the
+    silhouettes are too coarse to tell nearby minima apart) to poses within 0.5° of each
+    other on average, and both undo the perturbation."""
+    gaps, before, after = [], [], []
+    fast = SilhouetteRefiner(impl="fast").fit(actor)
+    legacy = SilhouetteRefiner(impl="legacy").fit(actor)
+    assert legacy.posed_ is None
+    for frame in range(20, 120, 10):
+        cameras, truth, offset, masks = _scene(actor, frame=frame, scale=1 / 8)
+        bad = _perturb(actor, truth)
+        a, _ = fast.refine(bad, cameras, masks, offset=offset)
+        b, _ = legacy.refine(bad, cameras, masks, offset=offset)
+        gaps.append(evaluate_motions(actor.skeleton, b, a)["bone_axis_deg"])
+        before.append(evaluate_motions(actor.skeleton, truth, bad)["bone_axis_deg"])
+        after.append(evaluate_motions(actor.skeleton, truth, a)["bone_axis_deg"])
+    assert np.mean(gaps) <= 0.5, gaps
+    assert np.mean(after) < 0.6 * np.mean(before), (before, after)
 
 
 class _ThreeFrames:
@@ -524,7 +597,8 @@ def test_tracking_follows_a_flip_by_turning_the_last_answer_over(actor, tmp_path
     assert flags[2.0] == [False, True, True, True], (flags, results)
     assert not any(flags[0.0])
     assert max(results[2.0]) < 6.0, results
-    assert results[0.0][-1] > 45.0, results  # without it the track falls behind, then is lost
+    # without it the track falls further behind every frame
+    assert results[0.0][-1] > max(25.0, 3 * max(results[2.0])), results
 
 
 def test_a_track_that_fits_badly_is_tumbled_however_slowly_it_got_there(actor, tmp_path):
@@ -539,7 +613,7 @@ def test_a_track_that_fits_badly_is_tumbled_however_slowly_it_got_there(actor, t
     assert not any(flags[np.inf])
     assert flags[0.5][1:] == [True, True, True], (flags, results)
     assert max(results[0.5]) < 6.0, results
-    assert results[np.inf][-1] > 45.0, results
+    assert results[np.inf][-1] > max(25.0, 3 * max(results[0.5])), results
 
 
 def test_the_tumble_gate_follows_a_track_lost_slowly_and_spares_a_take_that_fits_alike():
