@@ -1,6 +1,7 @@
 """The shared ground every stage stands on: the error family (:class:`PipelineError`),
-atomic writes and versioned JSON files, progress lines, rotation maths, the ASF/world
-axis convention, and the runner that calls Blender worker functions in a child process.
+atomic writes and versioned JSON files, the rules of where a verb may write its outputs,
+progress lines, rotation maths, the ASF/world axis convention, and the runner that calls
+Blender worker functions in a child process.
 
 Takes nothing from the other stages; gives them these building blocks.
 """
@@ -9,6 +10,14 @@ from .axes import ASF_TO_WORLD, asf_to_world
 from .blender_jobs import run_blender_job
 from .errors import FileFormatError, PipelineError
 from .fileio import atomic_directory, atomic_write, read_versioned_json, write_text_atomic
+from .outputs import (
+    MARKER,
+    check_blend_target,
+    check_output_dir,
+    check_output_file,
+    made_by,
+    output_directory,
+)
 from .progress import Progress
 from .rotations import (
     angle_between,
@@ -24,6 +33,7 @@ from .rotations import (
 
 __all__ = [
     "ASF_TO_WORLD",
+    "MARKER",
     "FileFormatError",
     "PipelineError",
     "Progress",
@@ -32,9 +42,14 @@ __all__ = [
     "atomic_directory",
     "atomic_write",
     "axis_rotation",
+    "check_blend_target",
+    "check_output_dir",
+    "check_output_file",
     "euler_to_matrix",
+    "made_by",
     "matrix_to_euler",
     "matrix_to_quaternion",
+    "output_directory",
     "project_to_rotation",
     "quaternion_to_matrix",
     "read_versioned_json",

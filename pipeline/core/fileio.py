@@ -47,7 +47,8 @@ def atomic_directory(path):
     """Yield a temporary directory beside ``path``; it becomes ``path`` only on success.
 
     An existing ``path`` is replaced as a whole, so readers see either the old result or
-    the new one, never a mixture.
+    the new one, never a mixture. It does not ask whether ``path`` may be replaced: a
+    verb's output folder goes through :func:`pipeline.core.outputs.output_directory`.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
