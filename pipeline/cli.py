@@ -16,8 +16,16 @@ from .core import PipelineError
 COMMAND_GROUPS = ("motion", "render", "actor", "learn", "capture", "demo")
 
 
+class _Parser(argparse.ArgumentParser):
+    """A bad command line is one ``error:`` line like every other refusal (the Blender
+    add-on shows the last such line to the user), pointing at ``--help``."""
+
+    def error(self, message):
+        self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="python -m pipeline",
         description="Markerless motion capture: motion files, actors, cameras, "
         "training renders, the silhouette manifold and capture.",

@@ -21,7 +21,7 @@ import numpy as np
 from .cameras import load_calibration
 from .capture import predict_dataset
 from .cli import main
-from .core import run_blender_job, write_text_atomic
+from .core import VERB_DEMO, check_resumable_dir, run_blender_job, write_text_atomic
 from .learn import open_model, oracle_poses, partwise_nearest
 from .motion import (
     body_parts,
@@ -62,9 +62,8 @@ class StepRunner:
     """Runs steps in order, skipping those already done with the same settings."""
 
     def __init__(self, out: Path):
-        self.out = Path(out)
+        self.out = check_resumable_dir(out, VERB_DEMO)
         self.state_path = self.out / ".steps.json"
-        self.out.mkdir(parents=True, exist_ok=True)
         try:
             self.state = json.loads(self.state_path.read_text())
         except (FileNotFoundError, json.JSONDecodeError):
@@ -218,13 +217,14 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
             "2",
             "--seed",
             "0",
+            "--overwrite",
         )
 
     def do_reconstruct():
-        cli("actor", "reconstruct", scan, "--out", recon)
+        cli("actor", "reconstruct", scan, "--out", recon, "--overwrite")
 
     def do_build():
-        cli("actor", "build", "--mesh", recon, "--asf", template, "--out", actor_dir)
+        cli("actor", "build", "--mesh", recon, "--asf", template, "--out", actor_dir, "--overwrite")
 
     def do_other():
         cli(
@@ -236,6 +236,7 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
             template,
             "--out",
             other_dir,
+            "--overwrite",
         )
 
     def do_train_set():
@@ -262,11 +263,11 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
 
     def do_model():
         params = [a for k, v in cfg.get("method_params", {}).items() for a in (f"--{k}", v)]
-        cli("train", train, "--out", model, "--method", cfg.get("method", "aligned"), *params)
+        cli("train", train, "--out", model, "--overwrite", "--method", cfg.get("method", "aligned"), *params)
 
     def do_baselines():
         for method in cfg.get("baselines", ()):
-            cli("train", train, "--out", out / f"model_{method}", "--method", method)
+            cli("train", train, "--out", out / f"model_{method}", "--overwrite", "--method", method)
 
     def do_test_set():
         background_plates(load_calibration(calib), plates)
@@ -305,6 +306,7 @@ def capture_steps(out: Path, cfg: dict = DEMO) -> list[Step]:
             plates,
             "--out",
             take,
+            "--overwrite",
             "--blend",
             out / "scene.blend",
             "--fps",
@@ -532,12 +534,12 @@ def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
 
     def train_model(target, subset=None):
         params = [a for k, v in cfg.get("method_params", {}).items() for a in (f"--{k}", v)]
-        cli("train", train, "--out", target, *params, *(["--cameras", *subset] if subset else []))
+        cli("train", train, "--out", target, "--overwrite", *params, *(["--cameras", *subset] if subset else []))
 
     def capture(model, take, passes, search=True, blend=None):
         cli(
             "capture", model, "--cameras", calib, "--videos", *videos, "--reference", *references,
-            *real["segmentation"], "--out", take, "--refine", "--refine-passes", passes,
+            *real["segmentation"], "--out", take, "--overwrite", "--refine", "--refine-passes", passes,
             *([] if search else ["--no-refine-search"]), *(["--blend", blend] if blend else []),
         )  # fmt: skip
 

@@ -30,7 +30,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core import FileFormatError, PipelineError, atomic_directory, run_blender_job, write_text_atomic
+from ..core import (
+    VERB_ACTOR_BUILD,
+    FileFormatError,
+    PipelineError,
+    check_output_dir,
+    output_directory,
+    run_blender_job,
+    write_text_atomic,
+)
 from ..motion import (
     Motion,
     Skeleton,
@@ -206,8 +214,12 @@ def build_actor(
     heat_function=None,
     blend_function=None,
     vertices_faces=None,
+    overwrite: bool = False,
 ) -> dict:
     """Build ACTOR_DIR from a mesh or a scan and a template ASF; returns the fit report.
+
+    ``out_dir`` follows :mod:`pipeline.core.outputs` (checked before any work): an earlier
+    actor there is replaced only with ``overwrite``, a folder of anything else never.
 
     ``heat_function(vertices, faces, skeleton, bind, names) -> (weights, info)`` and
     ``blend_function(actor_dir, out_path)`` default to Blender child processes; the
@@ -216,6 +228,7 @@ def build_actor(
     """
     # scipy is only needed to build, not to load and pose an actor (Blender's Python has none)
     started = time.monotonic()
+    check_output_dir(out_dir, VERB_ACTOR_BUILD, overwrite)
     if weights not in WEIGHT_METHODS:
         raise PipelineError(f"unknown weight method {weights!r} (expected one of {', '.join(WEIGHT_METHODS)})")
     template_path = Path(template)
@@ -285,7 +298,7 @@ def build_actor(
         degenerate,
         float(np.abs(rebuilt - canon).max()),
     )
-    with atomic_directory(out_dir) as tmp:
+    with output_directory(out_dir, VERB_ACTOR_BUILD, overwrite) as tmp:
         write_asf(skeleton, tmp / "actor.asf")
         write_amc(bind, skeleton, tmp / "bind.amc")
         write_obj(

@@ -16,7 +16,16 @@ import numpy as np
 
 from ..actor import load_actor
 from ..cameras import load_calibration
-from ..core import PipelineError, Progress, asf_to_world, atomic_directory, run_blender_job
+from ..core import (
+    VERB_CAPTURE,
+    PipelineError,
+    Progress,
+    asf_to_world,
+    check_blend_target,
+    check_output_dir,
+    output_directory,
+    run_blender_job,
+)
 from ..learn import TrainedModel, open_model, rotations_to_motion
 from ..motion import forward_kinematics, write_amc, write_asf, write_bvh
 from .apply_model import BodyPoints, fill_position_gaps, refiner_for_model
@@ -103,6 +112,7 @@ def capture(
     offsets=None,
     references=None,
     trim: bool = False,
+    overwrite: bool = False,
 ) -> dict:
     """Run a whole capture; returns a summary dict. ``smooth`` is in seconds-free units:
     the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off).
@@ -115,7 +125,14 @@ def capture(
     ``fps`` None takes the videos' rate (image folders: the footage module's default);
     ``offsets`` ({camera: K} or ``--offset`` items), ``references`` ({camera: file} or
     ``--reference`` items) and ``trim`` are passed on to the footage (see
-    :mod:`pipeline.capture.footage`)."""
+    :mod:`pipeline.capture.footage`).
+
+    ``out`` follows :mod:`pipeline.core.outputs` (an earlier take there is replaced only
+    with ``overwrite``) and ``blend`` must be a .blend to create or update; both are checked
+    before anything is read."""
+    check_output_dir(out, VERB_CAPTURE, overwrite)
+    if blend:
+        check_blend_target(blend)
     sources = [s is not None for s in (videos, frames_dir, masks_dir)]
     if sum(sources) != 1:
         raise PipelineError("give exactly one of --videos, --frames or --masks")
@@ -189,7 +206,7 @@ def capture(
     progress = Progress(len(total) if total else 0, label="capture", unit="frames")
     out = Path(out)
     results = {"frames": [], "rotations": [], "world": [], "quality": [], "views": []}
-    with atomic_directory(out) as tmp:
+    with output_directory(out, VERB_CAPTURE, overwrite) as tmp:
         mask_dir = tmp / "masks"
         for name in footage.names:
             (mask_dir / name).mkdir(parents=True)

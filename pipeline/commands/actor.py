@@ -7,32 +7,10 @@ Each sub-verb has a ``_register_<name>(actions)`` function; a new one is added t
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from ..core import PipelineError
-
-
-def _positive_float(text):
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
-def _fraction(text):
-    value = float(text)
-    if not 0 <= value < 1:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
-    return value
-
-
-def _non_negative(text):
-    value = float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
-
+from ..core import PipelineError, check_output_file
+from .flags import add_overwrite, fraction, int_at_least, non_negative_float, positive_float
 
 # --------------------------------------------------------------------------- simulate-scan
 
@@ -55,16 +33,16 @@ def _register_simulate_scan(actions):
     )
     p.add_argument(
         "--noise-mm",
-        type=_non_negative,
+        type=non_negative_float,
         default=2.0,
         help="standard deviation of the range noise along each ray, mm (default 2)",
     )
     p.add_argument(
-        "--outliers", type=_fraction, default=0.001, help="fraction of points that are outliers (default 0.001)"
+        "--outliers", type=fraction, default=0.001, help="fraction of points that are outliers (default 0.001)"
     )
     p.add_argument(
         "--points",
-        type=int,
+        type=int_at_least(10),
         default=100_000,
         help="about how many surface points over all views; sets the scanner's angular step (default 100000)",
     )
@@ -72,15 +50,19 @@ def _register_simulate_scan(actions):
     p.add_argument("--front", default="auto", help="axis the actor faces, e.g. +Z or -Y (default: detect)")
     p.add_argument(
         "--distance",
-        type=_positive_float,
+        type=positive_float,
         default=None,
         help="scanner distance from the actor, metres (default 1.5 x actor height)",
     )
     p.add_argument(
-        "--height", type=float, default=0.9, help="scanner height as a fraction of the actor's height (default 0.9)"
+        "--height",
+        type=non_negative_float,
+        default=0.9,
+        help="scanner height as a fraction of the actor's height (default 0.9)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--ascii", action="store_true", help="write ASCII instead of binary PLY")
+    add_overwrite(p, "an existing point cloud file")
     p.set_defaults(func=_simulate_scan)
 
 
@@ -89,8 +71,7 @@ def _simulate_scan(args):
     from ..scan import pointcloud
     from ..scan import scan_simulator as sim
 
-    if args.points < 10:
-        raise PipelineError(f"--points must be at least 10, got {args.points}")
+    check_output_file(args.out, args.overwrite)
     vertices, faces = pointcloud.read_mesh(args.mesh)
     up = None if args.up == "auto" else sim.parse_axis(args.up)
     front = None if args.front == "auto" else sim.parse_axis(args.front)
@@ -139,7 +120,7 @@ def _register_reconstruct(actions):
     p.add_argument("--out", type=Path, required=True, help="mesh to write (.obj or .ply)")
     p.add_argument(
         "--grid-spacing",
-        type=_positive_float,
+        type=positive_float,
         default=None,
         help="marching-cubes step in the scan's units (default: from the point spacing)",
     )
@@ -149,6 +130,7 @@ def _register_reconstruct(actions):
         help="trust the file's normals as oriented outwards instead of estimating them",
     )
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    add_overwrite(p, "an existing mesh file")
     p.set_defaults(func=_reconstruct)
 
 
@@ -159,6 +141,7 @@ def _reconstruct(args):
     suffix = args.out.suffix.lower()
     if suffix not in pointcloud.MESH_SUFFIXES:
         raise PipelineError(f"{args.out}: cannot write meshes as {suffix!r} (use .obj or .ply)")
+    check_output_file(args.out, args.overwrite)
     cloud = pointcloud.read_point_cloud(args.scan)
     normals = cloud.normals if args.use_normals else None
     if args.use_normals and normals is None:
@@ -217,11 +200,12 @@ def _register_build(actions):
     p.add_argument("--no-blend", action="store_true", help="skip actor.blend (no Blender needed)")
     p.add_argument(
         "--max-faces",
-        type=int,
+        type=int_at_least(100),
         default=40000,
         help="simplify denser meshes (a reconstructed scan) to about this many triangles; "
         "rendering and skinning cost grows with the count (default 40000)",
     )
+    add_overwrite(p, "an actor folder that 'actor build' made before (never a folder of anything else)")
     p.set_defaults(func=_build)
 
 
@@ -239,6 +223,7 @@ def _build(args):
         weights=args.weights,
         blend=not args.no_blend,
         max_faces=args.max_faces,
+        overwrite=args.overwrite,
         progress=lambda message: print(message, flush=True),
     )
     for line in summary_lines(report):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from .flags import add_overwrite, non_negative_float, non_negative_int, positive_float, positive_int
 from .learn import add_refine_arguments
 
 
@@ -24,7 +25,7 @@ def register(subparsers):
     background = p.add_mutually_exclusive_group()
     background.add_argument("--background", metavar="DIR", help="clean plates DIR/<camera>.png")
     background.add_argument(
-        "--background-frames", type=int, metavar="N", help="learn the background from the first N frames"
+        "--background-frames", type=positive_int, metavar="N", help="learn the background from the first N frames"
     )
     background.add_argument(
         "--background-take",
@@ -44,28 +45,30 @@ def register(subparsers):
         help="cut every view's silhouette to what the cameras agree on (visual hull): drops a "
         "bystander seen by one camera, flags a view that disagrees",
     )
-    p.add_argument("--out", required=True, metavar="TAKE_DIR")
+    p.add_argument("--out", required=True, metavar="TAKE_DIR", help="take folder to write (new or empty)")
+    add_overwrite(p, "a take folder that 'capture' made before (never a folder of anything else)")
     p.add_argument(
         "--blend",
         metavar="SCENE.blend",
-        help="also put the take as an Action on the actor in this .blend (created or updated)",
+        help="also put the take as an Action on the actor in this .blend (created, or updated keeping "
+        "everything in it)",
     )
     p.add_argument(
         "--smooth",
-        type=float,
+        type=non_negative_float,
         default=1.0,
         metavar="STRENGTH",
         help="temporal smoothing: 1 removes wiggles faster than 1/12 s; 0 turns it off",
     )
     p.add_argument(
         "--fps",
-        type=float,
+        type=positive_float,
         default=None,
         help="frame rate of the footage; default: the videos' own rate (image folders: 120)",
     )
     p.add_argument("--mode", choices=("fast", "exact"), default="fast", help="placement of new frames")
     add_refine_arguments(p)
-    p.add_argument("--first-frame", type=int, default=0, help="frame number of a video's first frame")
+    p.add_argument("--first-frame", type=non_negative_int, default=0, help="frame number of a video's first frame")
     p.add_argument(
         "--offset",
         nargs="+",
@@ -109,6 +112,7 @@ def _capture(args) -> int:
         offsets=args.offset,
         references=args.reference,
         trim=args.trim,
+        overwrite=args.overwrite,
         refine=args.refine,
         refine_starts=args.refine_starts,
         refine_passes=args.refine_passes,

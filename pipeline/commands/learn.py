@@ -7,6 +7,8 @@ import sys
 
 import numpy as np
 
+from .flags import add_overwrite, non_negative_float, non_negative_int, positive_int, share
+
 METHOD_NAMES = ("aligned", "pca-knn", "lle-knn", "ridge", "kpca")
 
 
@@ -31,22 +33,22 @@ def register(subparsers):
     )
     extra.add_argument(
         "--synthetic",
-        type=int,
+        type=non_negative_int,
         default=0,
         metavar="N",
         help="N poses sampled within the ASF limits as extra pose points",
     )
-    p.add_argument("--k-lle", type=int, help="neighbours of the LLE graphs")
-    p.add_argument("--k-gen", type=int, help="neighbours whose poses make an estimate")
+    p.add_argument("--k-lle", type=positive_int, help="neighbours of the LLE graphs")
+    p.add_argument("--k-gen", type=positive_int, help="neighbours whose poses make an estimate")
     p.add_argument(
         "--weights",
         choices=("lle", "uniform"),
         help="how the neighbours' poses are combined: LLE reconstruction weights or a plain mean",
     )
-    p.add_argument("--ratio", type=float, help="R: fraction of the pose points that have images")
-    p.add_argument("--size", type=int, help="side of the square crop each view is resized to (default 60)")
-    p.add_argument("--n-components", type=int, help="dimension d of the embedding")
-    p.add_argument("--mu", type=float, help="weight of the pose graph against the image graph")
+    p.add_argument("--ratio", type=share, help="R: fraction of the pose points that have images")
+    p.add_argument("--size", type=positive_int, help="side of the square crop each view is resized to (default 60)")
+    p.add_argument("--n-components", type=positive_int, help="dimension d of the embedding")
+    p.add_argument("--mu", type=non_negative_float, help="weight of the pose graph against the image graph")
     p.add_argument("--mode", choices=("fast", "exact"), help="default placement of new frames")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
@@ -56,6 +58,7 @@ def register(subparsers):
         help="train on these of the dataset's cameras only (default all); a capture can then "
         "judge itself in a camera the model does not use",
     )
+    add_overwrite(p, "a model folder that 'train' made before (never a folder of anything else)")
     p.set_defaults(func=_train)
 
     q = subparsers.add_parser(
@@ -75,6 +78,7 @@ def register(subparsers):
     )
     q.add_argument("--quality", metavar="JSON", help="also write per-frame quality measures")
     add_refine_arguments(q)
+    add_overwrite(q, "existing ESTIMATE.amc and JSON files")
     q.set_defaults(func=_predict)
 
 
@@ -97,7 +101,7 @@ def add_refine_arguments(parser) -> None:
     )
     parser.add_argument(
         "--refine-starts",
-        type=int,
+        type=non_negative_int,
         default=0,
         metavar="K",
         help="with --refine, the first pass also starts from the method's K candidate "
@@ -106,7 +110,7 @@ def add_refine_arguments(parser) -> None:
     )
     parser.add_argument(
         "--refine-passes",
-        type=int,
+        type=positive_int,
         default=3,
         metavar="N",
         help="with --refine, passes over the take, alternately forwards and backwards, "
@@ -148,6 +152,7 @@ def _train(args) -> int:
         synthetic=args.synthetic,
         seed=args.seed,
         cameras=args.cameras,
+        overwrite=args.overwrite,
         **params,
     )
     print(
@@ -159,10 +164,13 @@ def _train(args) -> int:
 def _predict(args) -> int:
     # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
     from ..capture import predict_dataset
-    from ..core import write_text_atomic
+    from ..core import check_output_file, write_text_atomic
     from ..learn import open_model
     from ..motion import write_amc
 
+    check_output_file(args.out, args.overwrite)
+    if args.quality:
+        check_output_file(args.quality, args.overwrite, "--quality")
     model = open_model(args.model)
     motion, quality = predict_dataset(
         model,

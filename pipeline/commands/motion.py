@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import sys
 
+from .flags import add_overwrite, positive_float
+
 
 def register(subparsers):
     convert = subparsers.add_parser(
@@ -16,13 +18,14 @@ def register(subparsers):
     convert.add_argument("asf", help="skeleton file (SUBJECT.asf)")
     convert.add_argument("amc", help="motion file (MOTION.amc)")
     convert.add_argument("out", help="BVH file to write")
-    convert.add_argument("--fps", type=float, default=120.0, help="frame rate (default 120, CMU's)")
+    convert.add_argument("--fps", type=positive_float, default=120.0, help="frame rate (default 120, CMU's)")
     convert.add_argument(
         "--scale",
         choices=("metres", "inches", "asf"),
         default="metres",
         help="length unit of the BVH (default metres; asf keeps ASF units)",
     )
+    add_overwrite(convert, "an existing BVH file")
     convert.set_defaults(func=_convert)
 
     evaluate = subparsers.add_parser(
@@ -52,11 +55,10 @@ def register(subparsers):
 
 def _convert(args) -> int:
     # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
-    from ..core import PipelineError
+    from ..core import check_output_file
     from ..motion import read_amc, read_asf, write_bvh
 
-    if args.fps <= 0:
-        raise PipelineError(f"--fps must be positive, got {args.fps}")
+    check_output_file(args.out, args.overwrite, "OUT")
     skeleton = read_asf(args.asf)
     motion = read_amc(args.amc, skeleton)
     write_bvh(skeleton, motion, args.out, fps=args.fps, scale=args.scale)

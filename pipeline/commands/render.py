@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+from .flags import non_negative_int, positive_float, positive_int
+
 
 def register(subparsers):
     p = subparsers.add_parser(
@@ -28,10 +30,12 @@ def register(subparsers):
     p.add_argument(
         "--frames", metavar="START:STOP:STEP", help="frames of each motion (AMC frame numbers, STOP included)"
     )
-    p.add_argument("--synthetic", type=int, default=0, metavar="N", help="also sample N poses within the ASF limits")
+    p.add_argument(
+        "--synthetic", type=non_negative_int, default=0, metavar="N", help="also sample N poses within the ASF limits"
+    )
     p.add_argument(
         "--mix",
-        type=int,
+        type=non_negative_int,
         default=0,
         metavar="N",
         help="also make N mix-and-match poses: each body part (trunk, each arm, each leg) "
@@ -50,7 +54,10 @@ def register(subparsers):
         "motion: the AMC root translation through the fixed ASF to world mapping",
     )
     p.add_argument(
-        "--scale", type=float, default=0.125, help="image size as a fraction of the calibration's (default 1/8)"
+        "--scale",
+        type=positive_float,
+        default=0.125,
+        help="image size as a fraction of the calibration's (default 1/8)",
     )
     p.add_argument(
         "--backend",
@@ -58,8 +65,8 @@ def register(subparsers):
         default="raster",
         help="raster: OpenCV rasteriser (fast); bpy: Blender Workbench",
     )
-    p.add_argument("--workers", type=int, default=1, help="parallel render processes")
-    p.add_argument("--chunk-size", type=int, default=64, help="frames per stored chunk")
+    p.add_argument("--workers", type=positive_int, default=1, help="parallel render processes")
+    p.add_argument("--chunk-size", type=positive_int, default=64, help="frames per stored chunk")
     p.add_argument(
         "--rgb",
         action="store_true",
@@ -72,7 +79,11 @@ def register(subparsers):
         help="background of the colour frames: one image, a folder with <camera>.png, "
         "or a colour like #808080 (default; needs --rgb)",
     )
-    p.add_argument("--overwrite", action="store_true", help="replace a dataset rendered with other settings")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace a dataset that 'render' made with other settings (never a folder of anything else)",
+    )
     p.set_defaults(func=_render)
 
 
@@ -86,10 +97,8 @@ def _render(args) -> int:
 
     if not args.motion and args.synthetic <= 0:
         raise PipelineError("no poses: give --motion AMC files and/or --synthetic N")
-    if args.mix < 0 or (args.mix and not args.motion):
+    if args.mix and not args.motion:
         raise PipelineError("--mix N needs --motion files to take the body parts from")
-    if args.workers < 1 or args.chunk_size < 1:
-        raise PipelineError("--workers and --chunk-size must be at least 1")
     actor = load_actor(args.actor)
     cameras = load_calibration(args.cameras)
     sets = []

@@ -12,11 +12,18 @@ from .errors import FileFormatError, PipelineError
 from .fileio import atomic_directory, atomic_write, read_versioned_json, write_text_atomic
 from .outputs import (
     MARKER,
+    VERB_ACTOR_BUILD,
+    VERB_CAPTURE,
+    VERB_DEMO,
+    VERB_RENDER,
+    VERB_TRAIN,
     check_blend_target,
     check_output_dir,
     check_output_file,
+    check_resumable_dir,
     made_by,
     output_directory,
+    write_marker,
 )
 from .progress import Progress
 from .rotations import (
@@ -34,6 +41,11 @@ from .rotations import (
 __all__ = [
     "ASF_TO_WORLD",
     "MARKER",
+    "VERB_ACTOR_BUILD",
+    "VERB_CAPTURE",
+    "VERB_DEMO",
+    "VERB_RENDER",
+    "VERB_TRAIN",
     "FileFormatError",
     "PipelineError",
     "Progress",
@@ -45,6 +57,7 @@ __all__ = [
     "check_blend_target",
     "check_output_dir",
     "check_output_file",
+    "check_resumable_dir",
     "euler_to_matrix",
     "made_by",
     "matrix_to_euler",
@@ -56,5 +69,6 @@ __all__ = [
     "rotation_angle",
     "run_blender_job",
     "weighted_rotation_mean",
+    "write_marker",
     "write_text_atomic",
 ]

@@ -27,6 +27,13 @@ MARKER = ".made_by.json"
 MARKER_FORMAT = "pipeline-output"
 MARKER_VERSION = 1
 
+# the verbs whose output is a folder, as their markers name them (also the add-on's jobs)
+VERB_ACTOR_BUILD = "actor build"
+VERB_TRAIN = "train"
+VERB_RENDER = "render"
+VERB_CAPTURE = "capture"
+VERB_DEMO = "demo"
+
 
 def made_by(folder) -> str | None:
     """The verb that the marker in ``folder`` names, or None (no marker, or not ours)."""
@@ -91,7 +98,28 @@ def check_output_dir(path, verb: str, overwrite: bool = False, flag: str = "--ou
     if owner != verb:
         raise PipelineError(f"{path} was made by '{owner}', not '{verb}'; choose another {flag}")
     if not overwrite:
-        raise PipelineError(f"{path} holds an earlier '{verb}' output; pass --overwrite to replace it or choose another {flag}")
+        raise PipelineError(
+            f"{path} holds an earlier '{verb}' output; pass --overwrite to replace it or choose another {flag}"
+        )
+    return path
+
+
+def check_resumable_dir(path, verb: str, flag: str = "--out") -> Path:
+    """Refuse ``path`` as the folder of a ``verb`` that adds to its own earlier output (and
+    never removes anything it did not make) unless it is new, empty, or marked as that
+    verb's; an accepted folder gets its marker."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise PipelineError(f"{path} is a file, expected a folder; choose another {flag}")
+    _check_parent(path, flag)
+    if path.exists() and not is_empty_folder(path) and made_by(path) != verb:
+        raise PipelineError(
+            f"{path} is not empty and was not made by '{verb}' (no {MARKER} in it), so nothing is written "
+            f"into it: remove it yourself or choose another {flag}"
+        )
+    path.mkdir(parents=True, exist_ok=True)
+    if made_by(path) != verb:
+        write_marker(path, verb)
     return path
 
 

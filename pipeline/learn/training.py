@@ -20,7 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core import PipelineError, Progress, atomic_directory, read_versioned_json, rotation_angle
+from ..core import (
+    MARKER,
+    VERB_TRAIN,
+    PipelineError,
+    Progress,
+    check_output_dir,
+    output_directory,
+    read_versioned_json,
+    rotation_angle,
+)
 from ..motion import (
     Motion,
     Skeleton,
@@ -177,12 +186,15 @@ def train_model(
     synthetic: int = 0,
     seed: int = 0,
     cameras=None,
+    overwrite: bool = False,
     **params,
 ) -> TrainedModel:
     """Fit an estimator on one or more datasets of the same actor and cameras; write MODEL.
     ``cameras``: train on these of the datasets' views only (default all), e.g. to keep one
     camera out for judging a capture. Parameters not given take :func:`method_defaults`
-    where the data calls for them."""
+    where the data calls for them. ``out`` follows :mod:`pipeline.core.outputs` (checked
+    first): an earlier model there is replaced only with ``overwrite``."""
+    check_output_dir(out, VERB_TRAIN, overwrite)
     datasets = [open_dataset(p) for p in dataset_paths]
     _check_compatible(datasets)
     camera_names, image_sizes = chosen_cameras(datasets[0], cameras)
@@ -231,12 +243,12 @@ def train_model(
         "params": {**chosen, **params},
     }
     out = Path(out)
-    with atomic_directory(out) as tmp:
+    with output_directory(out, VERB_TRAIN, overwrite) as tmp:
         save_model(estimator, tmp / "estimator")
         write_asf(skeleton, tmp / "actor.asf")
         actor = Path(datasets[0].manifest.get("actor", ""))
         if actor.is_dir():
-            shutil.copytree(actor, tmp / "actor", ignore=shutil.ignore_patterns("*.blend", "*.blend1"))
+            shutil.copytree(actor, tmp / "actor", ignore=shutil.ignore_patterns("*.blend", "*.blend1", MARKER))
         (tmp / "training.json").write_text(json.dumps(info, indent=2) + "\n")
     return TrainedModel(out, estimator, skeleton, info)
 

@@ -27,7 +27,18 @@ import numpy as np
 
 from ..actor import bone_frames, load_actor
 from ..cameras import write_json
-from ..core import ASF_TO_WORLD, PipelineError, Progress, asf_to_world, atomic_write, write_text_atomic
+from ..core import (
+    ASF_TO_WORLD,
+    VERB_RENDER,
+    PipelineError,
+    Progress,
+    asf_to_world,
+    atomic_write,
+    check_output_dir,
+    made_by,
+    write_marker,
+    write_text_atomic,
+)
 from ..motion import PoseSet, forward_kinematics, read_amc, read_asf, write_amc, write_asf
 from . import dataset as ds
 from .raster import RasterRenderer
@@ -194,30 +205,32 @@ def _prepare(
 ) -> dict:
     digest = _settings_digest(settings)
     manifest_path = out / "manifest.json"
-    if manifest_path.exists():
+    if out.is_dir() and manifest_path.is_file():
         try:
             old = json.loads(manifest_path.read_text())
         except (OSError, json.JSONDecodeError):
             old = {}
-        if old.get("format") != ds.FORMAT_NAME and not overwrite:
-            raise PipelineError(f"{out}: unreadable or foreign manifest.json; choose another --out or pass --overwrite")
-        if old.get("settings_digest") == digest:
+        ours = isinstance(old, dict) and old.get("format") == ds.FORMAT_NAME
+        if ours and old.get("settings_digest") == digest:
+            # resuming only adds what is missing, so an earlier version's dataset (no marker) resumes too
+            if made_by(out) != VERB_RENDER:
+                write_marker(out, VERB_RENDER)
             if not old.get("complete"):
                 _write_metadata(out, cameras, pose_set, settings["scale"])
             return old
-        if not overwrite:
+        if ours and not overwrite:
             changed = sorted(k for k in settings if old.get("settings", {}).get(k) != settings[k])
             raise PipelineError(
                 f"{out} holds a dataset rendered with other settings "
                 f"(changed: {', '.join(changed) or 'format'}); choose another "
                 "--out or pass --overwrite"
             )
-        _clear(out)
-    elif out.exists() and any(out.iterdir()) and not overwrite:
-        raise PipelineError(f"{out} exists and is not a dataset; choose another --out or pass --overwrite")
-    elif out.exists():
+    # replacing: only a folder that 'render' made, and only with --overwrite
+    check_output_dir(out, VERB_RENDER, overwrite)
+    if out.exists():
         _clear(out)
     out.mkdir(parents=True, exist_ok=True)
+    write_marker(out, VERB_RENDER)
     n = pose_set.n_frames
     scaled = [cam.scaled(settings["scale"]) for cam in cameras]
     manifest = {

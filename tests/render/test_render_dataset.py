@@ -279,7 +279,9 @@ def test_other_settings_are_refused_unless_overwrite(reference, tmp_path):
     other.mkdir()
     (other / "notes.txt").write_text("mine")
     proc = render(*args, "--out", other, expect=2)
-    assert "not a dataset" in proc.stderr and (other / "notes.txt").exists()
+    assert "was not made by 'render'" in proc.stderr and (other / "notes.txt").exists()
+    proc = render(*args, "--out", other, "--overwrite", expect=2)
+    assert "remove it yourself" in proc.stderr and (other / "notes.txt").read_text() == "mine"
 
 
 def test_two_workers_give_the_same_dataset(reference, tmp_path):
