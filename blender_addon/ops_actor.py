@@ -40,7 +40,7 @@ def object_geometry(obj):
     return vertices, tris.reshape(-1, 3)
 
 
-def build_command(python, geometry_path, is_scan, asf, out, weights, up, front) -> list[str]:
+def build_command(python, geometry_path, is_scan, asf, out, weights, up, front, overwrite=False) -> list[str]:
     cmd = [
         python,
         "-m",
@@ -60,6 +60,8 @@ def build_command(python, geometry_path, is_scan, asf, out, weights, up, front) 
         cmd += ["--up", up]
     if front != "AUTO":
         cmd += ["--front", front]
+    if overwrite:
+        cmd.append("--overwrite")
     return cmd
 
 
@@ -86,7 +88,12 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
         name="Template ASF", subtype="FILE_PATH", description="CMU-style skeleton whose hierarchy and DOFs to keep"
     )
     directory: StringProperty(
-        name="Actor Folder", subtype="DIR_PATH", description="ACTOR_DIR to write (replaced as a whole on success)"
+        name="Actor Folder", subtype="DIR_PATH", description="ACTOR_DIR to write: a new or empty folder"
+    )
+    overwrite: BoolProperty(
+        name="Overwrite",
+        default=False,
+        description="Replace an actor that Build Actor made in this folder before (never a folder of anything else)",
     )
     weight_method: EnumProperty(
         name="Weights",
@@ -112,6 +119,7 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
 
     def execute(self, context):
         errors = pipeline_module("core.errors")
+        outputs = pipeline_module("core.outputs")
         pointcloud = pipeline_module("scan.pointcloud")
         from .ops_capture import _package_root, pipeline_python
 
@@ -122,6 +130,11 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
         out = Path(bpy.path.abspath(self.directory)).resolve()
         if out.name == "":
             self.report({"ERROR"}, "the actor folder needs a name")
+            return {"CANCELLED"}
+        try:  # the CLI checks again; this refuses before the geometry is even written out
+            outputs.check_output_dir(out, outputs.VERB_ACTOR_BUILD, self.overwrite, "Actor Folder", "tick Overwrite")
+        except errors.PipelineError as exc:
+            self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         vertices, faces = object_geometry(obj)
         is_scan = len(faces) == 0
@@ -145,6 +158,7 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
                 self.weight_method.lower(),
                 self.up_axis,
                 self.front_axis,
+                self.overwrite,
             )
             env = dict(os.environ)
             root = str(_package_root())

@@ -80,6 +80,7 @@ def capture_command(
     refine_passes=3,
     refine_search=True,
     segmentation="BACKGROUND",
+    overwrite=False,
 ) -> list[str]:
     cmd = [python, "-m", "pipeline", "capture", model, "--cameras", cameras]
     source = Path(input_path)
@@ -98,6 +99,8 @@ def capture_command(
     elif background:
         cmd += ["--background", background]
     cmd += ["--out", out, "--smooth", str(smooth)]
+    if overwrite:
+        cmd.append("--overwrite")
     if fps and fps > 0:  # 0: the videos' own rate (image folders: the pipeline's default)
         cmd += ["--fps", str(fps)]
     if blend:
@@ -214,7 +217,12 @@ class MOCAP_OT_capture(bpy.types.Operator):
         ],
         default="BACKGROUND",
     )
-    out: StringProperty(name="Take Folder", subtype="DIR_PATH", description="TAKE_DIR to write")
+    out: StringProperty(name="Take Folder", subtype="DIR_PATH", description="TAKE_DIR to write: a new or empty folder")
+    overwrite: BoolProperty(
+        name="Overwrite",
+        default=False,
+        description="Replace a take that Capture made in this folder before (never a folder of anything else)",
+    )
     smooth: FloatProperty(name="Smoothing", default=1.0, min=0.0, soft_max=10.0)
     fps: FloatProperty(
         name="Frame Rate",
@@ -266,6 +274,16 @@ class MOCAP_OT_capture(bpy.types.Operator):
             refine_passes=self.refine_passes,
             refine_search=self.refine_search,
             segmentation=self.segmentation,
+            overwrite=self.overwrite,
+        )
+
+    def _check_out(self):
+        """The take folder refused here, before the pipeline starts, by the pipeline's own rule."""
+        outputs = pipeline_module("core.outputs")
+        if not self.out:
+            raise pipeline_module("core.errors").PipelineError("set the take folder")
+        outputs.check_output_dir(
+            bpy.path.abspath(self.out), outputs.VERB_CAPTURE, self.overwrite, "Take Folder", "tick Overwrite"
         )
 
     def _start(self, context):
@@ -298,6 +316,11 @@ class MOCAP_OT_capture(bpy.types.Operator):
         return {"FINISHED"}
 
     def execute(self, context):
+        try:
+            self._check_out()
+        except pipeline_module("core.errors").PipelineError as exc:
+            self.report({"ERROR"}, f"Capture refused: {exc}")
+            return {"CANCELLED"}
         try:
             process = self._start(context)
         except Exception as exc:  # noqa: BLE001

@@ -69,19 +69,24 @@ def _check_parent(path: Path, flag: str) -> None:
         raise PipelineError(f"{path}: the folder {parent} is not writable; choose another {flag}")
 
 
-def check_output_file(path, overwrite: bool = False, flag: str = "--out") -> Path:
-    """Refuse ``path`` as an output file unless it is new, or an existing file and ``overwrite``."""
+def check_output_file(path, overwrite: bool = False, flag: str = "--out", hint: str = "pass --overwrite") -> Path:
+    """Refuse ``path`` as an output file unless it is new, or an existing file and ``overwrite``.
+    ``flag`` and ``hint`` name the setting and how to replace in the message (the add-on
+    has fields and boxes, not flags)."""
     path = Path(path)
     if path.is_dir():
         raise PipelineError(f"{path} is a folder, expected a file; choose a file name for {flag}")
     _check_parent(path, flag)
     if path.exists() and not overwrite:
-        raise PipelineError(f"{path} exists; pass --overwrite to replace it or choose another {flag}")
+        raise PipelineError(f"{path} exists; to replace it {hint}, or choose another {flag}")
     return path
 
 
-def check_output_dir(path, verb: str, overwrite: bool = False, flag: str = "--out") -> Path:
-    """Refuse ``path`` as the output folder of ``verb`` unless the rules above allow it."""
+def check_output_dir(
+    path, verb: str, overwrite: bool = False, flag: str = "--out", hint: str = "pass --overwrite"
+) -> Path:
+    """Refuse ``path`` as the output folder of ``verb`` unless the rules above allow it
+    (``flag``, ``hint``: as for :func:`check_output_file`)."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise PipelineError(f"{path} is a file, expected a folder; choose another {flag}")
@@ -98,9 +103,7 @@ def check_output_dir(path, verb: str, overwrite: bool = False, flag: str = "--ou
     if owner != verb:
         raise PipelineError(f"{path} was made by '{owner}', not '{verb}'; choose another {flag}")
     if not overwrite:
-        raise PipelineError(
-            f"{path} holds an earlier '{verb}' output; pass --overwrite to replace it or choose another {flag}"
-        )
+        raise PipelineError(f"{path} holds an earlier '{verb}' output; to replace it {hint}, or choose another {flag}")
     return path
 
 
