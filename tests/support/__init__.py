@@ -62,3 +62,21 @@ def run_cli(*args, timeout: float = 600, cwd=None):
         timeout=timeout,
         env={**os.environ, "PYTHONPATH": str(REPO)},
     )
+
+
+def assert_refused(proc, *words):
+    """A command refused as the pipeline refuses: exit code 2 and one ``error:`` line that
+    says ``words``, no traceback."""
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-3000:]
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+    return lines[0]
+
+
+def users_folder(path, text="my notes"):
+    """A folder of the user's own: ``notes.txt`` in it."""
+    path.mkdir(parents=True)
+    (path / "notes.txt").write_text(text)
+    return path
