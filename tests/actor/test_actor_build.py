@@ -7,9 +7,10 @@ import json
 
 import numpy as np
 import pytest
-from support import ASSETS, run_bpy, run_cli
+from support import ASSETS, assert_refused, run_bpy, run_cli, users_folder
 
 from pipeline.actor.build import load_actor
+from pipeline.core import made_by
 from pipeline.motion.acclaim import read_amc, read_asf
 from pipeline.motion.kinematics import forward_kinematics
 from pipeline.scan.body_variants import GROUND_TRUTH_NAMES, load_actor_mesh, unseen_actor
@@ -206,6 +207,32 @@ def test_failed_rebuild_keeps_the_old_actor(tmp_path):
     assert (out / "keep.txt").read_text() == "previous actor"
 
 
+def test_build_keeps_the_users_folder_and_replaces_its_own_actor_only_with_overwrite(tmp_path):
+    args = ("actor", "build", "--mesh", ASSETS / "actors" / "female.obj", "--asf", TEMPLATE, "--no-blend")
+    args += ("--weights", "envelope")
+    mine = users_folder(tmp_path / "mine")
+    assert_refused(run_cli(*args, "--out", mine), str(mine), "not made by 'actor build'", "remove it yourself")
+    assert_refused(run_cli(*args, "--out", mine, "--overwrite"), "remove it yourself")
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+
+    out = tmp_path / "actor"
+    out.mkdir()  # an empty folder is accepted
+    proc = run_cli(*args, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    assert made_by(out) == "actor build"
+    (out / "scene.blend").write_bytes(b"BLENDER-v405")  # the user's work saved into the actor folder
+    assert_refused(run_cli(*args, "--out", out), "earlier 'actor build' output", "--overwrite")
+    assert (out / "scene.blend").exists()
+    proc = run_cli(*args, "--out", out, "--overwrite")
+    assert proc.returncode == 0, proc.stderr
+    assert not (out / "scene.blend").exists() and (out / "fit_report.json").is_file()
+
+    (tmp_path / "actor.txt").write_text("a file")
+    assert_refused(run_cli(*args, "--out", tmp_path / "actor.txt"), "is a file, expected a folder")
+    assert_refused(run_cli(*args, "--out", tmp_path / "x", "--max-faces", "10"), "argument --max-faces:")
+    assert not (tmp_path / "x").exists()
+
+
 @pytest.mark.bpy
 def test_blender_build_actor_and_point_cloud_operators(tmp_path):
     from pipeline.scan.pointcloud import write_ply
@@ -213,6 +240,7 @@ def test_blender_build_actor_and_point_cloud_operators(tmp_path):
     vertices, faces, _ = load_actor_mesh("female")
     write_ply(tmp_path / "cloud.ply", vertices[::10])
     out = tmp_path / "actor"
+    users_folder(tmp_path / "mine")
     result = run_bpy(f"""
         import numpy as np
         import blender_addon
@@ -242,8 +270,15 @@ def test_blender_build_actor_and_point_cloud_operators(tmp_path):
             failed = str(bpy.ops.mocap.build_actor(asf_path={str(TEMPLATE)!r}, directory={str(tmp_path / "bad")!r}))
         except RuntimeError as exc:
             failed = str(exc)
+        refused = []
+        for folder, overwrite in (({str(out)!r}, False), ({str(tmp_path / "mine")!r}, True)):
+            try:
+                refused.append(str(bpy.ops.mocap.build_actor(asf_path={str(TEMPLATE)!r}, directory=folder,
+                                                             overwrite=overwrite)))
+            except RuntimeError as exc:
+                refused.append(str(exc))
         emit({{"cloud": cloud_info, "status": list(status), "rig": rig.type, "groups": len(skin.vertex_groups),
-               "err": err, "failed": failed, "action": rig.animation_data.action.name}})
+               "err": err, "failed": failed, "action": rig.animation_data.action.name, "refused": refused}})
     """)
     assert result["cloud"][0] == len(vertices[::10]) and result["cloud"][1] == 0
     assert result["cloud"][2] > 1.5  # the Y-up file's 1.6 m height is along Blender's Z
@@ -252,6 +287,11 @@ def test_blender_build_actor_and_point_cloud_operators(tmp_path):
     assert result["action"] == "actor_bind"
     assert "plane" in result["failed"]
     assert not (tmp_path / "bad").exists()
+    # the actor folder's rule, checked by the operator before it starts: its own actor needs
+    # Overwrite, a folder of the user's is never replaced
+    assert "earlier 'actor build' output; to replace it tick Overwrite" in result["refused"][0]
+    assert "not made by 'actor build'" in result["refused"][1]
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "my notes"
 
 
 @pytest.mark.bpy

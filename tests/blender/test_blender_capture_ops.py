@@ -1,7 +1,7 @@
 """The Capture panel's operators in real bpy (the capture pipeline itself is tested elsewhere)."""
 
 import numpy as np
-from support import ASSETS, run_bpy
+from support import ASSETS, run_bpy, users_folder
 
 from pipeline.motion.acclaim import read_amc, read_asf, write_amc, write_asf
 
@@ -60,6 +60,31 @@ except RuntimeError as exc:
 """)
     assert result["raised"] and "Capture failed" in result["message"]
     assert "Traceback" not in result["message"]
+
+
+def test_capture_refuses_a_take_folder_by_the_pipelines_rule_before_starting(tmp_path):
+    users_folder(tmp_path / "mine")
+    (tmp_path / "take.bvh").write_text("HIERARCHY")
+    result = run_bpy(f"""
+import blender_addon
+blender_addon.register()
+messages = []
+for out, overwrite in (({str(tmp_path / "mine")!r}, False), ({str(tmp_path / "mine")!r}, True),
+                       ({str(tmp_path / "take.bvh")!r}, True)):
+    try:
+        bpy.ops.mocap.capture(model={str(tmp_path / "no_model")!r},
+                              cameras={str(ASSETS / "calib" / "pose2sim_Calib_scene.toml")!r},
+                              input_kind='MASKS', input_path={str(tmp_path)!r}, out=out, overwrite=overwrite)
+        messages.append("ran")
+    except RuntimeError as exc:
+        messages.append(str(exc))
+emit(messages)
+""")
+    assert all("Capture refused" in m for m in result), result
+    assert "not made by 'capture'" in result[0] and "remove it yourself" in result[1]
+    assert "take.bvh is a file, expected a folder" in result[2]
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "my notes"
+    assert (tmp_path / "take.bvh").read_text() == "HIERARCHY"
 
 
 def test_capture_operator_asks_for_refinement_by_default(tmp_path):

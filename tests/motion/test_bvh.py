@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from support import ASSETS, run_bpy, run_cli
+from support import ASSETS, assert_refused, run_bpy, run_cli
 from support.motions import random_motion_text, scrambled_skeleton_text
 
 from pipeline.motion.acclaim import read_amc, read_asf
@@ -130,3 +130,16 @@ emit(heads)
             expected = to_blender @ pose.starts[f, pose.index(name)]
             worst = max(worst, float(np.abs(np.array(head) - expected).max()))
     assert worst < 1e-3
+
+
+def test_convert_replaces_an_existing_bvh_only_with_overwrite(tmp_path):
+    asf, amc, out = ASSETS / "cmu" / "02.asf", ASSETS / "cmu" / "02_01.amc", tmp_path / "walk.bvh"
+    out.write_text("my edited BVH")
+    assert_refused(run_cli("convert", asf, amc, out), "walk.bvh exists", "--overwrite")
+    assert out.read_text() == "my edited BVH"
+    assert_refused(run_cli("convert", asf, amc, tmp_path), "is a folder, expected a file")
+    assert_refused(run_cli("convert", asf, amc, out, "--fps", "0", "--overwrite"), "argument --fps:")
+    assert out.read_text() == "my edited BVH"
+    proc = run_cli("convert", asf, amc, out, "--overwrite")
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_text().startswith("HIERARCHY")

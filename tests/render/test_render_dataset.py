@@ -16,12 +16,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from support import ASSETS, REPO, run_cli
+from support import ASSETS, REPO, assert_refused, run_cli
 from support.scenes import look_at, random_rig
 
 from pipeline.actor.build import load_actor
 from pipeline.cameras.calibration import load_calibration, save_calibration
 from pipeline.cameras.camera import Camera
+from pipeline.core import MARKER, made_by
 from pipeline.core.axes import asf_to_world
 from pipeline.core.errors import PipelineError
 from pipeline.motion.acclaim import load_motion
@@ -282,6 +283,34 @@ def test_other_settings_are_refused_unless_overwrite(reference, tmp_path):
     assert "was not made by 'render'" in proc.stderr and (other / "notes.txt").exists()
     proc = render(*args, "--out", other, "--overwrite", expect=2)
     assert "remove it yourself" in proc.stderr and (other / "notes.txt").read_text() == "mine"
+
+
+def test_an_earlier_versions_dataset_resumes_but_is_never_replaced(reference, tmp_path):
+    """A dataset without the marker (rendered by a version from before markers) is
+    resumed, since that only adds what is missing, but --overwrite does not clear it."""
+    args, ref = reference
+    out = tmp_path / "ds"
+    shutil.copytree(ref.path, out)
+    assert made_by(out) == "render"
+    (out / MARKER).unlink()
+    before = chunk_times(out)
+    assert_refused(render(*args, "--out", out, "--scale", 0.0625, "--overwrite", expect=2), "remove it yourself")
+    assert chunk_times(out) == before
+    render(*args, "--out", out)
+    assert chunk_times(out) == before and made_by(out) == "render"
+    (tmp_path / "ds.npz").write_text("a file")
+    assert_refused(render(*args, "--out", tmp_path / "ds.npz", expect=2), "is a file, expected a folder")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    render(*args, "--out", empty)
+    assert_same_dataset(ds.open_dataset(empty), ref)
+
+
+@pytest.mark.parametrize("flag, value", [("--scale", "0"), ("--workers", "0"), ("--chunk-size", "0"), ("--mix", "-1")])
+def test_render_refuses_numbers_out_of_range_in_one_line(male, tmp_path, flag, value):
+    proc = run_cli("render", "--actor", male, "--cameras", RIG, "--out", tmp_path / "ds", "--synthetic", 5, flag, value)
+    assert_refused(proc, f"argument {flag}:")
+    assert not (tmp_path / "ds").exists()
 
 
 def test_two_workers_give_the_same_dataset(reference, tmp_path):

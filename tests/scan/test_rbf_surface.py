@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from support import run_cli
+from support import assert_refused, run_cli
 
 from pipeline.core.errors import PipelineError
 from pipeline.scan import rbf_surface as rbf
@@ -151,6 +151,24 @@ def test_cli_scans_and_reconstructs_a_decimated_actor(tmp_path, assets):
 
     bad = tmp_path / "bad.ply"
     bad.write_text("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n1\n2\n")
-    proc = run_cli("actor", "reconstruct", bad, "--out", out)
+    proc = run_cli("actor", "reconstruct", bad, "--out", out, "--overwrite")
     assert proc.returncode == 2
     assert "bad.ply" in proc.stderr and "Traceback" not in proc.stderr
+    assert read_mesh(out)[0].shape == vertices.shape  # the failed run left the mesh as it was
+
+
+def test_cli_scan_and_mesh_files_are_replaced_only_with_overwrite(tmp_path, assets):
+    scan, mesh = tmp_path / "scan.ply", tmp_path / "mesh.obj"
+    for path in (scan, mesh):
+        path.write_text("the user's file")
+    body = assets / "actors" / "female.obj"
+    simulate = ("actor", "simulate-scan", body, "--points", 2000)
+    assert_refused(run_cli(*simulate, "--out", scan), "scan.ply exists", "--overwrite")
+    assert_refused(run_cli("actor", "reconstruct", body, "--out", mesh), "mesh.obj exists", "--overwrite")
+    assert scan.read_text() == mesh.read_text() == "the user's file"
+    assert_refused(run_cli(*simulate, "--out", tmp_path), "is a folder, expected a file")
+    assert_refused(run_cli(*simulate, "--out", tmp_path / "s.ply", "--outliers", "1"), "argument --outliers:")
+    assert_refused(run_cli(*simulate, "--out", tmp_path / "s.ply", "--points", "5"), "argument --points:")
+    proc = run_cli(*simulate, "--out", scan, "--overwrite")
+    assert proc.returncode == 0, proc.stderr
+    assert 1000 < len(read_point_cloud(scan)) < 4000
