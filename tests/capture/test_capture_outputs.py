@@ -82,7 +82,9 @@ def test_predict_replaces_an_existing_estimate_only_with_overwrite(trained, tmp_
     assert estimate.read_text() == "my edited estimate"
     assert_refused(run_cli(*args[:-1], tmp_path), "is a folder, expected a file")
     (tmp_path / "q.json").write_text("{}")
-    assert_refused(run_cli(*args, "--overwrite", "--quality", tmp_path / "q.json"), "q.json exists")
+    proc = run_cli(*args[:-1], tmp_path / "new.amc", "--quality", tmp_path / "q.json")
+    assert_refused(proc, "q.json exists", "--overwrite")
+    assert not (tmp_path / "new.amc").exists()
     assert estimate.read_text() == "my edited estimate"
     _ok(run_cli(*args, "--overwrite"))
     assert estimate.read_text().startswith(":")  # an AMC now
