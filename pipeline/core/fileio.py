@@ -57,8 +57,7 @@ def atomic_directory(path):
     try:
         yield tmp
         if path.exists():
-            old = path.with_name(f".{path.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
+            old = tmp.with_name(f"{tmp.name}.old")  # beside the unique temporary: never a name of the user's
             os.replace(path, old)
             os.replace(tmp, path)
             shutil.rmtree(old, ignore_errors=True)

@@ -87,7 +87,7 @@ def test_predict_replaces_an_existing_estimate_only_with_overwrite(trained, tmp_
     assert not (tmp_path / "new.amc").exists()
     assert estimate.read_text() == "my edited estimate"
     _ok(run_cli(*args, "--overwrite"))
-    assert estimate.read_text().startswith(":")  # an AMC now
+    assert ":FULLY-SPECIFIED" in estimate.read_text()  # an AMC now
 
 
 def _capture(trained, masks, out, *extra, model=None):
