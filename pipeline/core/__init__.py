@@ -1,6 +1,7 @@
 """The shared ground every stage stands on: the error family (:class:`PipelineError`),
-atomic writes and versioned JSON files, progress lines, rotation maths, the ASF/world
-axis convention, and the runner that calls Blender worker functions in a child process.
+atomic writes and versioned JSON files, the rules of where a verb may write its outputs,
+progress lines, rotation maths, the ASF/world axis convention, and the runner that calls
+Blender worker functions in a child process.
 
 Takes nothing from the other stages; gives them these building blocks.
 """
@@ -9,6 +10,21 @@ from .axes import ASF_TO_WORLD, asf_to_world
 from .blender_jobs import run_blender_job
 from .errors import FileFormatError, PipelineError
 from .fileio import atomic_directory, atomic_write, read_versioned_json, write_text_atomic
+from .outputs import (
+    MARKER,
+    VERB_ACTOR_BUILD,
+    VERB_CAPTURE,
+    VERB_DEMO,
+    VERB_RENDER,
+    VERB_TRAIN,
+    check_blend_target,
+    check_output_dir,
+    check_output_file,
+    check_resumable_dir,
+    made_by,
+    output_directory,
+    write_marker,
+)
 from .progress import Progress
 from .rotations import (
     angle_between,
@@ -24,6 +40,12 @@ from .rotations import (
 
 __all__ = [
     "ASF_TO_WORLD",
+    "MARKER",
+    "VERB_ACTOR_BUILD",
+    "VERB_CAPTURE",
+    "VERB_DEMO",
+    "VERB_RENDER",
+    "VERB_TRAIN",
     "FileFormatError",
     "PipelineError",
     "Progress",
@@ -32,14 +54,21 @@ __all__ = [
     "atomic_directory",
     "atomic_write",
     "axis_rotation",
+    "check_blend_target",
+    "check_output_dir",
+    "check_output_file",
+    "check_resumable_dir",
     "euler_to_matrix",
+    "made_by",
     "matrix_to_euler",
     "matrix_to_quaternion",
+    "output_directory",
     "project_to_rotation",
     "quaternion_to_matrix",
     "read_versioned_json",
     "rotation_angle",
     "run_blender_job",
     "weighted_rotation_mean",
+    "write_marker",
     "write_text_atomic",
 ]

@@ -47,7 +47,8 @@ def atomic_directory(path):
     """Yield a temporary directory beside ``path``; it becomes ``path`` only on success.
 
     An existing ``path`` is replaced as a whole, so readers see either the old result or
-    the new one, never a mixture.
+    the new one, never a mixture. It does not ask whether ``path`` may be replaced: a
+    verb's output folder goes through :func:`pipeline.core.outputs.output_directory`.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -56,8 +57,7 @@ def atomic_directory(path):
     try:
         yield tmp
         if path.exists():
-            old = path.with_name(f".{path.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
+            old = tmp.with_name(f"{tmp.name}.old")  # beside the unique temporary: never a name of the user's
             os.replace(path, old)
             os.replace(tmp, path)
             shutil.rmtree(old, ignore_errors=True)
