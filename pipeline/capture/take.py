@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from ..actor import load_actor
-from ..cameras import load_calibration
+from ..cameras import check_unmoved, load_calibration
 from ..core import (
     VERB_CAPTURE,
     PipelineError,
@@ -114,6 +114,7 @@ def capture(
     references=None,
     trim: bool = False,
     overwrite: bool = False,
+    force: bool = False,
 ) -> dict:
     """Run a whole capture; returns a summary dict. ``smooth`` is in seconds-free units:
     the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off).
@@ -130,7 +131,9 @@ def capture(
 
     ``out`` follows :mod:`pipeline.core.outputs` (an earlier take there is replaced only
     with ``overwrite``) and ``blend`` must be a .blend to create or update; both are checked
-    before anything is read."""
+    before anything is read. So is the calibration: a camera that moved since the model was
+    trained (:func:`pipeline.cameras.check_unmoved`) is an error, or with ``force`` a
+    warning in quality.json (``camera_check`` and ``notes``)."""
     check_output_dir(out, VERB_CAPTURE, overwrite)
     if blend:
         check_blend_target(blend)
@@ -148,6 +151,7 @@ def capture(
     model = open_model(model_path)
     calibration = load_calibration(cameras_path)
     cams, model_scale = _model_cameras(model, calibration)
+    camera_check = check_unmoved(model.recorded_cameras, cams, force=force)
     work_scale = min(1.0, max(model_scale, SEGMENT_SCALE_MIN))
     if videos is not None and not isinstance(videos, dict):
         videos = parse_camera_files(videos)
@@ -166,8 +170,6 @@ def capture(
         footage = open_image_folders(cams + judges, frames_dir, "images", **options)
     else:
         footage = open_image_folders(cams + judges, masks_dir, "masks", **options)
-    for note in notes:
-        footage.quality.note(note)
     fps = footage.fps
     footage_record = footage.describe()
     is_colour = not footage.is_mask
@@ -326,7 +328,10 @@ def capture(
         report = _quality_report(
             frame_ids, names, present, qual, lost, weights, record, agreement, [c.name for c in judges]
         )
+        # reading the footage starts a new record each time: notes made before go in here
+        report["notes"] = [*camera_check["notes"], *notes, *report["notes"]]
         report["footage"] = footage_record
+        report["camera_check"] = camera_check
         (tmp / "quality.json").write_text(json.dumps(report, indent=1) + "\n")
     if blend:
         run_blender_job(

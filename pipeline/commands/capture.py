@@ -83,6 +83,14 @@ def register(subparsers):
         "to place footage or plates of another size by registration",
     )
     p.add_argument(
+        "--force",
+        action="store_true",
+        # the limits of pipeline.cameras.compare, written out: importing it would load OpenCV for --help
+        help="capture even if a camera centre moved more than 5 cm, its optical axis turned more than 1° or its "
+        "focal length changed more than 2%% since the model was trained (a warning goes into quality.json); "
+        "without it such a calibration is refused",
+    )
+    p.add_argument(
         "--trim", action="store_true", help="capture only the frames every camera has (videos of different lengths)"
     )
     p.set_defaults(func=_capture)
@@ -113,6 +121,7 @@ def _capture(args) -> int:
         references=args.reference,
         trim=args.trim,
         overwrite=args.overwrite,
+        force=args.force,
         refine=args.refine,
         refine_starts=args.refine_starts,
         refine_passes=args.refine_passes,

@@ -68,8 +68,9 @@ def atomic_directory(path):
         raise
 
 
-def read_versioned_json(path, format_name: str, version: int, made_by: str) -> dict:
-    """A JSON file that names its format and version, checked; errors name the file."""
+def read_versioned_json(path, format_name: str, version: int, made_by: str, oldest: int | None = None) -> dict:
+    """A JSON file that names its format and version, checked; errors name the file.
+    ``oldest``: the earliest version still read (default: only ``version``)."""
     path = Path(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
@@ -82,9 +83,9 @@ def read_versioned_json(path, format_name: str, version: int, made_by: str) -> d
     if not isinstance(data, dict) or data.get("format") != format_name:
         found = data.get("format") if isinstance(data, dict) else type(data).__name__
         raise FileFormatError(path, f"format is {found!r}, expected {format_name!r}")
-    if data.get("format_version") != version:
-        raise FileFormatError(
-            path,
-            f"format version {data.get('format_version')} is not supported (this pipeline reads version {version})",
-        )
+    found = data.get("format_version")
+    oldest = version if oldest is None else oldest
+    if not isinstance(found, int) or isinstance(found, bool) or not oldest <= found <= version:
+        reads = f"version {version}" if oldest == version else f"versions {oldest} to {version}"
+        raise FileFormatError(path, f"format version {found} is not supported (this pipeline reads {reads})")
     return data

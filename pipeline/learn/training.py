@@ -6,7 +6,10 @@ A MODEL directory holds
 - ``estimator/``: the fitted estimator (``model_io``: model.json + arrays.npz),
 - ``actor.asf``: the skeleton whose bones the estimator's rotations belong to,
 - ``training.json``: format version, camera names and image sizes (the views must come
-  in this order at capture), bone names in estimator order, training datasets,
+  in this order at capture), the cameras themselves (``calibration``: each camera's size,
+  K, dist, R, t at the model's image size, as the dataset's cameras.json has them, so that
+  capture can tell a camera that moved; version 2, a version 1 model has none), bone names
+  in estimator order, training datasets,
 - ``actor/`` (optional): a copy of the actor (mesh, weights, bind pose) so that capture can
   refine the root against the posed body.
 """
@@ -20,9 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cameras import Camera, camera_to_dict
 from ..core import (
     MARKER,
     VERB_TRAIN,
+    FileFormatError,
     PipelineError,
     Progress,
     check_output_dir,
@@ -47,7 +52,8 @@ from .pose_estimator import make_estimator
 from .silhouette_features import SilhouettePreprocessor
 
 TRAINING_FORMAT = "silhouette-mocap-model"
-TRAINING_FORMAT_VERSION = 1
+TRAINING_FORMAT_VERSION = 2  # 2: the cameras (``calibration``)
+TRAINING_FORMAT_OLDEST = 1  # read without the cameras: capture cannot check them
 
 
 @dataclass
@@ -60,6 +66,27 @@ class TrainedModel:
     @property
     def camera_names(self) -> list[str]:
         return list(self.info["cameras"])
+
+    @property
+    def recorded_cameras(self) -> list[Camera] | None:
+        """The cameras the model was trained with, in ``camera_names`` order, at the model's
+        image size; None for a model made before they were recorded."""
+        entries = self.info.get("calibration")
+        if entries is None:
+            return None
+        path = self.path / "training.json"
+        if not isinstance(entries, list) or len(entries) != len(self.camera_names):
+            raise FileFormatError(path, "the calibration entry does not list one camera per camera name")
+        cameras = []
+        for name, entry in zip(self.camera_names, entries):
+            try:
+                camera = Camera(entry["name"], entry["size"], entry["K"], entry["dist"], entry["R"], entry["t"])
+            except (KeyError, TypeError, ValueError, PipelineError) as exc:
+                raise FileFormatError(path, f"camera {name!r} of the calibration entry is unreadable ({exc})") from None
+            if camera.name != name:
+                raise FileFormatError(path, f"the calibration entry has camera {camera.name!r} where {name!r} belongs")
+            cameras.append(camera)
+        return cameras
 
     @property
     def bone_names(self) -> list[str]:
@@ -198,6 +225,7 @@ def train_model(
     datasets = [open_dataset(p) for p in dataset_paths]
     _check_compatible(datasets)
     camera_names, image_sizes = chosen_cameras(datasets[0], cameras)
+    rendered = {c.name: c for c in datasets[0].cameras()}
     skeleton = datasets[0].skeleton
     names = ["root", *skeleton.topological_order()]
     defaults = {
@@ -236,6 +264,7 @@ def train_model(
         "method": method,
         "cameras": camera_names,
         "image_sizes": image_sizes,
+        "calibration": [camera_to_dict(rendered[n]) for n in camera_names],
         "bones": names,
         "datasets": [str(Path(p).resolve()) for p in dataset_paths],
         "n_frames": int(features.shape[0]),
@@ -257,7 +286,9 @@ def open_model(path) -> TrainedModel:
     path = Path(path)
     if not path.is_dir():
         raise PipelineError(f"{path}: no such model directory")
-    info = read_versioned_json(path / "training.json", TRAINING_FORMAT, TRAINING_FORMAT_VERSION, "'pipeline train'")
+    info = read_versioned_json(
+        path / "training.json", TRAINING_FORMAT, TRAINING_FORMAT_VERSION, "'pipeline train'", TRAINING_FORMAT_OLDEST
+    )
     estimator = load_model(path / "estimator")
     skeleton = read_asf(path / "actor.asf")
     return TrainedModel(path, estimator, skeleton, info)
