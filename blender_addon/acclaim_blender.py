@@ -106,8 +106,8 @@ def stored_skeleton(obj):
     text = obj.data.get(ASF_TEXT_PROP)
     if not text:
         raise errors.PipelineError(
-            f"armature {obj.name!r} carries no Acclaim skeleton; import "
-            "it from an ASF/AMC file (or build it with build_armature)"
+            f"the armature {obj.name!r} was not built from an ASF skeleton by this add-on; build the "
+            "actor with Build Actor or import the ASF first (File > Import > Acclaim (.asf/.amc))"
         )
     name = obj.data.get(ASF_NAME_PROP) or f"{obj.name}.asf"
     with tempfile.TemporaryDirectory() as tmp:

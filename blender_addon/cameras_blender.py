@@ -3,9 +3,11 @@
 Blender's resolution and pixel aspect belong to the scene, not the camera, so each
 camera object keeps its calibration (size, K, distortion and the extrinsics it was made
 with) in the custom property ``mocap_calibration``; :func:`use_camera` makes a camera the
-scene camera and sets the scene to its resolution. Exporting reads K, distortion and size
-from that property and the pose from matrix_world (the stored extrinsics are kept, to the
-last digit, while the camera has not been moved).
+scene camera and sets the scene to its resolution. The property also marks the camera as
+calibrated: adding cameras again updates those of the same name in place, and exporting
+writes only them (Blender's default camera, or one the user made, has no calibration to
+write), reading K, distortion and size from the property and the pose from matrix_world
+(the stored extrinsics are kept, to the last digit, while the camera has not been moved).
 """
 
 from __future__ import annotations
@@ -58,25 +60,44 @@ def stored_calibration(obj):
     )
 
 
+def calibrated_cameras(scene) -> list:
+    """The camera objects of ``scene`` made by :func:`add_calibrated_cameras` (they carry
+    the calibration property), in calibration order; Blender's own cameras are not among them."""
+    return [o for o in scene_cameras(scene) if o.get(PROP) is not None]
+
+
 def add_calibrated_cameras(scene, cameras, collection_name: str = COLLECTION):
     """One Blender camera object per calibrated camera, in a collection of ``scene``.
 
-    The first camera becomes the scene camera, with the scene set to its resolution.
-    Returns the objects in calibration order.
+    A calibrated camera of the same name already in the scene (added before, perhaps from
+    an earlier calibration of the same rig) is updated in place: its pose, lens and stored
+    calibration become the new ones, and it stays where the user put it. The first camera
+    becomes the scene camera, with the scene set to its resolution. Returns the objects in
+    calibration order and how many of them were updated rather than added.
     """
-    collection = bpy.data.collections.new(collection_name)
-    scene.collection.children.link(collection)
-    objects = []
+    existing = {}
+    for obj in calibrated_cameras(scene):
+        existing.setdefault(str(obj[PROP]["name"]), obj)
+    collection = None
+    objects, updated = [], 0
     for order, camera in enumerate(cameras):
-        data = bpy.data.cameras.new(camera.name)
-        obj = bpy.data.objects.new(camera.name, data)
-        collection.objects.link(obj)
+        obj = existing.get(camera.name)
+        if obj is not None:
+            updated += 1
+        else:
+            if collection is None:
+                collection = bpy.data.collections.get(collection_name)
+                if collection is None or collection.name not in scene.collection.children:
+                    collection = bpy.data.collections.new(collection_name)
+                    scene.collection.children.link(collection)
+            obj = bpy.data.objects.new(camera.name, bpy.data.cameras.new(camera.name))
+            collection.objects.link(obj)
         _render_module().configure_camera_object(obj, camera)
         store_calibration(obj, camera, order)
         objects.append(obj)
     if objects:
         use_camera(scene, objects[0])
-    return objects
+    return objects, updated
 
 
 def use_camera(scene, obj) -> None:
@@ -132,6 +153,8 @@ def scene_cameras(scene):
 
 
 def load_into_scene(scene, filepath):
+    """The cameras of a calibration file into ``scene`` (see :func:`add_calibrated_cameras`):
+    (objects, how many were updated in place)."""
     calibration = pipeline_module("cameras.calibration")
     cameras = calibration.load_calibration(filepath)
     name = f"{COLLECTION} ({bpy.path.basename(str(filepath))})"
@@ -139,12 +162,16 @@ def load_into_scene(scene, filepath):
 
 
 def export_scene_cameras(scene, filepath, kind=None):
-    """Write the scene's cameras to a calibration file; returns how many were written."""
+    """Write the scene's calibrated cameras (see :func:`calibrated_cameras`) to a calibration
+    file, each as it is now placed; returns how many were written."""
     calibration = pipeline_module("cameras.calibration")
     errors = pipeline_module("core.errors")
-    objs = scene_cameras(scene)
+    objs = calibrated_cameras(scene)
     if not objs:
-        raise errors.PipelineError("the scene has no cameras to export")
+        raise errors.PipelineError(
+            "the scene has no calibrated cameras to export (add them with Add Calibrated Cameras; "
+            "cameras made in Blender are not exported)"
+        )
     cameras = [camera_from_object(o, scene) for o in objs]
     names = [c.name for c in cameras]
     if len(set(names)) != len(names):

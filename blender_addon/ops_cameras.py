@@ -17,7 +17,8 @@ def _worker():
 
 class MOCAP_OT_add_calibrated_cameras(bpy.types.Operator, ImportHelper):
     """Add one camera per calibrated camera of a Pose2Sim/Anipose Calib.toml, an EasyMocap
-    intri.yml (with extri.yml beside it), a Qualisys export (.qca.txt) or a calibration .json"""
+    intri.yml (with extri.yml beside it), a Qualisys export (.qca.txt) or a calibration .json;
+    a calibrated camera of the same name already in the scene is updated instead"""
 
     bl_idname = "mocap.add_calibrated_cameras"
     bl_label = "Add Calibrated Cameras"
@@ -28,16 +29,18 @@ class MOCAP_OT_add_calibrated_cameras(bpy.types.Operator, ImportHelper):
 
     def execute(self, context):
         try:
-            objects = _worker().load_into_scene(context.scene, self.filepath)
+            objects, updated = _worker().load_into_scene(context.scene, self.filepath)
         except expected_errors() as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Added {len(objects)} calibrated cameras")
+        added = len(objects) - updated
+        self.report({"INFO"}, f"Added {added} calibrated cameras, updated {updated} already in the scene")
         return {"FINISHED"}
 
 
 class MOCAP_OT_export_calibrated_cameras(bpy.types.Operator, ExportHelper):
-    """Write the scene's cameras to a calibration file (Calib.toml, or .json by extension)"""
+    """Write the scene's calibrated cameras, as they are placed now, to a calibration file
+    (Calib.toml, or .json by extension); cameras made in Blender are left out"""
 
     bl_idname = "mocap.export_calibrated_cameras"
     bl_label = "Export Calibrated Cameras"

@@ -81,15 +81,23 @@ def capture_command(
     refine_search=True,
     segmentation="BACKGROUND",
     overwrite=False,
+    background_frames=0,
 ) -> list[str]:
+    """The pipeline's capture command line for the dialog's settings. Colour footage needs a
+    background: the clean plates folder, or (``background_frames`` N > 0) the first N frames
+    learnt as background; a person segmenter needs neither."""
+    errors = pipeline_module("core.errors")
+    if background and background_frames > 0 and segmentation != "PERSON":
+        raise errors.PipelineError(
+            "give either a Clean Plates folder or Background Frames (the background learnt "
+            "from the first frames), not both"
+        )
     cmd = [python, "-m", "pipeline", "capture", model, "--cameras", cameras]
     source = Path(input_path)
     if input_kind == "VIDEOS":
         videos = sorted(p for p in source.iterdir() if p.is_file()) if source.is_dir() else []
         if not videos:
-            raise pipeline_module("core.errors").PipelineError(
-                f"{source}: expected a folder with one video per camera, named <camera>.<ext>"
-            )
+            raise errors.PipelineError(f"{source}: expected a folder with one video per camera, named <camera>.<ext>")
         cmd.append("--videos")
         cmd += [f"{p.stem}={p}" for p in videos]
     else:
@@ -98,6 +106,8 @@ def capture_command(
         cmd += ["--segmentation", "person"]
     elif background:
         cmd += ["--background", background]
+    elif background_frames > 0 and input_kind != "MASKS":
+        cmd += ["--background-frames", str(int(background_frames))]
     cmd += ["--out", out, "--smooth", str(smooth)]
     if overwrite:
         cmd.append("--overwrite")
@@ -120,9 +130,35 @@ def take_fps(take_dir) -> float | None:
         return None
 
 
+def driven_skeleton(obj, skeleton):
+    """The skeleton armature ``obj`` was built from, if a take of ``skeleton`` can be keyed
+    on it; otherwise an error that says why in the panel's words (not the add-on's)."""
+    from . import acclaim_blender
+
+    errors = pipeline_module("core.errors")
+    choices = "select the actor's armature, or make no armature active to get a new one"
+    if not obj.data.get(acclaim_blender.ASF_TEXT_PROP):
+        missing = [n for n in skeleton.bones if n not in obj.data.bones]
+        why = f"no bone {missing[0]!r} of the take's skeleton" if missing else "it keeps no ASF skeleton"
+        raise errors.PipelineError(
+            f"The armature {obj.name!r} was not built from an ASF skeleton by this add-on ({why}); "
+            "build the actor with Build Actor or import the ASF first (File > Import > Acclaim), "
+            "or make no armature active to get a new one"
+        )
+    stored = acclaim_blender.stored_skeleton(obj)
+    missing = [n for n in skeleton.bones if n not in stored.bones]
+    if missing:
+        raise errors.PipelineError(
+            f"The armature {obj.name!r} has another skeleton than the take's (no bone {missing[0]!r}, "
+            f"{len(missing)} of the take's {len(skeleton.bones)} bones missing); {choices}"
+        )
+    return stored
+
+
 def apply_take(context, filepath, fps=None):
     """Key a captured take (``capture.amc`` with ``actor.asf`` beside it) on the active
-    armature when it carries the same skeleton, else on a new armature."""
+    armature, which must carry the take's skeleton (:func:`driven_skeleton`), or on a new
+    armature when no armature is active."""
     acclaim = pipeline_module("motion.acclaim")
     kinematics = pipeline_module("motion.kinematics")
     errors = pipeline_module("core.errors")
@@ -140,9 +176,7 @@ def apply_take(context, filepath, fps=None):
     obj = context.active_object
     target = None
     if obj is not None and obj.type == "ARMATURE":
-        stored = acclaim_blender.stored_skeleton(obj)
-        if stored is not None and set(stored.bones) >= set(skeleton.bones):
-            target = stored
+        target = driven_skeleton(obj, skeleton)
     if target is None:
         obj = acclaim_blender.build_armature(skeleton, name=amc.parent.name or "take", context=context)
         target = skeleton
@@ -208,6 +242,14 @@ class MOCAP_OT_capture(bpy.types.Operator):
     input_path: StringProperty(name="Footage", subtype="DIR_PATH")
     background: StringProperty(
         name="Clean Plates", subtype="DIR_PATH", description="Optional folder with <camera>.png background plates"
+    )
+    background_frames: IntProperty(
+        name="Background Frames",
+        default=0,
+        min=0,
+        soft_max=120,
+        description="Learn the background from the first N frames (the performer must not be in "
+        "them yet) instead of clean plates; 0: off",
     )
     segmentation: EnumProperty(
         name="Segmentation",
@@ -275,6 +317,7 @@ class MOCAP_OT_capture(bpy.types.Operator):
             refine_search=self.refine_search,
             segmentation=self.segmentation,
             overwrite=self.overwrite,
+            background_frames=self.background_frames,
         )
 
     def _check_out(self):
@@ -286,18 +329,12 @@ class MOCAP_OT_capture(bpy.types.Operator):
             bpy.path.abspath(self.out), outputs.VERB_CAPTURE, self.overwrite, "Take Folder", "tick Overwrite"
         )
 
-    def _start(self, context):
+    def _start(self, command):
         env = dict(os.environ)
         root = str(_package_root())
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
         return subprocess.Popen(
-            self._command(context),
-            cwd=root,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            bufsize=1,
+            command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
         )
 
     def _finish(self, context, returncode, lines):
@@ -318,11 +355,12 @@ class MOCAP_OT_capture(bpy.types.Operator):
     def execute(self, context):
         try:
             self._check_out()
+            command = self._command(context)
         except pipeline_module("core.errors").PipelineError as exc:
             self.report({"ERROR"}, f"Capture refused: {exc}")
             return {"CANCELLED"}
         try:
-            process = self._start(context)
+            process = self._start(command)
         except Exception as exc:  # noqa: BLE001
             self.report({"ERROR"}, f"Could not start the pipeline: {exc}")
             return {"CANCELLED"}

@@ -43,7 +43,7 @@ def _find_actor_rig(skeleton_bones):
     from . import acclaim_blender
 
     for obj in bpy.data.objects:
-        if obj.type != "ARMATURE":
+        if obj.type != "ARMATURE" or not obj.data.get(acclaim_blender.ASF_TEXT_PROP):
             continue
         stored = acclaim_blender.stored_skeleton(obj)
         if stored is not None and set(stored.bones) >= set(skeleton_bones):
@@ -76,13 +76,14 @@ def apply_take_to_blend(
         rig, _ = actor_blender.build_actor_objects(loaded)
         added.append("actor")
     scene = bpy.context.scene
-    if cameras and not any(o.type == "CAMERA" for o in scene.objects):
+    if cameras and not cameras_blender.calibrated_cameras(scene):
         cameras_blender.load_into_scene(scene, cameras)
         added.append("cameras")
+    for obj in bpy.context.view_layer.objects:
+        obj.select_set(False)
+    # no rig for the take: nothing active, so that apply_take builds one
+    bpy.context.view_layer.objects.active = rig
     if rig is not None:
-        for obj in bpy.context.view_layer.objects:
-            obj.select_set(False)
-        bpy.context.view_layer.objects.active = rig
         rig.select_set(True)
     obj, action = apply_take(bpy.context, take_dir / "capture.amc", fps=fps)
     if rig is None:

@@ -91,7 +91,7 @@ def test_random_rig_projects_like_opencv_in_blender(tmp_path):
 
 
 @pytest.mark.bpy
-def test_moved_camera_exports_its_new_pose_and_blender_cameras_export_too(tmp_path):
+def test_moved_camera_exports_its_new_pose_and_blender_cameras_are_left_out(tmp_path):
     out = tmp_path / "moved.json"
     result = run_bpy(
         """
@@ -105,26 +105,85 @@ bpy.ops.mocap.add_calibrated_cameras(filepath=sys.argv[1])
 obj = cameras_blender.scene_cameras(scene)[0]
 obj.location.z += 0.25
 bpy.context.view_layer.update()
-# The factory-startup camera has no calibration: it is exported from its lens and the
-# scene resolution, and sorts after the imported ones.
-scene.render.resolution_x, scene.render.resolution_y = 800, 600
+# the factory-startup camera has no calibration: it is not one of the rig's
 assert bpy.ops.mocap.export_calibrated_cameras(filepath=sys.argv[2]) == {"FINISHED"}
 try:
     bpy.ops.mocap.add_calibrated_cameras(filepath=sys.argv[3])
     bad = "accepted"
 except RuntimeError as exc:  # an operator that reports an error raises in scripts
     bad = str(exc)
-emit({"bad": bad, "n_cameras": len(cameras_blender.scene_cameras(scene))})
+emit({"bad": bad, "n_cameras": len(cameras_blender.scene_cameras(scene)),
+      "default": [o.name for o in scene.objects if o.type == "CAMERA" and "mocap_calibration" not in o]})
 """,
         args=[BUNDLED, out, tmp_path / "missing.toml"],
     )
     assert "missing.toml" in result["bad"] and "no such file" in result["bad"]
-    assert result["n_cameras"] == 5
+    assert result["n_cameras"] == 5 and result["default"] == ["Camera"]
     original = load_calibration(BUNDLED)
     back = load_calibration(out)
-    assert len(back) == 5 and back[4].name == "Camera"
-    assert back[4].size == (800, 600)
+    assert [c.name for c in back] == [c.name for c in original]
     np.testing.assert_allclose(back[0].centre, original[0].centre + [0, 0, 0.25], atol=1e-5)
     np.testing.assert_allclose(back[0].R, original[0].R, atol=1e-6)
     np.testing.assert_allclose(back[0].K, original[0].K)
     assert back[1].allclose(original[1], atol=1e-9)
+
+
+@pytest.mark.bpy
+def test_a_scene_with_only_blenders_cameras_has_nothing_to_export(tmp_path):
+    result = run_bpy(
+        """
+import sys
+import blender_addon
+blender_addon.register()
+try:
+    bpy.ops.mocap.export_calibrated_cameras(filepath=sys.argv[1])
+    emit({"raised": False})
+except RuntimeError as exc:
+    emit({"raised": True, "message": str(exc)})
+""",
+        args=[tmp_path / "none.toml"],
+    )
+    assert result["raised"] and "no calibrated cameras to export" in result["message"]
+    assert "Add Calibrated Cameras" in result["message"]
+    assert not (tmp_path / "none.toml").exists()
+
+
+@pytest.mark.bpy
+def test_cameras_added_again_are_updated_in_place(tmp_path):
+    # the same rig recalibrated: one camera moved, another with a longer lens
+    cams = load_calibration(BUNDLED)
+    moved = cams[0].replace(t=cams[0].t + cams[0].R @ np.array([0.0, 0.0, -0.3]))
+    K = cams[2].K.copy()
+    K[0, 0] *= 1.1
+    K[1, 1] *= 1.1
+    again = [moved, cams[1], cams[2].replace(K=K), cams[3]]
+    recalibrated = tmp_path / "again_Calib.toml"
+    save_calibration(recalibrated, again)
+    exported = tmp_path / "exported.json"
+    result = run_bpy(
+        """
+import sys
+import blender_addon
+blender_addon.register()
+scene = bpy.context.scene
+calibrated = lambda: {o.name: o.as_pointer() for o in scene.objects if "mocap_calibration" in o}
+bpy.ops.mocap.add_calibrated_cameras(filepath=sys.argv[1])
+first = calibrated()
+lens = bpy.data.objects[sys.argv[4]].data.lens
+bpy.ops.mocap.add_calibrated_cameras(filepath=sys.argv[2])
+second = calibrated()
+assert bpy.ops.mocap.export_calibrated_cameras(filepath=sys.argv[3]) == {"FINISHED"}
+emit({"first": first, "second": second, "lens": [lens, bpy.data.objects[sys.argv[4]].data.lens],
+      "cameras": len([o for o in bpy.data.objects if o.type == "CAMERA"]),
+      "collections": len(bpy.data.collections)})
+""",
+        args=[BUNDLED, recalibrated, exported, cams[2].name],
+    )
+    assert result["first"] == result["second"] and len(result["second"]) == 4
+    assert result["cameras"] == 5  # the four calibrated and Blender's own
+    assert result["collections"] == 2  # the factory "Collection" and one for the rig
+    assert result["lens"][1] == pytest.approx(result["lens"][0] * 1.1, rel=1e-5)
+    back = load_calibration(exported)
+    assert [c.name for c in back] == [c.name for c in again]
+    for a, b in zip(again, back):
+        assert a.allclose(b, atol=1e-6), (a, b)

@@ -1,5 +1,7 @@
 """The Capture panel's operators in real bpy (the capture pipeline itself is tested elsewhere)."""
 
+import dataclasses
+
 import numpy as np
 from support import ASSETS, run_bpy, users_folder
 
@@ -109,3 +111,69 @@ emit({{"props": props, "cmd": cmd, "quick": quick, "plain": plain, "person": per
     assert "--fps" not in result["plain"]  # the frame rate comes from the videos unless set
     person = result["person"]
     assert person[person.index("--segmentation") + 1] == "person" and "--background" not in person
+
+
+def test_apply_take_onto_an_armature_it_cannot_drive_says_why_in_the_panels_words(tmp_path):
+    take = _take(tmp_path)
+    other = tmp_path / "other.asf"
+    skel = read_asf(ASSETS / "cmu" / "02.asf")
+    # another actor's skeleton: the same bones but the left hand's (and what hangs on it)
+    gone = {"lhand", "lfingers", "lthumb"}
+    bones = {n: b for n, b in skel.bones.items() if n not in gone}
+    children = {p: [c for c in kids if c not in gone] for p, kids in skel.children.items() if p not in gone}
+    write_asf(dataclasses.replace(skel, bones=bones, children={p: k for p, k in children.items() if k}), other)
+    result = run_bpy(f"""
+import blender_addon
+blender_addon.register()
+messages = []
+bpy.ops.object.armature_add()  # a rig made in Blender: one bone called "Bone"
+bpy.context.active_object.name = "MyRig"
+bpy.ops.import_anim.acclaim(filepath={str(other)!r})
+for name in ("MyRig", bpy.context.active_object.name):
+    bpy.context.view_layer.objects.active = bpy.data.objects[name]
+    try:
+        bpy.ops.mocap.apply_take(filepath={str(take / "capture.amc")!r})
+        messages.append("applied")
+    except RuntimeError as exc:
+        messages.append(str(exc))
+emit({{"messages": messages, "actions": len(bpy.data.actions),
+      "armatures": len([o for o in bpy.data.objects if o.type == 'ARMATURE'])}})
+""")
+    plain, foreign = result["messages"]
+    assert "The armature 'MyRig' was not built from an ASF skeleton by this add-on" in plain
+    assert "Build Actor" in plain and "import the ASF" in plain
+    assert "build_armature" not in plain and "stored_skeleton" not in plain
+    assert "has another skeleton than the take's" in foreign and "3 of the take's 30 bones missing" in foreign
+    assert result["actions"] == 0 and result["armatures"] == 2  # nothing keyed, nothing added
+
+
+def test_capture_dialog_offers_learning_the_background_from_the_first_frames(tmp_path):
+    result = run_bpy(f"""
+import blender_addon
+from blender_addon import ops_capture
+blender_addon.register()
+prop = bpy.ops.mocap.capture.get_rna_type().properties["background_frames"]
+learn = ops_capture.capture_command("py", "M", "C.toml", "FRAMES", {str(tmp_path)!r}, "T", background_frames=24)
+plates = ops_capture.capture_command("py", "M", "C.toml", "FRAMES", {str(tmp_path)!r}, "T", background="P")
+try:
+    ops_capture.capture_command("py", "M", "C.toml", "FRAMES", {str(tmp_path)!r}, "T", background="P",
+                                background_frames=24)
+    both = "accepted"
+except Exception as exc:
+    both = str(exc)
+messages = []
+try:
+    bpy.ops.mocap.capture(model="M", cameras="C.toml", input_kind='FRAMES', input_path={str(tmp_path)!r},
+                          out={str(tmp_path / "take")!r}, background="P", background_frames=24)
+except RuntimeError as exc:
+    messages.append(str(exc))
+emit({{"default": prop.default, "min": prop.hard_min, "learn": learn, "plates": plates, "both": both,
+      "operator": messages}})
+""")
+    assert result["default"] == 0 and result["min"] == 0
+    learn = result["learn"]
+    assert learn[learn.index("--background-frames") + 1] == "24" and "--background" not in learn
+    assert "--background-frames" not in result["plates"]
+    assert "not both" in result["both"]
+    assert len(result["operator"]) == 1 and "Capture refused" in result["operator"][0]
+    assert not (tmp_path / "take").exists()
