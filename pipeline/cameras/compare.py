@@ -65,7 +65,7 @@ def camera_change(recorded: Camera, current: Camera) -> CameraChange:
 
 
 def check_unmoved(recorded, current, force: bool = False, what: str = "the model") -> dict:
-    """Compare ``current`` cameras with the ``recorded`` ones (same order; None: nothing
+    """Compare ``current`` cameras with the ``recorded`` ones (same names in the same order; None: nothing
     recorded, no check possible). A camera changed beyond the tolerances is an error naming
     it, unless ``force``. Returns the record for a report: ``status`` ("unchanged",
     "changed", "not checked"), ``tolerances``, ``cameras`` (each camera's change) and
@@ -77,8 +77,11 @@ def check_unmoved(recorded, current, force: bool = False, what: str = "the model
             "whether the cameras moved since training was not checked"
         )
         return {"status": "not checked", "tolerances": tolerances, "cameras": [], "notes": [note]}
-    if len(recorded) != len(current):
-        raise PipelineError(f"{what} records {len(recorded)} cameras, the calibration gives {len(current)}")
+    names = [c.name for c in recorded]
+    if names != [c.name for c in current]:
+        raise PipelineError(
+            f"{what} records cameras {', '.join(names)}; the calibration gives {', '.join(c.name for c in current)}"
+        )
     changes = [camera_change(r, c) for r, c in zip(recorded, current)]
     notes = []
     for change in changes:

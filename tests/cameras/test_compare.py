@@ -68,6 +68,8 @@ def test_check_refuses_the_first_moved_camera_by_name_unless_forced():
     assert [c["camera"] for c in record["cameras"]] == ["cam0", "cam1", "cam2"]
     assert len(record["notes"]) == 2 and "'cam1'" in record["notes"][0] and "'cam2'" in record["notes"][1]
     assert record["tolerances"] == {"centre_m": 0.05, "axis_deg": 1.0, "focal": 0.02}
+    with pytest.raises(PipelineError, match="records cameras cam0, cam1, cam2; the calibration gives cam0, cam2"):
+        check_unmoved(rig, [rig[0], rig[2]])
     small = check_unmoved(rig, [_moved(c, shift=(0.01, 0, 0), turn_deg=0.5, zoom=1.01) for c in rig])
     assert small["status"] == "unchanged" and small["notes"] == []
 
