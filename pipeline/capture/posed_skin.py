@@ -47,7 +47,7 @@ def _exp_and_right_jacobian(z) -> tuple[np.ndarray, np.ndarray]:
 
 
 class PosedSkin:
-    """Surface points (P, 3, world) of one pose and their derivatives (P, n, 3) with respect
+    """Surface points (P, 3, world) of one pose and their derivatives (3, P, n) with respect
     to the refiner's parameters.
 
     ``layout``: the refiner's parameters, (segment, channel index, "r"/"t", bounds);
@@ -134,20 +134,26 @@ class _Frame:
         for name, dofs in zip(model.names, model.dofs):
             v = motion.channels.get(name)
             self.values.append(np.zeros(len(dofs)) if v is None else np.asarray(v[0], dtype=float).copy())
-        self.local = []  # constant channel rotations of unsolved joints
+        self.local = []  # C·M·Cᵀ of the joints the parameters leave alone
+        self.bone = [np.zeros(3)]  # each bone's vector in its own frame, metres
         for j in range(len(model.names)):
             m = np.eye(3)
             if model.rot[j] and j not in model.solved:
                 order = "".join("XYZ"[a] for a in model.orders[j])
                 m = euler_to_matrix(self.values[j][model.rot[j]], order)
-            self.local.append(m)
+            self.local.append(model.axes[j] @ m @ model.axes[j].T)
+            if j:
+                bone = model.bones[j]
+                length = bone.length + (self.values[j][bone.dofs.index("l")] if "l" in bone.dofs else 0.0)
+                self.bone.append(np.asarray(bone.direction, dtype=float) * length * model.scale)
         self.anchor = {
             j: euler_to_matrix(x0[cols], "".join("XYZ"[a] for a in model.orders[j])) for j, cols in model.balls.items()
         }
 
     def points(self, z, offset, derivatives: bool = True):
         """World points (P, 3) of parameters ``z`` (ball joints as rotation vectors about the
-        start's rotation) and, if asked, their derivatives (P, n, 3)."""
+        start's rotation) and, if asked, their derivatives, one (P, n) array per world axis:
+        (3, P, n)."""
         m = self.model
         z = np.asarray(z, dtype=float)
         values = [v.copy() for v in self.values]
@@ -155,22 +161,22 @@ class _Frame:
             if kind != "b":
                 values[j][m.layout[k][1]] = z[k]
         count = len(m.names)
-        channel = list(self.local)
+        local = list(self.local)
         after = {}  # joint → per Euler position, the product of the rotations applied after it
         ball_axes = {}
         for j in m.solved:
             if j in m.balls:
                 turn, jr = _exp_and_right_jacobian(z[m.balls[j]])
-                channel[j] = self.anchor[j] @ turn
-                ball_axes[j] = channel[j] @ jr
-                continue
-            rs = [_axis_rotation(a, values[j][i]) for a, i in zip(m.orders[j], m.rot[j])]
-            suffix, products = np.eye(3), [None] * len(rs)
-            for p in range(len(rs) - 1, -1, -1):
-                products[p] = suffix
-                suffix = suffix @ rs[p]
-            channel[j] = suffix
-            after[j] = products
+                channel = self.anchor[j] @ turn
+                ball_axes[j] = channel @ jr
+            else:
+                rs = [_axis_rotation(a, values[j][i]) for a, i in zip(m.orders[j], m.rot[j])]
+                channel, products = np.eye(3), [None] * len(rs)
+                for p in range(len(rs) - 1, -1, -1):
+                    products[p] = channel
+                    channel = channel @ rs[p]
+                after[j] = products
+            local[j] = m.axes[j] @ channel @ m.axes[j].T
         g = np.empty((count, 3, 3))
         starts = np.empty((count, 3))
         ends = np.empty((count, 3))
@@ -179,18 +185,12 @@ class _Frame:
             if d in TRANSLATION_DOFS:
                 root[TRANSLATION_DOFS.index(d)] = values[0][i]
         starts[0] = ends[0] = root * m.scale
-        for j in range(count):
-            c = m.axes[j]
-            local = c @ channel[j] @ c.T
+        g[0] = local[0]
+        for j in range(1, count):
             p = m.parents[j]
-            g[j] = local if p < 0 else g[p] @ local
-            if p >= 0:
-                bone = m.bones[j]
-                length = bone.length
-                if "l" in bone.dofs:
-                    length = length + values[j][bone.dofs.index("l")]
-                starts[j] = ends[p]
-                ends[j] = starts[j] + (g[j] @ bone.direction) * length * m.scale
+            g[j] = g[p] @ local[j]
+            starts[j] = ends[p]
+            ends[j] = ends[p] + g[j] @ self.bone[j]
         linear = g @ np.swapaxes(m.rest_rotations, 1, 2)
         shift = starts - np.einsum("jab,jb->ja", linear, m.rest_origins)
         lin = linear[m.influence]  # (V, k, 3, 3)
@@ -227,4 +227,4 @@ class _Frame:
             block = maps[params].transpose(1, 0, 2).reshape(3, -1)  # (3, 3·parameters of the joint)
             d.reshape(nv, -1)[:, cols] = carried[:, r] @ block - m.below_sum_v[:, r, None] * (pivots[r] @ block)
         d[:, m.translation_cols] = m.translation_motion
-        return points, d
+        return points, np.ascontiguousarray(d.transpose(2, 0, 1))

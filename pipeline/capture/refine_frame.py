@@ -69,7 +69,7 @@ from ..motion import (
     forward_kinematics,
     retarget,
 )
-from .damped_least_squares import solve_bounded
+from .damped_least_squares import BoundedLM
 from .posed_skin import PosedSkin
 from .root_tracking import RootTracker, world_to_asf_root
 
@@ -299,6 +299,7 @@ class SilhouetteRefiner:
             raise PipelineError(f"refinement implementation {self.impl!r}: expected one of {', '.join(_IMPLS)}")
         self.posed_ = None
         self.known_skeleton_ = (None, False)
+        self.views_ = {}
         if self.impl == "fast":
             try:
                 self.posed_ = PosedSkin(actor.skeleton, self.skin_, self.layout_, self.balls_, self.held_)
@@ -451,7 +452,7 @@ class SilhouetteRefiner:
         return residuals if derivatives is None else (residuals, np.concatenate(jac, axis=0))
 
     def _data_terms_fast(self, views, points, derivatives):
-        """:meth:`_data_terms` for derivatives (P, n, 3), with the pinhole derivative of the
+        """:meth:`_data_terms` for derivatives (3, P, n), with the pinhole derivative of the
         projection (the lens distortion's own slope left out: it changes the solver's steps a
         little, not the cost it minimises) and one look-up of the distance and its gradient."""
         p = len(points)
@@ -470,14 +471,14 @@ class SilhouetteRefiner:
             res.append(value / np.sqrt(p))
             w = slope / np.sqrt(p)
             row = (grad[:, 0] * w)[:, None] * du + (grad[:, 1] * w)[:, None] * dv  # (P, 3)
-            jac.append(np.matmul(derivatives, row[:, :, None])[:, :, 0])
+            jac.append(_chain(derivatives, row))
             dist, idx, direction = view.coverage(pix)
             c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
             dist, slope = _saturate(dist, s)
             res.append(c * dist)
             w = c * slope / view.unit
             row = (direction[:, 0] * w)[:, None] * du[idx] + (direction[:, 1] * w)[:, None] * dv[idx]
-            jac.append(np.matmul(derivatives[idx], row[:, :, None])[:, :, 0])
+            jac.append(_chain(derivatives[:, idx], row))
         return np.concatenate(res), np.concatenate(jac, axis=0)
 
     def _sigmas(self):
@@ -553,12 +554,28 @@ class SilhouetteRefiner:
             x = xs[int(np.argmin(cost))]
         return x
 
+    def _view(self, camera, mask) -> _View:
+        """The camera's silhouette prepared for the objective; the fast implementation keeps
+        the last few, since a frame's masks are refined several times (every start, the
+        second track, the tumble, each pass)."""
+        if self.impl != "fast":
+            return _View(camera, mask, self.n_contour)
+        key = (id(camera), id(mask))
+        hit = self.views_.get(key)
+        if hit is None or hit[0] is not camera or hit[1] is not mask:
+            if len(self.views_) >= _VIEWS_KEPT:
+                self.views_.pop(next(iter(self.views_)))
+            # the camera and the mask are kept with it, so their ids stay theirs
+            hit = self.views_[key] = (camera, mask, _View(camera, mask, self.n_contour))
+        return hit[2]
+
     def _search_limb_batch(self, base, x, views, offset, lo, hi, cols, values, moving, skin):
-        """One limb of :meth:`_search_limbs`, coarse to fine: every candidate's coverage
-        from every ``_SEARCH_POINT_STEP``-th point of the limb to every
-        ``_SEARCH_CONTOUR_STEP``-th contour pixel in one array operation, then the
-        ``_SEARCH_KEEP`` best (and the current configuration) scored exactly, as
-        :meth:`_search_limbs` scores every one. The inside term is exact in both."""
+        """One limb of :meth:`_search_limbs`, coarse to fine: every candidate ranked on a
+        subsample (the inside term of every ``_SEARCH_INSIDE_STEP``-th point of the limb;
+        the coverage of every ``_SEARCH_CONTOUR_STEP``-th contour pixel by every
+        ``_SEARCH_POINT_STEP``-th point, in one array operation), then the ``_SEARCH_KEEP``
+        best (and the current configuration) scored exactly, as :meth:`_search_limbs`
+        scores every one."""
         p = len(self.skin_.rest_vertices)
         s = self.saturation
         xs = np.repeat(x[None], len(values) + 1, axis=0)
@@ -568,37 +585,60 @@ class SilhouetteRefiner:
             pose.rotations, pose.starts, transform=ASF_TO_WORLD, offsets=np.broadcast_to(offset, (len(xs), 3))
         )  # (K, m, 3)
         fixed = self._points(base, x[None], offset)[0][~moving]
-        k, m = pts.shape[:2]
-        inside, coarse, looked = np.zeros(k), np.zeros(k), []
+        k = len(xs)
+        coarse, rests = np.zeros(k), []
+        inside_points = pts[:, ::_SEARCH_INSIDE_STEP]
+        cover_points = pts[:, ::_SEARCH_POINT_STEP]
         for view in views:
-            pix = view.camera.project(pts.reshape(-1, 3))
-            value = _saturate(view.inside_field(pix)[0], s)[0].reshape(k, m)
-            inside += np.sum(value**2, axis=1) / p
+            value = view.inside_field(view.camera.project(inside_points.reshape(-1, 3)))[0]
+            coarse += np.sum(_saturate(value, s)[0].reshape(k, -1) ** 2, axis=1) * _SEARCH_INSIDE_STEP / p
             rest = (
                 cKDTree(view.camera.project(fixed)).query(view.contour, k=1)[0]
                 if len(fixed)
                 else np.full(len(view.contour), np.inf)
             )
+            rests.append(rest)
             contour = view.contour[::_SEARCH_CONTOUR_STEP]
-            limb = pix.reshape(k, m, 2)[:, ::_SEARCH_POINT_STEP].reshape(-1, 2)
+            limb = view.camera.project(cover_points.reshape(-1, 3))
             nearest = np.sqrt(cdist(contour, limb, "sqeuclidean").reshape(len(contour), k, -1).min(axis=2)).T
             d = np.minimum(rest[::_SEARCH_CONTOUR_STEP][None], nearest) / view.unit
             coarse += self.coverage_weight / max(len(contour), 1) * np.sum(_saturate(d, s)[0] ** 2, axis=1)
-            looked.append((view, pix.reshape(k, m, 2), rest))
-        keep = np.union1d(np.argsort(inside + coarse)[:_SEARCH_KEEP], [0])
-        cost = inside[keep].copy()
-        for view, pix, rest in looked:
+        keep = np.union1d(np.argsort(coarse)[:_SEARCH_KEEP], [0])
+        cost = np.zeros(len(keep))
+        for view, rest in zip(views, rests):
+            pix = view.camera.project(pts[keep].reshape(-1, 3)).reshape(len(keep), -1, 2)
+            value = _saturate(view.inside_field(pix.reshape(-1, 2))[0], s)[0].reshape(len(keep), -1)
+            cost += np.sum(value**2, axis=1) / p
             c = self.coverage_weight / max(len(view.contour), 1)
-            for i, j in enumerate(keep):
-                d = np.minimum(rest, cKDTree(pix[j]).query(view.contour, k=1)[0]) / view.unit
+            for i in range(len(keep)):
+                d = np.minimum(rest, cKDTree(pix[i]).query(view.contour, k=1)[0]) / view.unit
                 cost[i] += c * np.sum(_saturate(d, s)[0] ** 2)
         return xs[keep[int(np.argmin(cost))]]
 
-    def _solve_fast(self, base, x0, views, offset, sigma, z_lo, z_hi):
-        """One start solved with the analytic Jacobian (:class:`PosedSkin`) and the small
-        bounded Levenberg–Marquardt solver: (cost, channels, evaluations)."""
-        to_channels, z0 = self._solved_space(x0)
-        frame = self.posed_.frame(self._motion(base, x0[None]), x0)
+    def _race(self, base, x_starts, views, offset, sigma, z_lo, z_hi):
+        """The starts solved with the analytic Jacobian (:class:`PosedSkin`) and the small
+        bounded Levenberg–Marquardt solver, raced: each gets ``_RACE_NFEV`` evaluations,
+        then only the one of lowest cost runs on to ``max_nfev``. Starts that begin apart
+        rarely swap places after a few steps, and the losers' remaining evaluations were
+        most of a frame's time. Returns (start, cost, channels, evaluations) per start."""
+        solvers = []
+        with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
+            for x0 in x_starts:
+                to_channels, z0 = self._solved_space(x0)
+                frame = self.posed_.frame(self._motion(base, x0[None]), x0)
+                solvers.append(
+                    (
+                        BoundedLM(self._fast_objective(frame, views, offset, z0, sigma), z0, z_lo, z_hi, sigma),
+                        to_channels,
+                    )
+                )
+            if len(solvers) > 1:
+                for lm, _ in solvers:
+                    lm.run(min(_RACE_NFEV, self.max_nfev))
+            min(solvers, key=lambda sv: sv[0].cost)[0].run(self.max_nfev)
+        return [(s, lm.cost, to_channels(lm.x[None])[0], lm.nfev) for s, (lm, to_channels) in enumerate(solvers)]
+
+    def _fast_objective(self, frame, views, offset, z0, sigma):
         prior = 1.0 / sigma
 
         def fun(z):
@@ -606,9 +646,7 @@ class SilhouetteRefiner:
             data, data_jac = self._data_terms_fast(views, pts, derivatives)
             return np.concatenate([data, (z - z0) * prior]), np.vstack([data_jac, np.diag(prior)])
 
-        with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
-            z, cost, nfev = solve_bounded(fun, z0, z_lo, z_hi, sigma, max_nfev=self.max_nfev)
-        return cost, to_channels(z[None])[0], nfev
+        return fun
 
     def _placed(self, base, x_starts, offset, cameras, masks):
         """The starts after the first moved (root translation) to where the root tracker
@@ -674,7 +712,7 @@ class SilhouetteRefiner:
             return m if own else retarget(skeleton, m, self.skeleton_)
 
         base = to_actor(motion)
-        views = [v for v in (_View(c, m, self.n_contour) for c, m in zip(cameras, masks)) if not v.empty]
+        views = [v for v in (self._view(c, m) for c, m in zip(cameras, masks)) if not v.empty]
         offset = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
         if not views:
             return motion, {
@@ -715,11 +753,14 @@ class SilhouetteRefiner:
         z_lo, z_hi = np.where(free, -np.inf, lo), np.where(free, np.inf, hi)
 
         def data_cost(x):
-            return 0.5 * float(np.sum(self._data_terms(views, self._points(base, x[None], offset)[0]) ** 2))
+            if self.posed_ is not None:
+                _, z = self._solved_space(x)
+                points = self.posed_.frame(self._motion(base, x[None]), x).points(z, offset, derivatives=False)
+            else:
+                points = self._points(base, x[None], offset)[0]
+            return 0.5 * float(np.sum(self._data_terms(views, points) ** 2))
 
         def solve(x0):
-            if self.posed_ is not None:
-                return self._solve_fast(base, x0, views, offset, sigma, z_lo, z_hi)
             to_channels, z0 = self._solved_space(x0)
 
             def fun(z):
@@ -751,7 +792,6 @@ class SilhouetteRefiner:
                 )
             return float(res.cost), to_channels(res.x[None])[0], int(res.nfev)
 
-        results = []
         x_starts = [
             np.clip(near_prior(start) if s else x_prior, lo_start, hi_start) for s, start in enumerate(candidates)
         ]
@@ -765,11 +805,14 @@ class SilhouetteRefiner:
             x_starts = self._placed(base, x_starts, offset, cameras, masks)
         for s, x0 in enumerate(x_starts):
             if (s == 0 or s == turned) and search and self.parts_:
-                x0 = self._search_limbs(base, x0, views, offset, lo_start, hi_start, fast=self.impl == "fast")
-            # each start is held near itself: the prior regularises what silhouettes cannot
-            # see (spine twist, clavicles), and a far-off estimate must not drag a good
-            # start (the neighbour's answer) towards it, nor a bad neighbour a good estimate
-            results.append((s, *solve(x0)))
+                x_starts[s] = self._search_limbs(base, x0, views, offset, lo_start, hi_start, fast=self.impl == "fast")
+        # each start is held near itself: the prior regularises what silhouettes cannot see
+        # (spine twist, clavicles), and a far-off estimate must not drag a good start (the
+        # neighbour's answer) towards it, nor a bad neighbour a good estimate
+        if self.posed_ is not None:
+            results = self._race(base, x_starts, views, offset, sigma, z_lo, z_hi)
+        else:
+            results = [(s, *solve(x0)) for s, x0 in enumerate(x_starts)]
         s, cost, x, _ = min(results, key=lambda r: r[1])
         refined = self._motion(base, x[None])
         refined.frame_ids = motion.frame_ids.copy()
@@ -840,6 +883,12 @@ def _same_skeleton(a: Skeleton, b: Skeleton) -> bool:
     return skeleton(a) == skeleton(b)
 
 
+def _chain(derivatives, row):
+    """Residual rows (R, n): each residual's slope with respect to its point (R, 3) times the
+    point's derivatives (3, R, n)."""
+    return derivatives[0] * row[:, 0:1] + derivatives[1] * row[:, 1:2] + derivatives[2] * row[:, 2:3]
+
+
 def _saturate(distances, s):
     """s·tanh(d / s) and its slope: distances beyond ~s (segmentation blobs, shadows, holes)
     stop pulling; s = 0 leaves them as they are."""
@@ -871,9 +920,11 @@ _BALL_MIDDLE_DEG = 15.0
 _HOLD_MIN_POSES = 10  # fewer poses say too little of which channels a performer never moves
 _IMPLS = ("fast", "legacy")
 _REMAP_WIDTH = 1024
-# the fast limb search's first, coarse ranking: every 8th point of the limb, every 4th contour
-# pixel; then the best 8 are scored exactly
-_SEARCH_POINT_STEP, _SEARCH_CONTOUR_STEP, _SEARCH_KEEP = 8, 4, 8
+_RACE_NFEV = 4  # evaluations every start of the fast implementation gets before the best runs on
+_VIEWS_KEPT = 16  # prepared silhouettes kept by the fast implementation: a few frames of four views
+# the fast limb search's first, coarse ranking: every 4th point of the limb inside the silhouettes,
+# every 8th point's coverage of every 4th contour pixel; then the best 8 are scored exactly
+_SEARCH_INSIDE_STEP, _SEARCH_POINT_STEP, _SEARCH_CONTOUR_STEP, _SEARCH_KEEP = 4, 8, 4, 8
 
 
 def _farthest_points(values, k: int) -> np.ndarray:

@@ -96,6 +96,8 @@ def _two_axis(matrix, order):
     for _ in range(8):
         r = euler_to_matrix(angles, order)
         residual = (r - matrix).reshape(r.shape[:-2] + (9,))
+        if not np.any(np.abs(residual) > 1e-12):
+            break  # reachable (channels turned into a matrix and back, the usual case): exact
         eps = 1e-6
         jac = []
         for n in range(2):

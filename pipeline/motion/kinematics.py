@@ -9,6 +9,7 @@ vectorised over frames, so a 2,000-frame take costs one numpy pass per bone.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -39,9 +40,16 @@ class Pose:
 
 def axis_matrix(skeleton: Skeleton, name: str) -> np.ndarray:
     if name == "root":
-        return euler_to_matrix(skeleton.root.orientation, skeleton.root.axis_order)
+        return _axis(tuple(np.asarray(skeleton.root.orientation, dtype=float)), skeleton.root.axis_order).copy()
     bone = skeleton.bones[name]
-    return euler_to_matrix(bone.axis, bone.axis_order)
+    return _axis(tuple(np.asarray(bone.axis, dtype=float)), bone.axis_order).copy()
+
+
+@lru_cache(maxsize=4096)
+def _axis(angles: tuple, order: str) -> np.ndarray:
+    # keyed by the values, not the skeleton (which may change): FK asks for every bone's
+    # axis on every call, and a refined frame calls it hundreds of times
+    return euler_to_matrix(np.array(angles), order)
 
 
 def _channel_rotation(dofs, values) -> np.ndarray:

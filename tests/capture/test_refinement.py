@@ -204,6 +204,7 @@ def test_analytic_point_derivatives_agree_with_differences_of_the_skinned_points
     frame = refiner.posed_.frame(refiner._motion(truth, x0[None]), x0)
     z = z0 + rng.normal(0, 0.2, len(z0)) * rotation
     points, derivatives = frame.points(z, offset)
+    derivatives = derivatives.transpose(1, 2, 0)  # (P, n, 3)
     assert np.abs(points - refiner._points(truth, to_channels(z[None]), offset)[0]).max() < 1e-6  # a micrometre
     h, eye = 1e-5, np.eye(len(z))
     numeric = np.stack(
