@@ -84,7 +84,7 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         masks = Path(tmp) / "masks"
         _write_masks(dataset, rows, masks)
-        for code in [Path(c).resolve() for c in args.code]:
+        for tree, code in enumerate(Path(c).resolve() for c in args.code):
             env = {**os.environ, "PYTHONPATH": str(code)}
 
             def capture(out, refine_args):
@@ -97,13 +97,14 @@ def main(argv=None):
 
             fixed = 0.0
             if args.baseline:
-                done, fixed, wall = capture(Path(tmp) / "unrefined", [])
-                err = _errors(skeleton, truth, Path(tmp) / "unrefined", args.dataset) if not done.returncode else None
+                out = Path(tmp) / f"unrefined_{tree}"
+                done, fixed, wall = capture(out, [])
+                err = _errors(skeleton, truth, out, args.dataset) if not done.returncode else None
                 print(_row(code, "none", 1, done, fixed, 0.0, wall, len(rows), err), flush=True)
             impls = args.impl if _has_impl(code) else ["its own"]
             for impl in impls:
                 for run in range(args.runs):
-                    out = Path(tmp) / f"take_{impl}_{run}"
+                    out = Path(tmp) / f"take_{tree}_{impl}_{run}"
                     extra = ["--refine-impl", impl] if impl != "its own" else []
                     done, cpu, wall = capture(out, ["--refine", "--refine-passes", str(args.passes), *extra])
                     err = _errors(skeleton, truth, out, args.dataset) if not done.returncode else None

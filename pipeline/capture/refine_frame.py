@@ -451,13 +451,16 @@ class SilhouetteRefiner:
         residuals = np.concatenate(res)
         return residuals if derivatives is None else (residuals, np.concatenate(jac, axis=0))
 
-    def _data_terms_fast(self, views, points, derivatives):
+    def _data_terms_fast(self, views, points, derivatives, prior=None):
         """:meth:`_data_terms` for derivatives (3, P, n), with the pinhole derivative of the
         projection (the lens distortion's own slope left out: it changes the solver's steps a
-        little, not the cost it minimises) and one look-up of the distance and its gradient."""
-        p = len(points)
+        little, not the cost it minimises) and one look-up of the distance and its gradient.
+        ``prior`` (residuals (n,), Jacobian (n, n)): appended, so the arrays are made once."""
+        p, n = len(points), derivatives.shape[2]
         s = self.saturation
-        res, jac = [], []
+        rows = sum(p + len(v.contour) for v in views) + (0 if prior is None else n)
+        res, jac = np.empty(rows), np.empty((rows, n))
+        at = 0
         for view in views:
             cam = view.camera
             xc = points @ cam.R.T + cam.t
@@ -468,18 +471,23 @@ class SilhouetteRefiner:
             dv = fy * inv[:, None] * (cam.R[1][None] - (xc[:, 1] * inv)[:, None] * cam.R[2][None])
             value, grad = view.inside_field(pix)
             value, slope = _saturate(value, s)
-            res.append(value / np.sqrt(p))
+            res[at : at + p] = value / np.sqrt(p)
             w = slope / np.sqrt(p)
             row = (grad[:, 0] * w)[:, None] * du + (grad[:, 1] * w)[:, None] * dv  # (P, 3)
-            jac.append(_chain(derivatives, row))
+            np.einsum("cpn,pc->pn", derivatives, row, out=jac[at : at + p])
+            at += p
             dist, idx, direction = view.coverage(pix)
             c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
             dist, slope = _saturate(dist, s)
-            res.append(c * dist)
+            k = len(idx)
+            res[at : at + k] = c * dist
             w = c * slope / view.unit
             row = (direction[:, 0] * w)[:, None] * du[idx] + (direction[:, 1] * w)[:, None] * dv[idx]
-            jac.append(_chain(derivatives[:, idx], row))
-        return np.concatenate(res), np.concatenate(jac, axis=0)
+            np.einsum("cpn,pc->pn", derivatives[:, idx], row, out=jac[at : at + k])
+            at += k
+        if prior is not None:
+            res[at:], jac[at:] = prior
+        return res, jac
 
     def _sigmas(self):
         scale = self.skeleton_.scale
@@ -641,10 +649,11 @@ class SilhouetteRefiner:
     def _fast_objective(self, frame, views, offset, z0, sigma):
         prior = 1.0 / sigma
 
+        prior_jac = np.diag(prior)
+
         def fun(z):
             pts, derivatives = frame.points(z, offset)
-            data, data_jac = self._data_terms_fast(views, pts, derivatives)
-            return np.concatenate([data, (z - z0) * prior]), np.vstack([data_jac, np.diag(prior)])
+            return self._data_terms_fast(views, pts, derivatives, ((z - z0) * prior, prior_jac))
 
         return fun
 
@@ -881,12 +890,6 @@ def _same_skeleton(a: Skeleton, b: Skeleton) -> bool:
         )
 
     return skeleton(a) == skeleton(b)
-
-
-def _chain(derivatives, row):
-    """Residual rows (R, n): each residual's slope with respect to its point (R, 3) times the
-    point's derivatives (3, R, n)."""
-    return derivatives[0] * row[:, 0:1] + derivatives[1] * row[:, 1:2] + derivatives[2] * row[:, 2:3]
 
 
 def _saturate(distances, s):
