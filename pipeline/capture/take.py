@@ -7,6 +7,7 @@ only when the take is complete, so an interrupted capture never leaves half a re
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -30,6 +31,7 @@ from ..learn import TrainedModel, open_model, rotations_to_motion
 from ..motion import forward_kinematics, write_amc, write_asf, write_bvh
 from .apply_model import BodyPoints, fill_position_gaps, refiner_for_model
 from .footage import open_image_folders, open_videos, parse_camera_files, parse_camera_offsets, read_background_plates
+from .parallel_refinement import ParallelRefinement, check_workers
 from .person_segmentation import PersonSegmenter
 from .refine_take import refine_sequence
 from .root_tracking import RootTracker, world_to_asf_root
@@ -110,6 +112,7 @@ def capture(
     refine_passes: int = 3,
     refine_search: bool = True,
     refine_impl: str = "fast",
+    workers: int | None = None,
     offsets=None,
     references=None,
     trim: bool = False,
@@ -130,8 +133,13 @@ def capture(
 
     ``out`` follows :mod:`pipeline.core.outputs` (an earlier take there is replaced only
     with ``overwrite``) and ``blend`` must be a .blend to create or update; both are checked
-    before anything is read."""
+    before anything is read.
+
+    ``workers``: processes refining the take in parallel (None: the machine's cores); 1
+    refines it in this process, batch by batch, each batch's track carried on from the last
+    answer of the batch before (see :mod:`pipeline.capture.parallel_refinement` for more)."""
     check_output_dir(out, VERB_CAPTURE, overwrite)
+    workers = check_workers(workers)
     if blend:
         check_blend_target(blend)
     sources = [s is not None for s in (videos, frames_dir, masks_dir)]
@@ -207,7 +215,22 @@ def capture(
     progress = Progress(len(total) if total else 0, label="capture", unit="frames")
     out = Path(out)
     results = {"frames": [], "rotations": [], "world": [], "quality": [], "views": []}
-    with output_directory(out, VERB_CAPTURE, overwrite) as tmp:
+    with output_directory(out, VERB_CAPTURE, overwrite) as tmp, contextlib.ExitStack() as stack:
+        parallel = None
+        if refiner is not None and workers > 1:
+            # the refinement runs beside the streaming and estimating, and advances the progress
+            parallel = stack.enter_context(
+                ParallelRefinement(
+                    refiner,
+                    model,
+                    [seen[n] for n in names],
+                    refine_passes,
+                    workers,
+                    len(total or ()),
+                    batch,
+                    progress=progress,
+                )
+            )
         mask_dir = tmp / "masks"
         for name in footage.names:
             (mask_dir / name).mkdir(parents=True)
@@ -245,10 +268,12 @@ def capture(
                     [seen[n] for n in names], dict(zip(names, windows[i])), points[i], frame, footage.quality
                 )[0]
                 world.append(np.full(3, np.nan) if pos is None else np.asarray(pos))
-            if refiner is not None:
+            starts = estimator.candidates(views, refine_starts) if refiner is not None and refine_starts > 0 else None
+            if parallel is not None:
+                parallel.add(rotations, np.array(world), windows, starts)
+            elif refiner is not None:
                 # the track goes on from the last frame of the batch before
                 previous = results["rotations"][-1][-1] if results["rotations"] else None
-                starts = estimator.candidates(views, refine_starts) if refine_starts > 0 else None
                 rotations, world, _ = refine_sequence(
                     refiner,
                     model,
@@ -265,7 +290,8 @@ def capture(
             results["rotations"].append(rotations)
             results["views"].append(present)
             results["quality"].append({k: np.asarray(v) for k, v in quality.items()})
-            progress.update(len(frames))
+            if parallel is None:
+                progress.update(len(frames))
 
         frames, masks_work = [], []
         for frame, masks in stream:
@@ -281,6 +307,10 @@ def capture(
                 frames, masks_work = [], []
         if frames:
             flush(frames, masks_work)
+        if parallel is not None:
+            refined, refined_world = parallel.finish()
+            results["rotations"], results["world"] = [refined], list(refined_world)
+            parallel.close()
         progress.close()
         if not results["frames"]:
             raise PipelineError("the footage has no frames")

@@ -118,6 +118,7 @@ def _capture(args) -> int:
         refine_passes=args.refine_passes,
         refine_search=args.refine_search,
         refine_impl=args.refine_impl,
+        workers=args.workers,
     )
     print(json.dumps(summary, indent=2))
     return 0

@@ -83,7 +83,7 @@ def register(subparsers):
 
 
 def add_refine_arguments(parser) -> None:
-    """--refine, --no-refine-search, --refine-starts and --refine-passes, shared by
+    """--refine, --no-refine-search, --refine-starts, --refine-passes and --workers, shared by
     ``predict`` and ``capture``."""
     parser.add_argument(
         "--refine",
@@ -123,6 +123,14 @@ def add_refine_arguments(parser) -> None:
         metavar="N",
         help="with --refine, passes over the take, alternately forwards and backwards, "
         "each frame also starting from its neighbour's answer (default 3; N times the cost)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="with --refine, processes refining the take in parallel, each a stretch of it "
+        "(default: the machine's cores; 1: one process, as in version 0.1.0 before 2026-12-19)",
     )
 
 
@@ -189,6 +197,7 @@ def _predict(args) -> int:
         refine_passes=args.refine_passes,
         refine_search=args.refine_search,
         refine_impl=args.refine_impl,
+        workers=args.workers,
     )
     write_amc(motion, model.skeleton, args.out)
     if args.quality:

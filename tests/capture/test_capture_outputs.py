@@ -145,7 +145,8 @@ def test_capture_refuses_a_bad_blend_before_reading_anything(trained, tmp_path, 
 
 
 @pytest.mark.parametrize(
-    "flag, value", [("--smooth", "-1"), ("--fps", "0"), ("--background-frames", "0"), ("--refine-passes", "0")]
+    "flag, value",
+    [("--smooth", "-1"), ("--fps", "0"), ("--background-frames", "0"), ("--refine-passes", "0"), ("--workers", "0")],
 )
 def test_capture_refuses_numbers_out_of_range_in_one_line(trained, tmp_path, flag, value):
     assert_refused(_capture(trained, tmp_path, tmp_path / "take", flag, value), f"argument {flag}:")

@@ -132,8 +132,8 @@ emit({{"rigs": len([o for o in bpy.data.objects if o.type == 'ARMATURE']), "acti
 
 
 def test_refined_capture_carries_its_track_across_batches(trained, tmp_path, monkeypatch):
-    """The take is refined in batches (2 frames here): each batch's track starts from the
-    last refined pose of the batch before, and every frame comes out."""
+    """Refined in one process, the take is refined in batches (2 frames here): each batch's
+    track starts from the last refined pose of the batch before, and every frame comes out."""
     from pipeline.capture import take
     from pipeline.motion.acclaim import load_motion
 
@@ -157,6 +157,7 @@ def test_refined_capture_carries_its_track_across_batches(trained, tmp_path, mon
         refine=True,
         refine_passes=1,
         smooth=0,
+        workers=1,
     )
     assert [len(out) for _, out in calls] == [2, 2, 1]
     assert calls[0][0] is None

@@ -1,0 +1,300 @@
+"""A take refined in parallel processes: its frames cut into contiguous segments, each
+refined by :func:`~pipeline.capture.refine_take.refine_sequence` in a worker process, and
+stitched back in order.
+
+A segment's track starts from the estimates of the ``overlap`` frames before it (its
+warm-up), refined with it and then dropped, so each frame comes from the segment it belongs
+to and its track is already settled there, as the serial path's track is carried on by the
+last answer of the batch before. The segments are balanced: the first, without a warm-up,
+keeps ``overlap`` frames more, so every worker has the same number of frames to refine.
+
+The workers are forked (Linux), so the fitted refiner, the model and the cameras are
+inherited, not sent; only a segment's estimates and silhouettes go through the pipe. Each
+worker computes with one thread. They report each finished pass to the parent, which keeps
+the one progress line. They ignore Ctrl-C and die with the parent: the parent ends them when
+it stops for any reason (:meth:`ParallelRefinement.close`), and the kernel ends them when
+the parent is killed outright (``PR_SET_PDEATHSIG``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import multiprocessing
+import os
+import queue
+import signal
+import sys
+
+import cv2
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from ..core import PipelineError
+from .refine_take import refine_sequence
+
+OVERLAP = 8  # frames of warm-up before each segment but the first
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+_POLL_SECONDS = 0.2
+
+# What the workers inherit when they fork: set just before the pool starts, cleared after.
+_SHARED: dict = {}
+
+
+def machine_workers() -> int:
+    """The cores this process may run on: the default number of workers."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def check_workers(workers) -> int:
+    """``workers``, or the machine's cores when None; refused below 1."""
+    if workers is None:
+        return machine_workers()
+    if int(workers) != workers or workers < 1:
+        raise PipelineError(f"--workers must be 1 or more, got {workers}")
+    return int(workers)
+
+
+def segment_ends(total: int, workers: int, longest: int, overlap: int = OVERLAP) -> list[int]:
+    """The end frame (exclusive) of each segment of a take of ``total`` frames cut for
+    ``workers`` processes: a multiple of ``workers`` segments, each refining at most about
+    ``longest`` frames (warm-up included), all refining the same number of frames, none
+    keeping fewer than ``overlap`` frames (fewer segments then)."""
+    if total <= 0:
+        return []
+    count = workers * max(1, math.ceil(total / (workers * max(longest, 2 * overlap + 1))))
+    while count > 1:
+        work = math.ceil((total + (count - 1) * overlap) / count)
+        if work - overlap >= max(overlap, 1):
+            break
+        count -= 1
+    if count == 1:
+        return [total]
+    work = math.ceil((total + (count - 1) * overlap) / count)
+    ends = [work]
+    while ends[-1] < total:
+        ends.append(min(total, ends[-1] + work - overlap))
+    return ends
+
+
+class _PassReport:
+    """The ``progress`` a worker's :func:`refine_sequence` calls after each pass."""
+
+    def __init__(self, reports, segment: int):
+        self.reports, self.segment = reports, segment
+
+    def update(self, n: int = 1) -> None:
+        self.reports.put(self.segment)
+
+
+def _worker_start(reports) -> None:
+    # the parent alone answers Ctrl-C and SIGTERM (inherited handlers would print a
+    # traceback per worker); it ends the workers itself, and the kernel does if it is killed
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        if os.getppid() != _SHARED.get("parent"):  # the parent died before the line above
+            os._exit(1)
+    cv2.setNumThreads(1)  # the workers fill the cores; threads within one only contend
+    _SHARED["reports"] = reports
+
+
+def _refine_segment(task):
+    segment, rotations, world, windows, starts = task
+    shared = _SHARED
+    with threadpool_limits(1):
+        rotations, world, _ = refine_sequence(
+            shared["refiner"],
+            shared["model"],
+            rotations,
+            world,
+            shared["cameras"],
+            windows,
+            shared["passes"],
+            progress=_PassReport(shared["reports"], segment),
+            start_rotations=starts,
+        )
+    return segment, rotations, world
+
+
+class ParallelRefinement:
+    """Frames of a take given batch by batch (:meth:`add`) and refined in ``workers``
+    processes while more frames come; :meth:`finish` waits for them and returns the whole
+    take refined. ``total``: the take's frame count, when known, to balance the segments
+    (:func:`segment_ends`); otherwise a segment is cut every ``longest`` frames. ``progress``
+    (a :class:`~pipeline.core.Progress`) is advanced by the refined frames, or by the
+    refined frames times the passes with ``per_pass``. Use it as a context manager: leaving
+    it ends every worker."""
+
+    def __init__(
+        self,
+        refiner,
+        model,
+        cameras,
+        passes: int,
+        workers: int,
+        total: int | None = None,
+        longest: int = 128,
+        overlap: int = OVERLAP,
+        progress=None,
+        per_pass: bool = False,
+    ):
+        if passes < 1:
+            raise PipelineError(f"refinement passes must be 1 or more, got {passes}")
+        self.passes, self.overlap, self.longest = passes, overlap, longest
+        self.progress, self.per_pass = progress, per_pass
+        self.ends = segment_ends(total, workers, longest, overlap) if total else None
+        self.workers = workers
+        self.rotations, self.world, self.starts = [], [], []
+        self.windows = {}  # frame index → its row of silhouettes, while a segment may still need it
+        self.cut = 0  # where the next segment starts
+        self.pending = {}  # segment → (its first kept frame, its first refined frame, its end, the async result)
+        self.refined = {}  # segment → (first kept frame, refined rotations, refined world)
+        self.passes_done, self.credited, self.kept = {}, {}, {}  # per segment
+        self.segments = 0
+        _SHARED.clear()
+        _SHARED.update(refiner=refiner, model=model, cameras=list(cameras), passes=passes, parent=os.getpid())
+        context = multiprocessing.get_context("fork")
+        self.reports = context.Queue()
+        self.pool = context.Pool(workers, initializer=_worker_start, initargs=(self.reports,))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def close(self) -> None:
+        """End every worker now (their unfinished segments are dropped) and wait for them."""
+        if self.pool is not None:
+            self.pool.terminate()
+            self.pool.join()
+            self.pool = None
+        _SHARED.clear()
+
+    def __len__(self):
+        return len(self.rotations)
+
+    def add(self, rotations, world, windows, starts=None) -> None:
+        """Estimated frames (N, B, 3, 3) local rotations and (N, 3) world roots, their
+        silhouettes ``windows[f][c]`` (None where missing) and extra starts (N, K, B, 3, 3),
+        following the frames given before."""
+        first = len(self.rotations)
+        self.rotations.extend(np.asarray(rotations, dtype=float))
+        self.world.extend(np.asarray(world, dtype=float).reshape(-1, 3))
+        self.starts.extend([None] * len(rotations) if starts is None else list(starts))
+        for i, row in enumerate(windows):
+            self.windows[first + i] = row
+        while True:
+            end = self._next_end()
+            if end > len(self.rotations):
+                break
+            self._submit(end)
+        self._drain(block=len(self.pending) > 2 * self.workers)
+
+    def finish(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every frame given, refined: (N, B, 3, 3) rotations and (N, 3) world roots."""
+        while self.cut < len(self.rotations):
+            self._submit(min(self._next_end(), len(self.rotations)))
+        while self.pending:
+            self._drain(block=True)
+        rotations = np.array(self.rotations, dtype=float)
+        world = np.array(self.world, dtype=float).reshape(-1, 3)
+        for first, rot, wor in self.refined.values():
+            rotations[first : first + len(rot)] = rot
+            world[first : first + len(rot)] = wor
+        return rotations, world
+
+    def _next_end(self) -> int:
+        later = [e for e in self.ends or () if e > self.cut]
+        return later[0] if later else self.cut + self.longest
+
+    def _submit(self, end: int) -> None:
+        start = self.cut
+        begin = max(0, start - self.overlap)
+        frames = range(begin, end)
+        starts = None
+        if any(self.starts[f] is not None for f in frames):
+            starts = np.array([self.starts[f] for f in frames])
+        task = (
+            self.segments,
+            np.array([self.rotations[f] for f in frames]),
+            np.array([self.world[f] for f in frames]),
+            [self.windows[f] for f in frames],
+            starts,
+        )
+        self.pending[self.segments] = (start, begin, end, self.pool.apply_async(_refine_segment, (task,)))
+        self.passes_done[self.segments] = self.credited[self.segments] = 0
+        self.kept[self.segments] = end - start
+        self.segments += 1
+        self.cut = end
+        for f in range(begin, max(begin, end - self.overlap)):
+            self.windows.pop(f, None)
+
+    def _drain(self, block: bool) -> None:
+        """Take in the workers' reports and finished segments; with ``block``, until at
+        least one segment has finished."""
+        while True:
+            while not self.reports.empty():
+                self._credit(self.reports.get())
+            finished = [s for s, (*_, result) in self.pending.items() if result.ready()]
+            for segment in finished:
+                start, begin, end, result = self.pending.pop(segment)
+                _, rotations, world = result.get()  # a worker's error is raised here
+                self.refined[segment] = (start, rotations[start - begin :], world[start - begin :])
+                self._credit(segment, finished=True)
+            if finished or not block or not self.pending:
+                return
+            try:
+                # waiting on the reports wakes as soon as a pass ends
+                self._credit(self.reports.get(timeout=_POLL_SECONDS))
+            except queue.Empty:
+                pass
+
+    def _credit(self, segment: int, finished: bool = False) -> None:
+        """Count a pass of ``segment`` (all of them when ``finished``) on the progress line."""
+        done = self.passes if finished else min(self.passes, self.passes_done[segment] + 1)
+        self.passes_done[segment] = done
+        kept = self.kept[segment]
+        units = kept * done if self.per_pass else kept * done // self.passes
+        if self.progress is not None and units > self.credited[segment]:
+            self.progress.update(units - self.credited[segment])
+        self.credited[segment] = max(units, self.credited[segment])
+
+
+def refine_in_parallel(
+    refiner,
+    model,
+    rotations,
+    world,
+    cameras,
+    masks_rows,
+    passes: int,
+    workers: int,
+    progress=None,
+    start_rotations=None,
+    longest: int = 128,
+    overlap: int = OVERLAP,
+):
+    """:func:`refine_sequence` of a whole take (arguments as there; ``progress`` counts
+    frames times passes) in ``workers`` processes; returns the refined rotations and world
+    roots."""
+    n = len(rotations)
+    with ParallelRefinement(
+        refiner, model, cameras, passes, workers, n, longest, overlap, progress, per_pass=True
+    ) as parallel:
+        for first in range(0, n, longest):
+            rows = range(first, min(n, first + longest))
+            parallel.add(
+                np.asarray(rotations)[first : rows.stop],
+                np.asarray(world)[first : rows.stop],
+                [masks_rows[f] for f in rows],
+                None if start_rotations is None else np.asarray(start_rotations)[first : rows.stop],
+            )
+        return parallel.finish()
