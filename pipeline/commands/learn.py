@@ -130,7 +130,7 @@ def add_refine_arguments(parser) -> None:
         default=None,
         metavar="N",
         help="with --refine, processes refining the take in parallel, each a stretch of it "
-        "(default: the machine's cores; 1: one process, as in version 0.1.0 before 2026-12-19)",
+        "(default: the machine's cores; 1: in this one process, as before)",
     )
 
 

@@ -65,7 +65,13 @@ def register(subparsers):
         default="raster",
         help="raster: OpenCV rasteriser (fast); bpy: Blender Workbench",
     )
-    p.add_argument("--workers", type=positive_int, default=1, help="parallel render processes")
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="parallel render processes (default: the machine's cores)",
+    )
     p.add_argument("--chunk-size", type=positive_int, default=64, help="frames per stored chunk")
     p.add_argument(
         "--rgb",
@@ -128,7 +134,8 @@ def _render(args) -> int:
         first = 1 + sum(s.n_frames for s in sets)
         sets.append(mix_pose_set(sets[0], args.mix, seed=args.seed, yaw=not args.no_yaw, first_id=first))
     pose_set = concatenate(sets) if len(sets) > 1 else sets[0]
-    workers = min(args.workers, os.cpu_count() or 1) if args.workers > 1 else 1
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    workers = min(args.workers or cores, cores)
     out = render_dataset(
         args.actor,
         cameras,
