@@ -87,7 +87,7 @@ class _PassReport:
         self.reports, self.segment = reports, segment
 
     def update(self, n: int = 1) -> None:
-        self.reports.put(self.segment)
+        self.reports.put((self.segment, os.getpid()))
 
 
 def _worker_start(reports) -> None:
@@ -107,6 +107,7 @@ def _worker_start(reports) -> None:
 def _refine_segment(task):
     segment, rotations, world, windows, starts = task
     shared = _SHARED
+    shared["reports"].put((segment, os.getpid()))  # begun, by this process
     with threadpool_limits(1):
         rotations, world, _ = refine_sequence(
             shared["refiner"],
@@ -155,7 +156,7 @@ class ParallelRefinement:
         self.cut = 0  # where the next segment starts
         self.pending = {}  # segment → (its first kept frame, its first refined frame, its end, the async result)
         self.refined = {}  # segment → (first kept frame, refined rotations, refined world)
-        self.passes_done, self.credited, self.kept = {}, {}, {}  # per segment
+        self.passes_done, self.credited, self.kept, self.worker = {}, {}, {}, {}  # per segment
         self.segments = 0
         _SHARED.clear()
         _SHARED.update(refiner=refiner, model=model, cameras=list(cameras), passes=passes, parent=os.getpid())
@@ -242,7 +243,7 @@ class ParallelRefinement:
         least one segment has finished."""
         while True:
             while not self.reports.empty():
-                self._credit(self.reports.get())
+                self._report(*self.reports.get())
             finished = [s for s, (*_, result) in self.pending.items() if result.ready()]
             for segment in finished:
                 start, begin, end, result = self.pending.pop(segment)
@@ -253,9 +254,28 @@ class ParallelRefinement:
                 return
             try:
                 # waiting on the reports wakes as soon as a pass ends
-                self._credit(self.reports.get(timeout=_POLL_SECONDS))
+                self._report(*self.reports.get(timeout=_POLL_SECONDS))
             except queue.Empty:
-                pass
+                self._check_workers()
+
+    def _report(self, segment: int, pid: int) -> None:
+        """A worker's report: ``segment`` begun by process ``pid``, or a pass of it done."""
+        if segment not in self.worker:
+            self.worker[segment] = pid
+        else:
+            self._credit(segment)
+
+    def _check_workers(self) -> None:
+        """Raise if a segment's worker died before finishing it (a pool would wait forever)."""
+        for segment, (*_, result) in self.pending.items():
+            pid = self.worker.get(segment)
+            if pid is None or result.ready() or _running(pid):
+                continue
+            if not result.wait(1.0):
+                raise PipelineError(
+                    f"a refinement worker (process {pid}) ended without finishing its frames "
+                    "(killed, or out of memory?); try again with fewer --workers"
+                )
 
     def _credit(self, segment: int, finished: bool = False) -> None:
         """Count a pass of ``segment`` (all of them when ``finished``) on the progress line."""
@@ -266,6 +286,16 @@ class ParallelRefinement:
         if self.progress is not None and units > self.credited[segment]:
             self.progress.update(units - self.credited[segment])
         self.credited[segment] = max(units, self.credited[segment])
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def refine_in_parallel(

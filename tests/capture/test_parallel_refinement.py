@@ -109,8 +109,15 @@ def _poll(condition, timeout: float, what: str):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_stopping_a_parallel_capture_ends_its_workers_and_leaves_no_take(trained, tmp_path, signum):
+@pytest.mark.parametrize(
+    "target, signum, code, last",
+    [
+        ("capture", signal.SIGINT, 130, "interrupted"),  # Ctrl-C
+        ("capture", signal.SIGTERM, 130, "interrupted"),  # the add-on's Esc
+        ("worker", signal.SIGKILL, 2, "error: a refinement worker"),  # e.g. out of memory
+    ],
+)
+def test_stopping_a_parallel_capture_ends_its_workers_and_leaves_no_take(trained, tmp_path, target, signum, code, last):
     _write_masks(open_dataset(trained / "test"), tmp_path / "masks", limit=40)
     take = tmp_path / "take"
     command = [sys.executable, "-m", "pipeline", "capture", str(trained / "model"), "--cameras", str(CALIB)]
@@ -122,22 +129,24 @@ def test_stopping_a_parallel_capture_ends_its_workers_and_leaves_no_take(trained
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
+        # a test run started in the background ignores Ctrl-C, and so would the capture
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         workers = _poll(lambda: len(_children(proc.pid)) == 2 and _children(proc.pid), 120, "two workers")
         # both refining (a worker that only started has next to no CPU time)
         _poll(lambda: all(_cpu_seconds(w) > 1.0 for w in workers), 300, "the workers to refine")
         assert proc.poll() is None
-        proc.send_signal(signum)
+        os.kill(proc.pid if target == "capture" else workers[0], signum)
         proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     stderr = proc.stderr.read()
-    assert proc.returncode == 130, stderr[-3000:]
-    assert "Traceback" not in stderr and stderr.strip().splitlines()[-1] == "interrupted"
-    _poll(lambda: not any(_alive(w) for w in workers), 30, "the workers to end")
+    assert proc.returncode == code, stderr[-3000:]
+    assert "Traceback" not in stderr and stderr.strip().splitlines()[-1].startswith(last), stderr[-3000:]
+    _poll(lambda: not any(_alive(w) for w in [*workers, *_children(proc.pid)]), 30, "the workers to end")
     assert not take.exists()
     assert [p.name for p in tmp_path.iterdir()] == ["masks"]  # no temporary take beside it
 
