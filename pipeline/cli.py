@@ -11,6 +11,7 @@ import argparse
 import importlib
 import signal
 import sys
+import threading
 
 from .core import PipelineError
 
@@ -47,8 +48,10 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     # SIGTERM (the Blender add-on's Esc, a job manager) stops a verb as Ctrl-C does: its
-    # temporary outputs are removed and its worker processes ended on the way out
-    signal.signal(signal.SIGTERM, _terminated)
+    # temporary outputs are removed and its worker processes ended on the way out (a
+    # caller in another thread keeps its own handling: only the main thread may set it)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminated)
     try:
         return int(args.func(args) or 0)
     except PipelineError as exc:
