@@ -98,7 +98,7 @@ def main(argv=None):
         f"{args.impl}: {len(rows)} frames, {args.passes} passes, capture CPU {cpu:.1f} s under cProfile; "
         f"load {os.getloadavg()[0]:.1f}"
     )
-    print(f"| stage | s/frame (profiled) | share of the refinement |\n|---|---|---|")
+    print("| stage | s/frame (profiled) | share of the refinement |\n|---|---|---|")
     for stage, value in seconds.items():
         print(f"| {stage} | {value / len(rows):.2f} | {100 * value / whole:.0f} % |")
     if args.top:
