@@ -42,6 +42,16 @@ def _write_masks(dataset, rows, folder: Path) -> None:
             cv2.imwrite(str(folder / cam / f"{n + 1:05d}.png"), (np.asarray(masks[row]) > 0).astype(np.uint8) * 255)
 
 
+def take_rows(path, frames: str):
+    """The test dataset, its rows ``frames`` (START:STOP:STEP), its skeleton and those rows'
+    true poses."""
+    dataset = open_dataset(path)
+    start, stop, step = slice(*[int(v) if v else None for v in frames.split(":")]).indices(dataset.n_frames)
+    rows = list(range(start, stop, step))
+    skeleton, truth = load_motion(Path(path) / "poses.amc", Path(path) / "actor.asf")
+    return dataset, rows, skeleton, truth.select(rows)
+
+
 def _child_cpu() -> float:
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     return usage.ru_utime + usage.ru_stime
@@ -70,11 +80,7 @@ def main(argv=None):
     )
     ap.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="more capture arguments")
     args = ap.parse_args(argv)
-    dataset = open_dataset(args.dataset)
-    start, stop, step = slice(*[int(v) if v else None for v in args.frames.split(":")]).indices(dataset.n_frames)
-    rows = list(range(start, stop, step))
-    skeleton, truth = load_motion(Path(args.dataset) / "poses.amc", Path(args.dataset) / "actor.asf")
-    truth = truth.select(rows)
+    dataset, rows, skeleton, truth = take_rows(args.dataset, args.frames)
     print(
         f"model {args.model}; {len(rows)} frames of {args.dataset} ({args.frames}); {args.passes} passes; "
         f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f} at start"

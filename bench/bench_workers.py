@@ -18,34 +18,20 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import cv2
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from pipeline.motion.acclaim import load_motion
-from pipeline.motion.metrics import evaluate_motions
-from pipeline.render.dataset import open_dataset
+from bench_capture import _child_cpu, _write_masks, take_rows  # noqa: E402
+
+from pipeline.motion.acclaim import load_motion  # noqa: E402
+from pipeline.motion.metrics import evaluate_motions  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _write_masks(dataset, rows, folder: Path) -> None:
-    for cam in dataset.camera_names:
-        (folder / cam).mkdir(parents=True, exist_ok=True)
-        masks = dataset.masks(cam)
-        for n, row in enumerate(rows):
-            cv2.imwrite(str(folder / cam / f"{n + 1:05d}.png"), (np.asarray(masks[row]) > 0).astype(np.uint8) * 255)
-
-
-def _child_cpu() -> float:
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
 
 
 def main(argv=None):
@@ -59,12 +45,8 @@ def main(argv=None):
     ap.add_argument("--fps", type=float, default=30.0)
     ap.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="more capture arguments")
     args = ap.parse_args(argv)
-    dataset = open_dataset(args.dataset)
-    start, stop, step = slice(*[int(v) if v else None for v in args.frames.split(":")]).indices(dataset.n_frames)
-    rows = list(range(start, stop, step))
+    dataset, rows, skeleton, truth = take_rows(args.dataset, args.frames)
     n = len(rows)
-    skeleton, truth = load_motion(Path(args.dataset) / "poses.amc", Path(args.dataset) / "actor.asf")
-    truth = truth.select(rows)
     print(
         f"model {args.model}; {n} frames of {args.dataset} ({args.frames}); {args.passes} passes; "
         f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f} at start"

@@ -538,29 +538,30 @@ class SilhouetteRefiner:
             if fast:
                 x = self._search_limb_batch(base, x, views, offset, lo, hi, cols, values, moving, skin)
                 continue
-            xs = np.repeat(x[None], len(values) + 1, axis=0)
-            xs[1:, cols] = np.clip(x[cols] + _wrap(values - x[cols]), lo[cols], hi[cols])
-            pose = forward_kinematics(self.skeleton_, self._motion(base, xs))
-            pts = skin.deform(
-                pose.rotations, pose.starts, transform=ASF_TO_WORLD, offsets=np.broadcast_to(offset, (len(xs), 3))
-            )  # (K, m, 3)
-            fixed = self._points(base, x[None], offset)[0][~moving]
+            xs, pts, fixed = self._limb_posed(base, x, offset, lo, hi, cols, values, moving, skin)
             cost = np.zeros(len(xs))
             for view in views:
                 pix = view.camera.project(pts.reshape(-1, 3))
                 inside = _saturate(view.inside(pix, gradient=False), s)[0].reshape(len(xs), -1)
                 cost += np.sum(inside**2, axis=1) / p
-                rest = (
-                    cKDTree(view.camera.project(fixed)).query(view.contour, k=1)[0]
-                    if len(fixed)
-                    else np.full(len(view.contour), np.inf)
-                )
+                rest = _rest_coverage(view, fixed)
                 c = self.coverage_weight / max(len(view.contour), 1)
                 for k, limb in enumerate(pix.reshape(len(xs), -1, 2)):
                     d = np.minimum(rest, cKDTree(limb).query(view.contour, k=1)[0]) / view.unit
                     cost[k] += c * np.sum(_saturate(d, s)[0] ** 2)
             x = xs[int(np.argmin(cost))]
         return x
+
+    def _limb_posed(self, base, x, offset, lo, hi, cols, values, moving, skin):
+        """``x`` and its candidates for one limb (K, n), the limb's points in each (K, m, 3)
+        and the rest of the body's points in ``x``."""
+        xs = np.repeat(x[None], len(values) + 1, axis=0)
+        xs[1:, cols] = np.clip(x[cols] + _wrap(values - x[cols]), lo[cols], hi[cols])
+        pose = forward_kinematics(self.skeleton_, self._motion(base, xs))
+        pts = skin.deform(
+            pose.rotations, pose.starts, transform=ASF_TO_WORLD, offsets=np.broadcast_to(offset, (len(xs), 3))
+        )
+        return xs, pts, self._points(base, x[None], offset)[0][~moving]
 
     def _view(self, camera, mask) -> _View:
         """The camera's silhouette prepared for the objective; the fast implementation keeps
@@ -586,13 +587,7 @@ class SilhouetteRefiner:
         scores every one."""
         p = len(self.skin_.rest_vertices)
         s = self.saturation
-        xs = np.repeat(x[None], len(values) + 1, axis=0)
-        xs[1:, cols] = np.clip(x[cols] + _wrap(values - x[cols]), lo[cols], hi[cols])
-        pose = forward_kinematics(self.skeleton_, self._motion(base, xs))
-        pts = skin.deform(
-            pose.rotations, pose.starts, transform=ASF_TO_WORLD, offsets=np.broadcast_to(offset, (len(xs), 3))
-        )  # (K, m, 3)
-        fixed = self._points(base, x[None], offset)[0][~moving]
+        xs, pts, fixed = self._limb_posed(base, x, offset, lo, hi, cols, values, moving, skin)
         k = len(xs)
         coarse, rests = np.zeros(k), []
         inside_points = pts[:, ::_SEARCH_INSIDE_STEP]
@@ -600,11 +595,7 @@ class SilhouetteRefiner:
         for view in views:
             value = view.inside_field(view.camera.project(inside_points.reshape(-1, 3)))[0]
             coarse += np.sum(_saturate(value, s)[0].reshape(k, -1) ** 2, axis=1) * _SEARCH_INSIDE_STEP / p
-            rest = (
-                cKDTree(view.camera.project(fixed)).query(view.contour, k=1)[0]
-                if len(fixed)
-                else np.full(len(view.contour), np.inf)
-            )
+            rest = _rest_coverage(view, fixed)
             rests.append(rest)
             contour = view.contour[::_SEARCH_CONTOUR_STEP]
             limb = view.camera.project(cover_points.reshape(-1, 3))
@@ -890,6 +881,14 @@ def _same_skeleton(a: Skeleton, b: Skeleton) -> bool:
         )
 
     return skeleton(a) == skeleton(b)
+
+
+def _rest_coverage(view, fixed):
+    """Each contour pixel's distance to the nearest of the ``fixed`` points (those a limb
+    search does not move), in pixels; infinite without any."""
+    if not len(fixed):
+        return np.full(len(view.contour), np.inf)
+    return cKDTree(view.camera.project(fixed)).query(view.contour, k=1)[0]
 
 
 def _saturate(distances, s):

@@ -21,20 +21,6 @@ def _number(text, kind):
     return value
 
 
-def positive_int(text) -> int:
-    value = _number(text, int)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be 1 or more, got {text}")
-    return value
-
-
-def non_negative_int(text) -> int:
-    value = _number(text, int)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more, got {text}")
-    return value
-
-
 def int_at_least(low: int):
     """A whole number of at least ``low`` (e.g. a crop side of a few pixels)."""
 
@@ -46,6 +32,10 @@ def int_at_least(low: int):
 
     parse.__name__ = f"int_at_least_{low}"
     return parse
+
+
+positive_int = int_at_least(1)
+non_negative_int = int_at_least(0)
 
 
 def positive_float(text) -> float:

@@ -5,26 +5,13 @@ a folder, and bad numbers or a bad --blend stop the command before it reads anyt
 import json
 import time
 
-import cv2
 import pytest
-from support import ASSETS, assert_refused, run_cli, users_folder
+from support import ASSETS, assert_refused, ok, run_cli, users_folder, write_masks
 
 from pipeline.core import MARKER, made_by
 from pipeline.render.dataset import open_dataset
 
 CALIB = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
-
-
-def _ok(proc):
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
-    return proc
-
-
-def _write_masks(dataset, folder, limit):
-    for cam in dataset.camera_names:
-        (folder / cam).mkdir(parents=True)
-        for fid, mask in list(zip(dataset.frame_ids, dataset.masks(cam)))[:limit]:
-            cv2.imwrite(str(folder / cam / f"{int(fid):05d}.png"), mask)
 
 
 def _train(trained, out, *extra):
@@ -39,12 +26,12 @@ def test_train_keeps_the_users_folder_and_replaces_its_own_only_with_overwrite(t
 
     model = tmp_path / "model"
     model.mkdir()  # an empty folder is accepted
-    _ok(_train(trained, model))
+    ok(_train(trained, model))
     assert made_by(model) == "train" and (model / "training.json").is_file()
     (model / "stale.txt").write_text("from the earlier model")
     assert_refused(_train(trained, model), "earlier 'train' output", "--overwrite")
     assert (model / "stale.txt").exists()
-    _ok(_train(trained, model, "--overwrite"))
+    ok(_train(trained, model, "--overwrite"))
     assert not (model / "stale.txt").exists() and (model / "training.json").is_file()
 
     (tmp_path / "model.txt").write_text("a file")
@@ -86,7 +73,7 @@ def test_predict_replaces_an_existing_estimate_only_with_overwrite(trained, tmp_
     assert_refused(proc, "q.json exists", "--overwrite")
     assert not (tmp_path / "new.amc").exists()
     assert estimate.read_text() == "my edited estimate"
-    _ok(run_cli(*args, "--overwrite"))
+    ok(run_cli(*args, "--overwrite"))
     assert ":FULLY-SPECIFIED" in estimate.read_text()  # an AMC now
 
 
@@ -97,7 +84,7 @@ def _capture(trained, masks, out, *extra, model=None):
 def test_capture_keeps_the_users_folder_and_replaces_its_own_take_only_with_overwrite(trained, tmp_path):
     test = open_dataset(trained / "test")
     masks = tmp_path / "masks"
-    _write_masks(test, masks, limit=6)
+    write_masks(test, masks, limit=6)
     mine = users_folder(tmp_path / "mine")
     assert_refused(_capture(trained, masks, mine), "not made by 'capture'", "remove it yourself")
     assert_refused(_capture(trained, masks, mine, "--overwrite"), "remove it yourself")
@@ -105,11 +92,11 @@ def test_capture_keeps_the_users_folder_and_replaces_its_own_take_only_with_over
 
     take = tmp_path / "take"
     take.mkdir()
-    _ok(_capture(trained, masks, take))
+    ok(_capture(trained, masks, take))
     assert made_by(take) == "capture" and (take / "capture.amc").is_file()
     (take / "stale.txt").write_text("from the earlier take")
     assert_refused(_capture(trained, masks, take), "earlier 'capture' output", "--overwrite")
-    _ok(_capture(trained, masks, take, "--overwrite", "--smooth", "0"))
+    ok(_capture(trained, masks, take, "--overwrite", "--smooth", "0"))
     assert not (take / "stale.txt").exists() and (take / MARKER).is_file()
     assert json.loads((take / "quality.json").read_text())["summary"]["frames"] == 6
 

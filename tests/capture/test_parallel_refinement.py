@@ -10,9 +10,8 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import pytest
-from support import ASSETS, REPO, run_cli
+from support import ASSETS, REPO, ok, run_cli, write_masks
 
 from pipeline.capture import capture
 from pipeline.capture.parallel_refinement import OVERLAP, segment_ends
@@ -22,19 +21,6 @@ from pipeline.render.dataset import open_dataset
 CALIB = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
 
 
-def _ok(proc):
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
-    return proc
-
-
-def _write_masks(dataset, folder, limit):
-    for cam in dataset.camera_names:
-        (folder / cam).mkdir(parents=True)
-        for fid, mask in list(zip(dataset.frame_ids, dataset.masks(cam)))[:limit]:
-            cv2.imwrite(str(folder / cam / f"{int(fid):05d}.png"), mask)
-
-
-@pytest.mark.parametrize("total, workers, longest", [(24, 2, 128), (50, 2, 128), (1000, 2, 128), (300, 3, 64)])
 def test_segments_are_balanced_and_cover_the_take(total, workers, longest):
     ends = segment_ends(total, workers, longest)
     assert ends[-1] == total and ends == sorted(set(ends))
@@ -54,13 +40,13 @@ def test_a_short_take_is_one_segment():
 def test_two_workers_agree_with_one(trained, tmp_path):
     frames = 24  # two segments: frames 0-15, and 16-23 tracked from frame 8
     assert segment_ends(frames, 2, 128) == [16, 24]
-    _write_masks(open_dataset(trained / "test"), tmp_path / "masks", limit=frames)
+    write_masks(open_dataset(trained / "test"), tmp_path / "masks", limit=frames)
     runs = {}
     for workers in ("1", "2"):
         args = ["--masks", tmp_path / "masks", "--out", tmp_path / workers, "--smooth", "0", "--fps", "20"]
         refine = ["--refine", "--refine-passes", "1", "--workers", workers]
-        runs[workers] = _ok(run_cli("capture", trained / "model", "--cameras", CALIB, *args, *refine))
-    proc = _ok(
+        runs[workers] = ok(run_cli("capture", trained / "model", "--cameras", CALIB, *args, *refine))
+    proc = ok(
         run_cli(
             "evaluate",
             "--asf",
@@ -118,7 +104,7 @@ def _poll(condition, timeout: float, what: str):
     ],
 )
 def test_stopping_a_parallel_capture_ends_its_workers_and_leaves_no_take(trained, tmp_path, target, signum, code, last):
-    _write_masks(open_dataset(trained / "test"), tmp_path / "masks", limit=40)
+    write_masks(open_dataset(trained / "test"), tmp_path / "masks", limit=40)
     take = tmp_path / "take"
     command = [sys.executable, "-m", "pipeline", "capture", str(trained / "model"), "--cameras", str(CALIB)]
     command += ["--masks", str(tmp_path / "masks"), "--out", str(take), "--refine", "--workers", "2"]

@@ -13,6 +13,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import cv2
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
@@ -80,3 +81,17 @@ def users_folder(path, text="my notes"):
     path.mkdir(parents=True)
     (path / "notes.txt").write_text(text)
     return path
+
+
+def ok(proc):
+    """A command that succeeded; its output in the assertion message when it did not."""
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    return proc
+
+
+def write_masks(dataset, folder, limit):
+    """The first ``limit`` frames of a rendered dataset's masks as a ``--masks`` folder."""
+    for cam in dataset.camera_names:
+        (folder / cam).mkdir(parents=True)
+        for fid, mask in list(zip(dataset.frame_ids, dataset.masks(cam)))[:limit]:
+            cv2.imwrite(str(folder / cam / f"{int(fid):05d}.png"), mask)
