@@ -276,7 +276,7 @@ class MOCAP_OT_capture(bpy.types.Operator):
         name="Refine",
         default=True,
         description="Fit every frame to the silhouettes by posing the model's actor "
-        "(much more accurate; 5–8 s per frame for 3 passes on a 2-core machine)",
+        "(much more accurate; about 2.5–3 CPU seconds per frame for 3 passes)",
     )
     refine_passes: IntProperty(
         name="Passes",

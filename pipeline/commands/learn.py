@@ -89,7 +89,7 @@ def add_refine_arguments(parser) -> None:
         "--refine",
         action="store_true",
         help="fit each estimated pose to the silhouettes by posing the model's actor "
-        "(analysis by synthesis; 5–8 s per frame for 3 passes on a 2-core machine)",
+        "(analysis by synthesis; about 2.5–3 CPU seconds per frame for 3 passes)",
     )
     parser.add_argument(
         "--no-refine-search",
