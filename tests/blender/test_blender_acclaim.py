@@ -343,7 +343,7 @@ emit(out)
         ("orphan", "no ASF skeleton found"),
         ("missing", "nothing.amc: no such file"),
         ("binary", "binary.amc"),
-        ("export", "carries no Acclaim skeleton"),
+        ("export", "was not built from an ASF skeleton"),
     ]:
         entry = result[key]
         assert "error" in entry, (key, entry)
