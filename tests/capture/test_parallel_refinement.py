@@ -21,6 +21,7 @@ from pipeline.render.dataset import open_dataset
 CALIB = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
 
 
+@pytest.mark.parametrize("total, workers, longest", [(24, 2, 128), (50, 2, 128), (1000, 2, 128), (300, 3, 64)])
 def test_segments_are_balanced_and_cover_the_take(total, workers, longest):
     ends = segment_ends(total, workers, longest)
     assert ends[-1] == total and ends == sorted(set(ends))
