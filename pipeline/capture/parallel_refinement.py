@@ -18,23 +18,20 @@ the parent is killed outright (``PR_SET_PDEATHSIG``).
 
 from __future__ import annotations
 
-import ctypes
 import math
 import multiprocessing
 import os
 import queue
 import signal
-import sys
 
 import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ..core import PipelineError
+from ..core import PipelineError, die_with_parent
 from .refine_take import refine_sequence
 
 OVERLAP = 8  # frames of warm-up before each segment but the first
-_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _POLL_SECONDS = 0.2
 
 # What the workers inherit when they fork: set just before the pool starts, cleared after.
@@ -95,11 +92,7 @@ def _worker_start(reports) -> None:
     # traceback per worker); it ends the workers itself, and the kernel does if it is killed
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    if sys.platform.startswith("linux"):
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-        if os.getppid() != _SHARED.get("parent"):  # the parent died before the line above
-            os._exit(1)
+    die_with_parent(_SHARED.get("parent"))
     cv2.setNumThreads(1)  # the workers fill the cores; threads within one only contend
     _SHARED["reports"] = reports
 

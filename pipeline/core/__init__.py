@@ -1,7 +1,7 @@
 """The shared ground every stage stands on: the error family (:class:`PipelineError`),
 atomic writes and versioned JSON files, the rules of where a verb may write its outputs,
-progress lines, rotation maths, the ASF/world axis convention, and the runner that calls
-Blender worker functions in a child process.
+progress lines, workers that end with their parent, rotation maths, the ASF/world axis
+convention, and the runner that calls Blender worker functions in a child process.
 
 Takes nothing from the other stages; gives them these building blocks.
 """
@@ -25,6 +25,7 @@ from .outputs import (
     output_directory,
     write_marker,
 )
+from .processes import die_with_parent
 from .progress import Progress
 from .rotations import (
     angle_between,
@@ -39,6 +40,7 @@ from .rotations import (
 )
 
 __all__ = [
+    "die_with_parent",
     "ASF_TO_WORLD",
     "MARKER",
     "VERB_ACTOR_BUILD",

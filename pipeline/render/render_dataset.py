@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import multiprocessing
+import os
 import shutil
 import time
 import zlib
@@ -35,6 +36,7 @@ from ..core import (
     asf_to_world,
     atomic_write,
     check_output_dir,
+    die_with_parent,
     made_by,
     write_marker,
     write_text_atomic,
@@ -330,7 +332,8 @@ def render_rows(w: dict, index: int, rows, stats: dict | None = None) -> None:
         stats[key] = stats.get(key, 0.0) + seconds
 
 
-def _pool_init(init_args):
+def _pool_init(init_args, parent):
+    die_with_parent(parent)  # a render killed outright must not go on writing chunks
     _worker_init(*init_args)
 
 
@@ -406,7 +409,7 @@ def render_dataset(
         _consume(results, bar, totals, n_cam)
     else:
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(min(workers, len(todo)), initializer=_pool_init, initargs=(init_args,)) as pool:
+        with ctx.Pool(min(workers, len(todo)), initializer=_pool_init, initargs=(init_args, os.getpid())) as pool:
             _consume(pool.imap_unordered(_render_chunk, todo), bar, totals, n_cam)
     if bar is not None:
         bar.close()
