@@ -51,12 +51,12 @@ class PosedSkin:
     to the refiner's parameters.
 
     ``layout``: the refiner's parameters, (segment, channel index, "r"/"t", bounds);
-    ``balls``: (layout columns, Euler order) of joints solved as rotation vectors;
-    ``held``: {(segment, channel index): value} of channels fixed at a value. The skin's
-    bones must be the skeleton's segments (root first, in topological order).
+    ``balls``: (layout columns, Euler order) of joints solved as rotation vectors. Channels
+    the refiner holds come with the motion given to :meth:`frame`. The skin's bones must be
+    the skeleton's segments (root first, in topological order).
     """
 
-    def __init__(self, skeleton: Skeleton, skin, layout, balls, held):
+    def __init__(self, skeleton: Skeleton, skin, layout, balls):
         names = ["root", *skeleton.topological_order()]
         if list(skin.bone_names) != names:
             raise PipelineError("the actor's skin bones are not its skeleton's segments in order")
@@ -72,7 +72,7 @@ class PosedSkin:
         self.rot = [[i for i, d in enumerate(dofs) if d in ROTATION_DOFS] for dofs in self.dofs]
         self.orders = [[ROTATION_DOFS.index(dofs[i]) for i in rot] for dofs, rot in zip(self.dofs, self.rot)]
         self.bones = [None] + [skeleton.bones[n] for n in names[1:]]
-        self.layout, self.held = list(layout), dict(held)
+        self.layout = list(layout)
         ball_joint = {}
         for cols, _ in balls:
             ball_joint[index[layout[cols[0]][0]]] = np.asarray(cols)

@@ -302,7 +302,7 @@ class SilhouetteRefiner:
         self.views_ = {}
         if self.impl == "fast":
             try:
-                self.posed_ = PosedSkin(actor.skeleton, self.skin_, self.layout_, self.balls_, self.held_)
+                self.posed_ = PosedSkin(actor.skeleton, self.skin_, self.layout_, self.balls_)
             except PipelineError:
                 self.posed_ = None  # a skeleton the analytic model does not cover: differences
         self.parts_ = []
