@@ -11,7 +11,8 @@ written once as a masks folder, and the truth. Each capture runs `python -m pipe
 capture MODEL --masks … --refine` in a child process from the given code tree; its CPU
 seconds (user + system, all its threads) and wall seconds are divided by the frames. A
 code tree whose `capture` has no `--refine-impl` runs its own refinement once per run,
-named "its own". Accuracy is the mean bone-axis angle and MPJPE against the truth
+named "its own". A tree that refines in parallel is run with `--workers 1` (unless `--extra`
+says otherwise), so the figure is one refinement's CPU and not its segments' overlap. Accuracy is the mean bone-axis angle and MPJPE against the truth
 (docs/METHOD.md). Figures depend on the machine and its load: quote them with both.
 """
 
@@ -61,6 +62,11 @@ def _has_impl(code: Path) -> bool:
     return "--refine-impl" in (code / "pipeline" / "commands" / "learn.py").read_text()
 
 
+def _has_workers(code: Path) -> bool:
+    """Whether the tree's capture refines in parallel (``--workers``, default: the cores)."""
+    return (code / "pipeline" / "capture" / "parallel_refinement.py").is_file()
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", required=True)
@@ -97,6 +103,8 @@ def main(argv=None):
                 cmd = [sys.executable, "-m", "pipeline", "capture", str(Path(args.model).resolve())]
                 cmd += ["--cameras", str(Path(args.cameras).resolve()), "--masks", str(masks), "--out", str(out)]
                 cmd += ["--fps", str(args.fps), *refine_args, *args.extra]
+                if _has_workers(code) and "--workers" not in args.extra:
+                    cmd += ["--workers", "1"]  # serial: the CPU of one refinement, not of its stitching
                 cpu0, wall0 = _child_cpu(), time.perf_counter()
                 done = subprocess.run(cmd, cwd=code, env=env, capture_output=True, text=True)
                 return done, _child_cpu() - cpu0, time.perf_counter() - wall0

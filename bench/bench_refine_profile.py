@@ -87,7 +87,7 @@ def main(argv=None):
         profile.enable()
         capture(
             args.model, args.cameras, Path(tmp) / "take", masks_dir=Path(tmp) / "masks", fps=args.fps,
-            refine=True, refine_passes=args.passes, refine_impl=args.impl,
+            refine=True, refine_passes=args.passes, refine_impl=args.impl, workers=1,
         )  # fmt: skip
         profile.disable()
         cpu = time.process_time() - t0

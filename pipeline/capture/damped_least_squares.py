@@ -16,10 +16,12 @@ import numpy as np
 
 class BoundedLM:
     """Minimise ½‖r(x)‖² within [lower, upper]: ``fun(x)`` returns the residuals (R,) and
-    their Jacobian (R, n). ``x_scale``: each variable's typical size (steps are measured in
-    it). It stops when an accepted step lowers the cost by less than ``ftol`` of it, or
-    when no step lowers it. ``x``, ``cost`` and ``nfev`` (evaluations so far) are the
-    state; the first evaluation is made on construction."""
+    their Jacobian (R, n), or a function that makes it: it is called only for the steps
+    taken, so a rejected trial and the final point cost their residuals alone.
+    ``x_scale``: each variable's typical size (steps are measured in it). It stops when an
+    accepted step lowers the cost by less than ``ftol`` of it, or when no step lowers it.
+    ``x``, ``cost`` and ``nfev`` (evaluations so far) are the state; the first evaluation
+    is made on construction."""
 
     def __init__(self, fun, x0, lower, upper, x_scale, ftol: float = 1e-3, damping: float = 1e-2):
         self.fun, self.ftol, self.lam = fun, ftol, damping
@@ -64,6 +66,8 @@ class BoundedLM:
         return self
 
     def _normal_equations(self):
+        if callable(self.jac):
+            self.jac = self.jac()
         js = self.jac * self.scale  # the variables in units of x_scale
         g = js.T @ self.r
         held = ((self.x <= self.lower) & (g > 0)) | ((self.x >= self.upper) & (g < 0))

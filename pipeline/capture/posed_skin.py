@@ -154,6 +154,16 @@ class _Frame:
         """World points (P, 3) of parameters ``z`` (ball joints as rotation vectors about the
         start's rotation) and, if asked, their derivatives, one (P, n) array per world axis:
         (3, P, n)."""
+        points, state = self._pose(z, offset)
+        return (points, self._derivatives(*state)) if derivatives else points
+
+    def points_deferred(self, z, offset):
+        """The points of :meth:`points` and a function giving their derivatives when called:
+        a solver needs the derivatives only at the steps it accepts."""
+        points, state = self._pose(z, offset)
+        return points, lambda: self._derivatives(*state)
+
+    def _pose(self, z, offset):
         m = self.model
         z = np.asarray(z, dtype=float)
         values = [v.copy() for v in self.values]
@@ -198,8 +208,10 @@ class _Frame:
         q = lin[..., 0] * v[..., 0:1] + lin[..., 1] * v[..., 1:2] + lin[..., 2] * v[..., 2:3] + shift[m.influence]
         offset = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
         points = np.einsum("vk,vka->va", m.weight, q) @ ASF_TO_WORLD.T + offset
-        if not derivatives:
-            return points
+        return points, (g, starts, q, after, ball_axes)
+
+    def _derivatives(self, g, starts, q, after, ball_axes):
+        m = self.model
         carried = np.matmul(m.below_weight_v, q)  # (V, B, 3): Σ over the influences below each joint
         n, nv, rot = len(m.params), len(m.vertices), m.rotating
         frames = np.empty((len(m.rot_joints), 3, 3))
@@ -227,4 +239,4 @@ class _Frame:
             block = maps[params].transpose(1, 0, 2).reshape(3, -1)  # (3, 3·parameters of the joint)
             d.reshape(nv, -1)[:, cols] = carried[:, r] @ block - m.below_sum_v[:, r, None] * (pivots[r] @ block)
         d[:, m.translation_cols] = m.translation_motion
-        return points, np.ascontiguousarray(d.transpose(2, 0, 1))
+        return np.ascontiguousarray(d.transpose(2, 0, 1))

@@ -53,10 +53,10 @@ from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
-from threadpoolctl import threadpool_limits
 
 from ..actor import LinearBlendSkin
 from ..core import ASF_TO_WORLD, PipelineError, euler_to_matrix, matrix_to_euler
+from ..core.threads import one_blas_thread
 from ..motion import (
     MAJOR_BONES,
     ROTATION_DOFS,
@@ -455,11 +455,14 @@ class SilhouetteRefiner:
         """:meth:`_data_terms` for derivatives (3, P, n), with the pinhole derivative of the
         projection (the lens distortion's own slope left out: it changes the solver's steps a
         little, not the cost it minimises) and one look-up of the distance and its gradient.
-        ``prior`` (residuals (n,), Jacobian (n, n)): appended, so the arrays are made once."""
-        p, n = len(points), derivatives.shape[2]
+        ``prior`` (residuals (n,), Jacobian (n, n)): appended, so the arrays are made once.
+        ``derivatives`` may be a function giving them: the Jacobian is then a function too,
+        made only when called (a solver needs it at the steps it accepts, not at the others)."""
+        p = len(points)
         s = self.saturation
-        rows = sum(p + len(v.contour) for v in views) + (0 if prior is None else n)
-        res, jac = np.empty(rows), np.empty((rows, n))
+        rows = sum(p + len(v.contour) for v in views) + (0 if prior is None else len(prior[0]))
+        res = np.empty(rows)
+        blocks = []  # per block of rows: (its start, the points it reads or None for all, (rows, 3))
         at = 0
         for view in views:
             cam = view.camera
@@ -473,8 +476,7 @@ class SilhouetteRefiner:
             value, slope = _saturate(value, s)
             res[at : at + p] = value / np.sqrt(p)
             w = slope / np.sqrt(p)
-            row = (grad[:, 0] * w)[:, None] * du + (grad[:, 1] * w)[:, None] * dv  # (P, 3)
-            np.einsum("cpn,pc->pn", derivatives, row, out=jac[at : at + p])
+            blocks.append((at, None, (grad[:, 0] * w)[:, None] * du + (grad[:, 1] * w)[:, None] * dv))
             at += p
             dist, idx, direction = view.coverage(pix)
             c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
@@ -482,12 +484,23 @@ class SilhouetteRefiner:
             k = len(idx)
             res[at : at + k] = c * dist
             w = c * slope / view.unit
-            row = (direction[:, 0] * w)[:, None] * du[idx] + (direction[:, 1] * w)[:, None] * dv[idx]
-            np.einsum("cpn,pc->pn", derivatives[:, idx], row, out=jac[at : at + k])
+            blocks.append(
+                (at, idx, (direction[:, 0] * w)[:, None] * du[idx] + (direction[:, 1] * w)[:, None] * dv[idx])
+            )
             at += k
         if prior is not None:
-            res[at:], jac[at:] = prior
-        return res, jac
+            res[at:] = prior[0]
+
+        def jacobian():
+            d = derivatives() if callable(derivatives) else derivatives
+            jac = np.empty((rows, d.shape[2]))
+            for first, idx, row in blocks:
+                np.einsum("cpn,pc->pn", d if idx is None else d[:, idx], row, out=jac[first : first + len(row)])
+            if prior is not None:
+                jac[at:] = prior[1]
+            return jac
+
+        return (res, jacobian) if callable(derivatives) else (res, jacobian())
 
     def _sigmas(self):
         scale = self.skeleton_.scale
@@ -621,7 +634,7 @@ class SilhouetteRefiner:
         rarely swap places after a few steps, and the losers' remaining evaluations were
         most of a frame's time. Returns (start, cost, channels, evaluations) per start."""
         solvers = []
-        with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
+        with one_blas_thread():  # ≈ 50 parameters: threads only contend
             for x0 in x_starts:
                 to_channels, z0 = self._solved_space(x0)
                 frame = self.posed_.frame(self._motion(base, x0[None]), x0)
@@ -643,7 +656,7 @@ class SilhouetteRefiner:
         prior_jac = np.diag(prior)
 
         def fun(z):
-            pts, derivatives = frame.points(z, offset)
+            pts, derivatives = frame.points_deferred(z, offset)
             return self._data_terms_fast(views, pts, derivatives, ((z - z0) * prior, prior_jac))
 
         return fun
@@ -779,7 +792,7 @@ class SilhouetteRefiner:
                 _, data_jac = self._data_terms(views, pts[0], derivatives)
                 return np.vstack([data_jac, np.diag(1.0 / sigma)])
 
-            with threadpool_limits(1, user_api="blas"):  # ≈ 50 parameters: threads only contend
+            with one_blas_thread():  # ≈ 50 parameters: threads only contend
                 res = least_squares(
                     fun,
                     z0,

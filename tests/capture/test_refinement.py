@@ -243,6 +243,33 @@ def test_the_small_solver_finds_a_bounded_least_squares_minimum():
     assert abs(cost - ref.cost) < 1e-6 and x[2] == 1.0 and nfev <= 200
 
 
+def test_the_small_solver_makes_a_deferred_jacobian_only_for_the_steps_it_takes():
+    """Given the Jacobian as a function, the solver takes the same steps and calls it only
+    at the points it moves to (the rejected trials and the last point need no Jacobian)."""
+    from pipeline.capture.damped_least_squares import BoundedLM
+
+    def residuals(x):
+        return np.array([10 * (x[1] - x[0] ** 2), 1 - x[0], 0.5 * (x[2] - 3.0)])
+
+    def jacobian(x):
+        return np.array([[-20 * x[0], 10.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.5]])
+
+    made = []
+
+    def deferred(x):
+        def make():
+            made.append(x.copy())
+            return jacobian(x)
+
+        return residuals(x), make
+
+    bounds = np.array([-2.0, -1.0, -5.0]), np.array([2.0, 0.5, 1.0])
+    now = BoundedLM(lambda x: (residuals(x), jacobian(x)), [-1.2, 0.4, 0.0], *bounds, np.ones(3)).run(60)
+    later = BoundedLM(deferred, [-1.2, 0.4, 0.0], *bounds, np.ones(3)).run(60)
+    assert np.array_equal(now.x, later.x) and now.nfev == later.nfev and now.cost == later.cost
+    assert 0 < len(made) < later.nfev
+
+
 def test_fast_and_legacy_refinement_agree_on_ten_frames(actor):
     """``--refine-impl fast`` (exact derivatives, the small solver) and ``legacy`` (one-sided
     differences, scipy's least_squares) refine ten perturbed frames (1/8 scale: at 1/16 the
