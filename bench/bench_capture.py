@@ -11,8 +11,9 @@ written once as a masks folder, and the truth. Each capture runs `python -m pipe
 capture MODEL --masks … --refine` in a child process from the given code tree; its CPU
 seconds (user + system, all its threads) and wall seconds are divided by the frames. A
 code tree whose `capture` has no `--refine-impl` runs its own refinement once per run,
-named "its own". A tree that refines in parallel is run with `--workers 1` (unless `--extra`
-says otherwise), so the figure is one refinement's CPU and not its segments' overlap. Accuracy is the mean bone-axis angle and MPJPE against the truth
+named "its own". A tree that refines in parallel is run with `--workers 1` (unless
+`--extra` says otherwise), so the figure is one refinement's CPU and not its segments'
+overlap. Accuracy is the mean bone-axis angle and MPJPE against the truth
 (docs/METHOD.md). Figures depend on the machine and its load: quote them with both.
 """
 

@@ -68,13 +68,14 @@ class BoundedLM:
     def _normal_equations(self):
         if callable(self.jac):
             self.jac = self.jac()
-        js = self.jac * self.scale  # the variables in units of x_scale
-        g = js.T @ self.r
+        # the variables in units of x_scale: J·S, with S diagonal, applied to JᵀJ and Jᵀr
+        # rather than to the thousands of rows of J
+        g = (self.jac.T @ self.r) * self.scale
         held = ((self.x <= self.lower) & (g > 0)) | ((self.x >= self.upper) & (g < 0))
         free = ~held
         if not free.any():
             return None
-        h = js.T @ js
+        h = (self.jac.T @ self.jac) * np.outer(self.scale, self.scale)
         hf = h[np.ix_(free, free)]
         return free, hf, g[free], np.maximum(np.diag(hf), 1e-12)
 

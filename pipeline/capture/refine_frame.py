@@ -462,42 +462,43 @@ class SilhouetteRefiner:
         s = self.saturation
         rows = sum(p + len(v.contour) for v in views) + (0 if prior is None else len(prior[0]))
         res = np.empty(rows)
-        blocks = []  # per block of rows: (its start, the points it reads or None for all, (rows, 3))
+        seen = []  # per view: what the Jacobian's chain rule needs of the residuals' work
         at = 0
         for view in views:
             cam = view.camera
             xc = points @ cam.R.T + cam.t
             pix = cam.project_camera_points(xc)
-            inv = 1.0 / np.where(np.abs(xc[:, 2]) > 1e-9, xc[:, 2], 1e-9)
-            fx, fy = cam.K[0, 0], cam.K[1, 1]
-            du = fx * inv[:, None] * (cam.R[0][None] - (xc[:, 0] * inv)[:, None] * cam.R[2][None])  # (P, 3)
-            dv = fy * inv[:, None] * (cam.R[1][None] - (xc[:, 1] * inv)[:, None] * cam.R[2][None])
             value, grad = view.inside_field(pix)
-            value, slope = _saturate(value, s)
+            value, inside_slope = _saturate(value, s)
             res[at : at + p] = value / np.sqrt(p)
-            w = slope / np.sqrt(p)
-            blocks.append((at, None, (grad[:, 0] * w)[:, None] * du + (grad[:, 1] * w)[:, None] * dv))
             at += p
             dist, idx, direction = view.coverage(pix)
             c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
-            dist, slope = _saturate(dist, s)
-            k = len(idx)
-            res[at : at + k] = c * dist
-            w = c * slope / view.unit
-            blocks.append(
-                (at, idx, (direction[:, 0] * w)[:, None] * du[idx] + (direction[:, 1] * w)[:, None] * dv[idx])
-            )
-            at += k
+            dist, cover_slope = _saturate(dist, s)
+            res[at : at + len(idx)] = c * dist
+            at += len(idx)
+            seen.append((cam, xc, grad, inside_slope, idx, direction, c * cover_slope / view.unit))
         if prior is not None:
             res[at:] = prior[0]
 
         def jacobian():
             d = derivatives() if callable(derivatives) else derivatives
             jac = np.empty((rows, d.shape[2]))
-            for first, idx, row in blocks:
-                np.einsum("cpn,pc->pn", d if idx is None else d[:, idx], row, out=jac[first : first + len(row)])
+            first = 0
+            for cam, xc, grad, inside_slope, idx, direction, w_cover in seen:
+                inv = 1.0 / np.where(np.abs(xc[:, 2]) > 1e-9, xc[:, 2], 1e-9)
+                fx, fy = cam.K[0, 0], cam.K[1, 1]
+                du = fx * inv[:, None] * (cam.R[0][None] - (xc[:, 0] * inv)[:, None] * cam.R[2][None])  # (P, 3)
+                dv = fy * inv[:, None] * (cam.R[1][None] - (xc[:, 1] * inv)[:, None] * cam.R[2][None])
+                w = inside_slope / np.sqrt(p)
+                row = (grad[:, 0] * w)[:, None] * du + (grad[:, 1] * w)[:, None] * dv
+                np.einsum("cpn,pc->pn", d, row, out=jac[first : first + p])
+                first += p
+                row = (direction[:, 0] * w_cover)[:, None] * du[idx] + (direction[:, 1] * w_cover)[:, None] * dv[idx]
+                np.einsum("cpn,pc->pn", d[:, idx], row, out=jac[first : first + len(idx)])
+                first += len(idx)
             if prior is not None:
-                jac[at:] = prior[1]
+                jac[first:] = prior[1]
             return jac
 
         return (res, jacobian) if callable(derivatives) else (res, jacobian())

@@ -173,8 +173,10 @@ class RootFit:
     iterations: int = 0
 
 
-def _convex_subset(points: np.ndarray, limit: int = 2000) -> np.ndarray:
-    """The points that can be box extremes: the hull vertices of a large set."""
+def _convex_subset(points: np.ndarray, limit: int = 100) -> np.ndarray:
+    """The points that can be box extremes: the hull vertices of a set larger than
+    ``limit`` (a hull of a thousand points costs less than projecting them all at every
+    iteration of every view)."""
     if len(points) <= limit:
         return points
 
@@ -244,9 +246,8 @@ class RootRefiner:
             return np.zeros(0), np.zeros((0, 3))
         return np.array(rows_r), np.array(rows_j)
 
-    def _solve(self, cams, obs, pts, t0):
+    def _solve(self, cams, obs, pts, t0, centre):
         t = np.asarray(t0, dtype=float).copy()
-        centre = pts.mean(axis=0)
         iterations = 0
         for iterations in range(1, self.max_iterations + 1):
             parts = [self._residuals(c, obs[c.name], pts, t, centre) for c in cams]
@@ -270,12 +271,13 @@ class RootRefiner:
         """Root position given ``observations`` {camera: SilhouetteObservation or None} and
         ``body_points`` (N, 3): body surface points relative to the root, world axes."""
         pts = np.asarray(body_points, dtype=float).reshape(-1, 3)
+        centre = pts.mean(axis=0)  # of the whole body: it sets each view's depth
         if self.use == "box":
             pts = _convex_subset(pts)
         cams = [c for c in cameras if observations.get(c.name) is not None]
         if not cams:
             raise PipelineError("no view with a silhouette to place the body")
-        t, residuals, iterations = self._solve(cams, observations, pts, initial)
+        t, residuals, iterations = self._solve(cams, observations, pts, initial, centre)
         dropped = []
         # Leave-one-out while some view disagrees with the others and ≥ 2 would remain.
         while len(cams) >= 3 and max(residuals.values()) > self.outlier_residual:
@@ -283,7 +285,7 @@ class RootRefiner:
             for c in cams:
                 rest = [k for k in cams if k is not c]
                 try:
-                    trial = self._solve(rest, observations, pts, t)
+                    trial = self._solve(rest, observations, pts, t, centre)
                 except PipelineError:
                     continue
                 trials.append((max(trial[1].values()), c, rest, trial))
@@ -298,7 +300,7 @@ class RootRefiner:
         all_residuals = dict(residuals)
         for name in dropped:
             cam = next(c for c in cameras if c.name == name)
-            r, _ = self._residuals(cam, observations[name], pts, t, pts.mean(axis=0))
+            r, _ = self._residuals(cam, observations[name], pts, t, centre)
             all_residuals[name] = float(np.sqrt(np.mean(r**2))) if r.size else 0.0
         return RootFit(t, all_residuals, [c.name for c in cams], dropped, iterations)
 

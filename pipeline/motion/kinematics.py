@@ -75,17 +75,32 @@ def _channels(motion: Motion, name: str, dofs, n_frames) -> np.ndarray:
     return np.asarray(values, dtype=float)
 
 
+def _constant(values) -> bool:
+    """Whether every frame of (F, …) ``values`` is the first (of several)."""
+    return len(values) > 1 and bool(np.all(values == values[:1]))
+
+
 def local_rotations(skeleton: Skeleton, motion: Motion) -> tuple[list[str], np.ndarray]:
     """Per-segment channel rotations L = C·M·C⁻¹ in the parent's frame, (F, J, 3, 3)."""
+    names, out, _ = _local_rotations(skeleton, motion)
+    return names, out
+
+
+def _local_rotations(skeleton: Skeleton, motion: Motion):
+    """:func:`local_rotations` and, per segment, whether its channels are the same in every
+    frame: such a segment is computed once (candidates of one limb leave the rest alike)."""
     names = ["root", *skeleton.topological_order()]
     n = motion.n_frames
     out = np.empty((n, len(names), 3, 3))
+    constant = np.zeros(len(names), dtype=bool)
     for j, name in enumerate(names):
         dofs = skeleton.dofs(name)
         c = axis_matrix(skeleton, name)
-        m = _channel_rotation(dofs, _channels(motion, name, dofs, n))
+        values = _channels(motion, name, dofs, n)
+        constant[j] = _constant(values)
+        m = _channel_rotation(dofs, values[:1] if constant[j] else values)
         out[:, j] = c @ m @ c.T
-    return names, out
+    return names, out, constant
 
 
 def root_translation(skeleton: Skeleton, motion: Motion) -> np.ndarray:
@@ -106,7 +121,7 @@ def forward_kinematics(skeleton: Skeleton, motion: Motion, scale: float | None =
     ``scale`` converts ASF lengths to output units; the default is metres.
     """
     scale = skeleton.scale if scale is None else scale
-    names, local = local_rotations(skeleton, motion)
+    names, local, constant = _local_rotations(skeleton, motion)
     n, count = motion.n_frames, len(names)
     index = {name: j for j, name in enumerate(names)}
     parents_of = skeleton.parents
@@ -116,14 +131,29 @@ def forward_kinematics(skeleton: Skeleton, motion: Motion, scale: float | None =
     ends = np.empty((n, count, 3))
     rotations[:, 0] = local[:, 0]
     starts[:, 0] = ends[:, 0] = root_translation(skeleton, motion) * scale
+    # a bone whose chain up to the root is alike in every frame is posed once, for frame 0
+    alike = np.zeros(count, dtype=bool)
+    alike[0] = constant[0] and _constant(starts[:, 0])
     for j in range(1, count):
         name = names[j]
         bone = skeleton.bones[name]
         p = parents[j]
+        values = _channels(motion, name, bone.dofs, n)
+        alike[j] = alike[p] and constant[j] and (values.shape[1] == 0 or _constant(values))
+        if alike[j]:
+            g = rotations[:1, p] @ local[:1, j]
+            rotations[:, j] = g
+            start = ends[:1, p]
+            length = bone.length + (values[:1, bone.dofs.index("l")][:, None] if "l" in bone.dofs else 0.0)
+            if any(d in TRANSLATION_DOFS for d in bone.dofs):
+                offset = _channel_vector(bone.dofs, values[:1]) @ axis_matrix(skeleton, name).T
+                start = start + np.einsum("fij,fj->fi", g, offset) * scale
+            starts[:, j] = start
+            ends[:, j] = start + (g @ bone.direction) * length * scale
+            continue
         g = rotations[:, p] @ local[:, j]
         rotations[:, j] = g
         start = ends[:, p]
-        values = _channels(motion, name, bone.dofs, n)
         if any(d in TRANSLATION_DOFS for d in bone.dofs):
             offset = _channel_vector(bone.dofs, values) @ axis_matrix(skeleton, name).T
             start = start + np.einsum("fij,fj->fi", g, offset) * scale

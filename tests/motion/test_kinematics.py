@@ -43,6 +43,32 @@ def test_fk_matches_reference_on_unseen_skeletons_and_takes(tmp_path, seed, radi
     assert _check_against_reference(tmp_path, asf_text, amc_text) < 1e-9
 
 
+@pytest.mark.parametrize("varying", ["lfemur", "root", "none"])
+def test_fk_of_frames_that_differ_in_one_limb_equals_fk_frame_by_frame(tmp_path, varying):
+    """Frames alike but for one segment's channels (a limb's candidates) are posed once for
+    the rest of the body: the answer is the same as posing every frame on its own."""
+    from pipeline.motion.acclaim import Motion
+
+    asf_text = scrambled_skeleton_text(ASSETS / "cmu" / "12.asf", 4)
+    amc_text = random_motion_text(asf_text, 6, 4)
+    (tmp_path / "s.asf").write_text(asf_text)
+    (tmp_path / "m.amc").write_text(amc_text)
+    skel = read_asf(tmp_path / "s.asf")
+    random = read_amc(tmp_path / "m.amc", skel)
+    channels = {name: np.repeat(v[:1], 6, axis=0) for name, v in random.channels.items()}
+    if varying != "none":
+        channels[varying] = random.channels[varying].copy()
+    motion = Motion(random.frame_ids.copy(), channels)
+    pose = forward_kinematics(skel, motion)
+    for f in range(6):
+        one = forward_kinematics(skel, motion.select([f]))
+        assert np.array_equal(pose.rotations[f], one.rotations[0])
+        assert np.allclose(pose.ends[f], one.ends[0], rtol=0, atol=1e-12)
+    if varying == "lfemur":  # the limb moved, the other leg did not
+        j, k = pose.index("ltibia"), pose.index("rtibia")
+        assert np.ptp(pose.ends[:, j], axis=0).max() > 1e-3 and np.ptp(pose.ends[:, k], axis=0).max() == 0
+
+
 def test_rest_pose_is_bone_directions_times_lengths(tmp_path):
     skel = read_asf(ASSETS / "cmu" / "12.asf")
     text = "1\n"  # one frame, every channel zero
