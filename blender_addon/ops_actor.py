@@ -2,16 +2,14 @@
 
 "Build Actor" turns the selected mesh or point-cloud object into a rigged, skinned actor:
 the object is written to a temporary file (world coordinates) and
-``python -m pipeline actor build`` runs with the pipeline's interpreter (the fitter needs
-SciPy, which Blender's Python lacks; bone heat and actor.blend run in further Blender
-children there, so a crash cannot take the user's Blender down). The new armature, its skinned
+``python -m pipeline actor build`` runs in a child process (:mod:`.child_process`; bone
+heat and actor.blend run in further Blender children there, so a crash cannot take the
+user's Blender down). The new armature, its skinned
 mesh and the bind action are then appended from ACTOR_DIR/actor.blend into the scene.
 """
 
 from __future__ import annotations
 
-import os
-import subprocess
 import tempfile
 from pathlib import Path
 
@@ -38,6 +36,13 @@ def object_geometry(obj):
     tris = np.empty(3 * len(mesh.loop_triangles), dtype=np.int64)
     mesh.loop_triangles.foreach_get("vertices", tris)
     return vertices, tris.reshape(-1, 3)
+
+
+def default_template_asf() -> Path:
+    """The template skeleton shipped with the add-on (the repository's, in a checkout)."""
+    from .child_process import package_root
+
+    return package_root() / "assets" / "cmu" / "02.asf"
 
 
 def build_command(python, geometry_path, is_scan, asf, out, weights, up, front, overwrite=False) -> list[str]:
@@ -85,7 +90,9 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     asf_path: StringProperty(
-        name="Template ASF", subtype="FILE_PATH", description="CMU-style skeleton whose hierarchy and DOFs to keep"
+        name="Template ASF",
+        subtype="FILE_PATH",
+        description="CMU-style skeleton whose hierarchy and DOFs to keep; empty: the bundled CMU subject 02",
     )
     directory: StringProperty(
         name="Actor Folder", subtype="DIR_PATH", description="ACTOR_DIR to write: a new or empty folder"
@@ -121,12 +128,14 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
         errors = pipeline_module("core.errors")
         outputs = pipeline_module("core.outputs")
         pointcloud = pipeline_module("scan.pointcloud")
-        from .ops_capture import _package_root, pipeline_python
+        from . import child_process
+        from .ops_capture import pipeline_python
 
         obj = context.active_object
-        if not self.asf_path or not self.directory:
-            self.report({"ERROR"}, "set the template ASF and the actor folder")
+        if not self.directory:
+            self.report({"ERROR"}, "set the actor folder")
             return {"CANCELLED"}
+        asf = bpy.path.abspath(self.asf_path) if self.asf_path else str(default_template_asf())
         out = Path(bpy.path.abspath(self.directory)).resolve()
         if out.name == "":
             self.report({"ERROR"}, "the actor folder needs a name")
@@ -153,17 +162,14 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
                 pipeline_python(context),
                 path,
                 is_scan,
-                bpy.path.abspath(self.asf_path),
+                asf,
                 out,
                 self.weight_method.lower(),
                 self.up_axis,
                 self.front_axis,
                 self.overwrite,
             )
-            env = dict(os.environ)
-            root = str(_package_root())
-            env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
-            proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
+            proc = child_process.run(cmd, capture_output=True, text=True)
         for line in proc.stdout.splitlines():
             print(line)
         if proc.returncode != 0:

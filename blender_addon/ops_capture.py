@@ -1,8 +1,8 @@
 """Capture from the Mocap panel: run the external pipeline, then apply the take.
 
-The pipeline needs scikit-learn and OpenCV, which Blender's own Python lacks, so
-"Capture" starts ``python -m pipeline capture …`` with the interpreter set in the add-on
-preferences (default: the project's ``.venv``), follows its progress lines without
+"Capture" starts ``python -m pipeline capture …`` in a child process
+(:mod:`.child_process`: Blender's own Python with the extension's wheels, a checkout's
+``.venv``, or the interpreter set in the add-on preferences), follows its progress lines without
 blocking the UI, can be cancelled with Esc, and finally keys the result on the armature.
 In background mode (``blender --background``) the same operator simply waits.
 """
@@ -10,37 +10,24 @@ In background mode (``blender --background``) the same operator simply waits.
 from __future__ import annotations
 
 import json
-import os
 import queue
 import re
 import subprocess
-import sys
 import threading
 from pathlib import Path
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
+from . import child_process
 from ._core import pipeline_module
+from .child_process import default_python
 
 _PROGRESS_RE = re.compile(r"(\d+)/(\d+)")
 
 
-def _package_root() -> Path:
-    """The folder holding ``pipeline`` and ``blender_addon`` (repo root or extension dir)."""
-    return Path(__file__).resolve().parents[1]
-
-
 def _addon_name() -> str:
     return __package__.rpartition(".")[0] or __package__
-
-
-def default_python() -> str:
-    root = _package_root()
-    for candidate in (root / ".venv" / "bin" / "python", root / ".venv" / "Scripts" / "python.exe"):
-        if candidate.exists():
-            return str(candidate)
-    return sys.executable
 
 
 class MocapPreferences(bpy.types.AddonPreferences):
@@ -51,7 +38,8 @@ class MocapPreferences(bpy.types.AddonPreferences):
         subtype="FILE_PATH",
         default="",
         description="Interpreter with numpy, scipy, scikit-learn and OpenCV that runs the "
-        "capture pipeline; empty: the project's .venv",
+        "capture pipeline; empty: Blender's own Python with the extension's wheels (from a "
+        "repository checkout: its .venv)",
     )
 
     def draw(self, context):
@@ -330,12 +318,7 @@ class MOCAP_OT_capture(bpy.types.Operator):
         )
 
     def _start(self, command):
-        env = dict(os.environ)
-        root = str(_package_root())
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
-        return subprocess.Popen(
-            command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
-        )
+        return child_process.start(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
 
     def _finish(self, context, returncode, lines):
         if returncode != 0:
