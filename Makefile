@@ -35,13 +35,11 @@ demo: $(STAMP)
 bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
-# Builds the Blender extension zip into dist/ and validates it with Blender's own tool.
-BL_EXT := $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
-
+# Stages the Blender extension in build/extension/ (the add-on, the pipeline, the template
+# skeleton and the run-time wheels, downloaded once into build/wheels/), then builds
+# dist/silhouette_mocap-0.1.0.zip and validates it with Blender's own tool (inside bpy).
 extension: $(STAMP)
-	rm -rf dist && mkdir -p dist
-	$(PY) $(BL_EXT) build --source-dir . --output-dir dist
-	$(PY) $(BL_EXT) validate dist/*.zip
+	$(PY) tools/build_extension.py --stage build/extension --cache build/wheels --out dist
 
 clean:
 	rm -rf out dist build .pytest_cache

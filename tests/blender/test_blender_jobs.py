@@ -1,7 +1,12 @@
-import pytest
-from support import ASSETS, run_bpy
+import json
+import os
+import subprocess
+import sys
 
-from pipeline.core.blender_jobs import run_blender_job
+import pytest
+from support import ASSETS, REPO, linked_venv, run_bpy
+
+from pipeline.core.blender_jobs import BLENDER_BINARY_ENV, run_blender_job
 from pipeline.core.errors import PipelineError
 from pipeline.demo import Step, StepRunner
 
@@ -57,3 +62,54 @@ def test_step_runner_reuses_finished_steps(tmp_path):
     (tmp_path / "a.txt").unlink()
     StepRunner(tmp_path).run(steps)
     assert calls == ["a", "b", "a", "b", "a", "b", "a", "b"]
+
+
+_JOB_IN = """
+import json, sys
+sys.path.insert(0, {repo!r})
+from pipeline.core.blender_jobs import run_blender_job
+from pipeline.core.errors import PipelineError
+try:
+    print(json.dumps({{"result": run_blender_job({target!r}, echo=False, **{kwargs!r})}}))
+except PipelineError as exc:
+    print(json.dumps({{"error": str(exc)}}))
+"""
+
+
+def _job_without_bpy(tmp_path, target, binary=None, **kwargs):
+    """A Blender job run by a pipeline on an interpreter that has numpy but no bpy module,
+    as Blender's own Python is; ``binary`` the Blender executable it is given."""
+    python = linked_venv(tmp_path / "no-bpy", "numpy")
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", BLENDER_BINARY_ENV)}
+    if binary:
+        env[BLENDER_BINARY_ENV] = str(binary)
+    code = _JOB_IN.format(repo=str(REPO), target=target, kwargs=kwargs)
+    proc = subprocess.run([str(python), "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_without_bpy_or_a_blender_executable_a_job_says_what_it_needs(tmp_path):
+    out = _job_without_bpy(tmp_path, "scene_jobs:import_motion_to_blend", amc="x.amc", blend="x.blend")
+    assert "no bpy module" in out["error"] and BLENDER_BINARY_ENV in out["error"]
+    assert "\n" not in out["error"]
+
+
+def test_without_bpy_a_job_runs_in_the_blender_executable(tmp_path):
+    # A stand-in for Blender's executable (none is installed here, only the bpy module):
+    # it takes Blender's command line and runs the --python-expr in the bpy interpreter,
+    # so the expression, the result line and the exit code are the real ones.
+    binary = tmp_path / "blender"
+    binary.write_text(
+        "#!/bin/sh\n"
+        f'while [ $# -gt 0 ]; do [ "$1" = --python-expr ] && exec "{sys.executable}" -c "$2"; shift; done\n'
+        "exit 9\n"
+    )
+    binary.chmod(0o755)
+    blend = tmp_path / "walk.blend"
+    walk = str(ASSETS / "cmu" / "02_01.amc")
+    ok = _job_without_bpy(tmp_path, "scene_jobs:import_motion_to_blend", binary, amc=walk, blend=str(blend))
+    assert blend.is_file() and ok["result"]["frame_end"] - ok["result"]["frame_start"] + 1 == 343
+    missing = str(tmp_path / "none.amc")
+    bad = _job_without_bpy(tmp_path / "2", "scene_jobs:import_motion_to_blend", binary, amc=missing, blend="x.blend")
+    assert "none.amc" in bad["error"], bad

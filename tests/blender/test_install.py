@@ -9,7 +9,6 @@ The Blender user folders live in the test's temporary HOME.
 
 from __future__ import annotations
 
-import importlib.metadata
 import json
 import os
 import re
@@ -19,38 +18,12 @@ import textwrap
 import zipfile
 
 import numpy as np
-from support import ASSETS, REPO, RESULT_MARK
+from support import ASSETS, REPO, RESULT_MARK, linked_venv
 
 from pipeline.cameras.calibration import load_calibration
 
 CALIB = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
 WHEEL_CACHE = REPO / "build" / "wheels"  # downloaded once, reused (gitignored)
-
-
-def _closure(name: str, seen: set[str]) -> set[str]:
-    """``name`` and every distribution it requires (markers with extras skipped)."""
-    key = re.sub(r"[-_.]+", "-", name).lower()
-    if key in seen:
-        return seen
-    seen.add(key)
-    for req in importlib.metadata.distribution(name).requires or []:
-        if "extra ==" not in req:
-            _closure(re.match(r"[A-Za-z0-9_.\-]+", req).group(0), seen)
-    return seen
-
-
-def bpy_only_python(root):
-    """A new venv whose site-packages links bpy and its own dependencies, nothing else."""
-    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(root)], check=True, timeout=120)
-    (site,) = (root / "lib").glob("python3.*/site-packages")
-    for name in sorted(_closure("bpy", set())):
-        dist = importlib.metadata.distribution(name)
-        tops = {f.parts[0] for f in dist.files if f.parts[0] not in ("..", "__pycache__")}
-        for top in tops:
-            source = dist.locate_file(top)
-            if source.exists() and not (site / top).exists():
-                (site / top).symlink_to(source)
-    return root / "bin" / "python"
 
 
 def run_stock(python, home, script, timeout=900):
@@ -153,7 +126,7 @@ def test_the_zip_installs_and_captures_in_a_blender_with_nothing_else(tmp_path):
     assert not any(re.search(r"/(numpy|opencv_contrib_python)-", n) for n in wheels), wheels
     assert "assets/cmu/02.asf" in names and "assets/cmu/ATTRIBUTION.md" in names
 
-    python = bpy_only_python(tmp_path / "stock")
+    python = linked_venv(tmp_path / "stock", "bpy")  # bpy, numpy, requests…: nothing else
     home = tmp_path / "home"
     (home / "work").mkdir(parents=True)
     script = _SESSION

@@ -6,8 +6,10 @@ test instead of killing the whole run.
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -95,3 +97,31 @@ def write_masks(dataset, folder, limit):
         (folder / cam).mkdir(parents=True)
         for fid, mask in list(zip(dataset.frame_ids, dataset.masks(cam)))[:limit]:
             cv2.imwrite(str(folder / cam / f"{int(fid):05d}.png"), mask)
+
+
+def _closure(name: str, seen: set[str]) -> set[str]:
+    """``name`` and every distribution it requires (requirements of extras skipped)."""
+    key = re.sub(r"[-_.]+", "-", name).lower()
+    if key not in seen:
+        seen.add(key)
+        for req in importlib.metadata.distribution(name).requires or []:
+            if "extra ==" not in req:
+                _closure(re.match(r"[A-Za-z0-9_.\-]+", req).group(0), seen)
+    return seen
+
+
+def linked_venv(root, *distributions):
+    """A new virtual environment holding only ``distributions`` and what they require,
+    linked from this environment's site-packages; its interpreter's path."""
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(root)], check=True, timeout=120)
+    (site,) = (Path(root) / "lib").glob("python3.*/site-packages")
+    names = set()
+    for name in distributions:
+        _closure(name, names)
+    for name in sorted(names):
+        dist = importlib.metadata.distribution(name)
+        for top in {f.parts[0] for f in dist.files if f.parts[0] not in ("..", "__pycache__")}:
+            source = dist.locate_file(top)
+            if source.exists() and not (site / top).exists():
+                (site / top).symlink_to(source)
+    return Path(root) / "bin" / "python"
