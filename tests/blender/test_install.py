@@ -92,6 +92,14 @@ for cam in d.camera_names:
         cv2.imwrite(str(Path({str(masks)!r}) / cam / f"{{int(fid):05d}}.png"), mask)
 '''
 assert subprocess.run([python, "-c", write], cwd=out["root"], env=env).returncode == 0
+# The person segmenter's model (inside mediapipe's wheel) and the scan's packages load too.
+others = '''
+import numpy as np, skimage.measure, fast_simplification
+from pipeline.capture.person_segmentation import PersonSegmenter
+print(PersonSegmenter().probability("cam", np.zeros((120, 160, 3), np.uint8)).shape)
+'''
+proc = subprocess.run([python, "-c", others], cwd=out["root"], env=env, capture_output=True, text=True)
+out["segmenter"] = proc.stdout.strip().splitlines()[-1:] or proc.stderr[-2000:]
 
 for o in list(bpy.context.view_layer.objects.selected):
     o.select_set(False)
@@ -152,6 +160,7 @@ def test_the_zip_installs_and_captures_in_a_blender_with_nothing_else(tmp_path):
     assert result["rig"]["type"] == "ARMATURE" and result["rig"]["bones"] >= 25
     assert result["rig"]["skinned"] and result["rig"]["skinned"][0] >= 25
 
+    assert result["segmenter"] == ["(120, 160)"], result["segmenter"]
     assert result["capture"] == ["FINISHED"]
     take = result["take"]
     assert take["type"] == "ARMATURE" and take["action"] == "take" and take["curves"] > 50
