@@ -1,10 +1,10 @@
 """Capture from the Mocap panel: run the external pipeline, then apply the take.
 
-"Capture" starts ``python -m pipeline capture …`` in a child process
-(:mod:`.child_process`: Blender's own Python with the extension's wheels, a checkout's
-``.venv``, or the interpreter set in the add-on preferences), follows its progress lines without
-blocking the UI, can be cancelled with Esc, and finally keys the result on the armature.
-In background mode (``blender --background``) the same operator simply waits.
+"Capture" starts ``python -m pipeline capture …`` in a child process (:mod:`.child_process`:
+Blender's own Python with the extension's wheels, a checkout's ``.venv``, or the interpreter
+set in the add-on preferences), follows its progress lines without blocking the UI, can be
+cancelled with Esc, and finally keys the result on the armature. In background mode
+(``blender --background``) the same operator simply waits.
 """
 
 from __future__ import annotations
