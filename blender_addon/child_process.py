@@ -50,9 +50,10 @@ def environment(python: str) -> dict:
     """The child's environment for running ``python -m pipeline …``."""
     env = dict(os.environ)
     paths = [str(package_root())]
-    if os.path.abspath(python) == os.path.abspath(sys.executable):
-        # Blender's own Python: the wheels are the only SciPy/OpenCV it has. Another
-        # interpreter (the preference, a .venv) brings its own packages.
+    if (package_root() / "wheels").is_dir() and os.path.abspath(python) == os.path.abspath(sys.executable):
+        # Installed from the zip, on Blender's own Python: the wheels are the only SciPy and
+        # OpenCV it has. Another interpreter (the preference, a checkout's .venv) brings its
+        # own packages, which other extensions' wheels must not shadow.
         paths += wheels_site_packages()
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [*paths, env.get("PYTHONPATH")]))
     if bpy.app.binary_path:
