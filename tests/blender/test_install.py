@@ -106,13 +106,15 @@ for o in list(bpy.context.view_layer.objects.selected):
 bpy.context.view_layer.objects.active = None
 out["capture"] = list(bpy.ops.mocap.capture(
     model=str(Path(WORK) / "model"), cameras=CALIB, input_kind="MASKS", input_path=str(masks),
-    out=str(Path(WORK) / "take"), refine=False))
+    out=str(Path(WORK) / "take"), refine=True, refine_passes=1, refine_search=False))
 take = bpy.context.active_object
 from bpy_extras import anim_utils
 bag = anim_utils.action_get_channelbag_for_slot(take.animation_data.action, take.animation_data.action_slot)
 out["take"] = {"type": take.type, "action": take.animation_data.action.name,
                "keys": sorted({int(k.co[0]) for fc in bag.fcurves for k in fc.keyframe_points}),
                "curves": len(bag.fcurves)}
+quality = json.loads((Path(WORK) / "take" / "quality.json").read_text())
+out["iou"] = quality["summary"]["iou"]["overall"]
 emit(out)
 """
 
@@ -165,3 +167,5 @@ def test_the_zip_installs_and_captures_in_a_blender_with_nothing_else(tmp_path):
     take = result["take"]
     assert take["type"] == "ARMATURE" and take["action"] == "take" and take["curves"] > 50
     assert len(take["keys"]) == 6, take["keys"]
+    # the refined actor covers the silhouettes it was captured from (0.84 when written)
+    assert result["iou"] > 0.6, result["iou"]
