@@ -140,7 +140,7 @@ class _View:
     def coverage(self, pixels):
         """Distance (units) from each contour pixel to the nearest projected point, the
         index of that point and the unit direction from the contour pixel to it."""
-        dist, idx = cKDTree(pixels).query(self.contour, k=1)
+        dist, idx = _nearest(pixels, self.contour)
         diff = pixels[idx] - self.contour
         norm = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
         return dist / self.unit, idx, diff / norm[:, None]
@@ -624,7 +624,7 @@ class SilhouetteRefiner:
             cost += np.sum(value**2, axis=1) / p
             c = self.coverage_weight / max(len(view.contour), 1)
             for i in range(len(keep)):
-                d = np.minimum(rest, cKDTree(pix[i]).query(view.contour, k=1)[0]) / view.unit
+                d = np.minimum(rest, _nearest(pix[i], view.contour)[0]) / view.unit
                 cost[i] += c * np.sum(_saturate(d, s)[0] ** 2)
         return xs[keep[int(np.argmin(cost))]]
 
@@ -902,7 +902,14 @@ def _rest_coverage(view, fixed):
     search does not move), in pixels; infinite without any."""
     if not len(fixed):
         return np.full(len(view.contour), np.inf)
-    return cKDTree(view.camera.project(fixed)).query(view.contour, k=1)[0]
+    return _nearest(view.camera.project(fixed), view.contour)[0]
+
+
+def _nearest(points, queries):
+    """Distance from each query to its nearest point, and that point's index. A tree is
+    built for every evaluation and queried a few hundred times: unbalanced, uncompacted
+    nodes build about a fifth faster and find the same neighbours."""
+    return cKDTree(points, balanced_tree=False, compact_nodes=False).query(queries, k=1)
 
 
 def _saturate(distances, s):
