@@ -8,17 +8,24 @@ and JPEG. Take A's photographs include colour-close regions (rocket: dark blue-g
 like the shirt and trousers; gravel: grey like the trousers; coffee: browns like skin).
 
 Methods:
-- ``plate_basic``: the plate subtraction as it was (fixed noise model, no edge refinement);
-- ``plate``: per-frame adaptive noise + GrabCut edge refinement (the default now);
-  ``_noshadow``: the same without Horprasert shadow suppression (which takes the dark
-  clothes over a darker background of the same hue for shadow);
+- ``plate_basic``: the plate subtraction of the first version (fixed noise model, no edge
+  refinement, Horprasert shadows);
+- ``plate_colourshadow_nogroup``: per-frame adaptive noise + GrabCut edge refinement, shadows
+  by brightness and chroma alone (Horprasert), pieces sized one by one: the default before
+  2026-12-18, bit for bit;
+- ``plate``: the default now: a shadow-like pixel is shadow only where the frame is the
+  plate dimmed by a smooth ratio (it keeps the plate's texture), and pieces of the mask a few
+  pixels apart are sized together; ``_colourshadow``: without the texture test;
+  ``_nogroup``: without the grouping; ``_noshadow``: without shadow suppression;
 - ``plate+hull``: then cut to the multi-view visual hull (pipeline.capture.visual_hull);
 - ``take_median``: no plate, per-pixel median over frames spread across the take (+ the
   same refinement); ``take_median+hull``: then the hull;
 - ``mediapipe_pose`` / ``mediapipe_selfie``: the learned segmenters of mediapipe 0.10.14
   (only when it is installed), on the full frame; ``+hull`` likewise.
 
-    python experiments/experiment_segmentation.py [--takes A B] [--methods ...]
+    python experiments/experiment_segmentation.py [--takes A B C] [--cases ...] [--methods ...]
+
+Take C (other photographs) is held out: it was not looked at while choosing the method.
 
 Results: out/bench/segmentation.json and a markdown table on stdout.
 """
@@ -47,7 +54,15 @@ CASES = {
     "no plate, bystander in cam 2": {"bystander": 1, "plate": False},
 }
 METHODS = {
-    "plate": ["plate_basic", "plate", "plate_noshadow", "plate_noshadow+hull"],
+    "plate": [
+        "plate_basic",
+        "plate_colourshadow_nogroup",
+        "plate",
+        "plate_colourshadow",
+        "plate_nogroup",
+        "plate_noshadow",
+        "plate+hull",
+    ],
     "no plate": [
         "take_median",
         "take_median_noshadow",
@@ -109,10 +124,19 @@ def with_hull(take, masks):
 def run(method, take):
     base = method.split("+")[0]
     if base == "plate_basic":
-        seg = BackgroundSegmenter(adaptive_noise=False, refine=None).fit_plates(dict(enumerate(take["plates"])))
+        seg = BackgroundSegmenter(adaptive_noise=False, refine=None, shadow_texture=False, group_size=0.0)
+        seg.fit_plates(dict(enumerate(take["plates"])))
         masks = segment_all(seg, take)
-    elif base in ("plate", "plate_noshadow"):
-        seg = BackgroundSegmenter(shadow_suppression=base == "plate")
+    elif base.startswith("plate"):
+        variants = set(base.split("_")[1:])
+        unknown = variants - {"colourshadow", "nogroup", "noshadow"}
+        if unknown:
+            raise SystemExit(f"unknown method {method}")
+        seg = BackgroundSegmenter(
+            shadow_suppression="noshadow" not in variants,
+            shadow_texture="colourshadow" not in variants,
+            group_size=0.0 if "nogroup" in variants else BackgroundSegmenter().group_size,
+        )
         masks = segment_all(seg.fit_plates(dict(enumerate(take["plates"]))), take)
     elif base in ("take_median", "take_median_noshadow"):
         masks = segment_all(take_median(take, shadow_suppression=base == "take_median"), take)
@@ -134,6 +158,7 @@ def main(argv=None):
     parser.add_argument("--takes", nargs="+", default=["A", "B"])
     parser.add_argument("--cases", nargs="+", default=list(CASES))
     parser.add_argument("--methods", nargs="+", default=None)
+    parser.add_argument("--name", default="segmentation", help="results file out/bench/NAME.json")
     args = parser.parse_args(argv)
     results = []
     rows = []
@@ -173,7 +198,7 @@ def main(argv=None):
     headers = ["case", "take", "method", "cam1", "cam2", "cam3", "cam4", "min", "flagged failed", "ms/image"]
     print()
     print(markdown_table(headers, rows))
-    write_results("segmentation", {"results": results})
+    write_results(args.name, {"results": results})
 
 
 if __name__ == "__main__":

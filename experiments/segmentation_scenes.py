@@ -35,6 +35,7 @@ LOOP_CENTRE = (-0.6, 0.2)
 # Backgrounds per take, one photograph per camera. Take "A": rocket (dark blue-grey
 # regions close to the shirt and trousers), the stereo motorcycle (clutter), gravel (grey
 # texture like the trousers), coffee (browns close to the skin). Take "B": other photos.
+# Take "C": a third set, for acceptance only.
 TAKES = {
     "A": {
         "backgrounds": ["rocket", "stereo_motorcycle", "gravel", "coffee"],
@@ -47,6 +48,15 @@ TAKES = {
         "motion": "02_01.amc",
         "frames": "5:305:10",
         "actor": "female",
+    },
+    # Held out: photographs not looked at while choosing a method on A and B, so its
+    # figures are the acceptance test (camera: a dark coat and tripod; moon: grey craters
+    # like the trousers; retina: dark reds; coins: dark grey ground).
+    "C": {
+        "backgrounds": ["camera", "moon", "retina", "coins"],
+        "motion": "02_01.amc",
+        "frames": "3:303:10",
+        "actor": "male",
     },
 }
 

@@ -12,15 +12,19 @@ exposure or lighting of the whole scene does not turn everything into foreground
 
 Shadow suppression follows Horprasert et al. (1999): with the brightness distortion
 α = (I·B)/(B·B) and the chromaticity distortion |I − αB|, a pixel that is darker than the
-background (``shadow_darkest`` ≤ α < 1) but of the same chroma is a shadow, i.e.
-background. The cost: clothes of the background's own hue, only darker, are taken for
-shadow; the cleanup's hole filling recovers small such patches.
+background (``shadow_darkest`` ≤ α < 1) but of the same chroma is shadow-like. Brightness
+and chroma alone take clothes of the background's own hue, only darker, for shadow; so a
+shadow-like pixel that would otherwise be foreground is shadow only where the frame is the
+plate dimmed by a smoothly varying ratio (``shadow_texture``, see
+:meth:`BackgroundSegmenter.shadow_residual`): a cast shadow keeps the plate's texture, a
+cloth replaces it.
 
 Cleanup: morphological opening (speckle) then closing (cracks), with sizes given as
 fractions of the image height so the behaviour does not depend on the resolution; keep
 the largest connected component plus any other at least ``keep_fraction`` of its size
-(an arm separated by a thin gap); fill holes smaller than ``hole_fraction`` of the
-silhouette. Real gaps (an arm on the hip shows the background through it) are larger and
+(an arm separated by a thin gap), pieces closer than ``group_size`` being sized together
+(a leg cut into pieces by cracks where it matches the background); fill holes smaller
+than ``hole_fraction`` of the silhouette. Real gaps (an arm on the hip shows the background through it) are larger and
 stay open, as they are in the training renders.
 
 Flags per mask: ``empty`` (no person), ``too_large`` (implausibly many foreground pixels:
@@ -141,12 +145,16 @@ class BackgroundSegmenter:
         shadow_suppression: bool = True,
         shadow_darkest: float = 0.35,
         shadow_chroma: float = 0.06,
+        shadow_texture: bool = True,
+        shadow_texture_limit: float = 6.0,
+        shadow_texture_scale: float = 0.004,
         compensate_illumination: bool = True,
         noise_floor: float = 2.0,
         edge_shake: float = 0.3,
         open_size: float = 0.004,
         close_size: float = 0.006,
         keep_fraction: float = 0.1,
+        group_size: float = 0.02,
         hole_fraction: float | None = 0.02,
         min_area_fraction: float = 0.0005,
         max_area_fraction: float = 0.6,
@@ -166,12 +174,16 @@ class BackgroundSegmenter:
         self.shadow_suppression = shadow_suppression
         self.shadow_darkest = shadow_darkest
         self.shadow_chroma = shadow_chroma
+        self.shadow_texture = shadow_texture
+        self.shadow_texture_limit = shadow_texture_limit
+        self.shadow_texture_scale = shadow_texture_scale
         self.compensate_illumination = compensate_illumination
         self.noise_floor = noise_floor
         self.edge_shake = edge_shake
         self.open_size = open_size
         self.close_size = close_size
         self.keep_fraction = keep_fraction
+        self.group_size = group_size
         self.hole_fraction = hole_fraction
         self.min_area_fraction = min_area_fraction
         self.max_area_fraction = max_area_fraction
@@ -301,6 +313,7 @@ class BackgroundSegmenter:
         diff = img - bg.image
         sigma2 = np.square(bg.sigma(self.noise_floor, self.edge_shake))
         z = np.einsum("hwc,hwc->hw", diff, diff) / sigma2
+        noise_scale = 1.0
         if self.adaptive_noise:
             # JPEG and the sensor make a frame differ from its plate by more than the
             # plate's own high-frequency content suggests; the frame itself tells by how much.
@@ -308,7 +321,8 @@ class BackgroundSegmenter:
             # changed, which must stay visible (flagged too_large), so it is left alone.
             ratio = float(np.median(z[::2, ::2])) / _CHI2_3_MEDIAN
             if 0 < ratio <= self.max_noise_gain**2:
-                z /= max(ratio, 1.0 / self.max_noise_gain**2)
+                noise_scale = max(ratio, 1.0 / self.max_noise_gain**2)
+                z /= noise_scale
         if self.shadow_suppression:
             alpha = np.einsum("hwc,hwc->hw", img, bg.image) / bg.norm2
             # |I − αB|² = |I|² − α²|B|² for the projection αB of I onto B.
@@ -316,9 +330,37 @@ class BackgroundSegmenter:
             limit2 = np.square(self.threshold) * sigma2
             same_chroma = (chroma2 < limit2) | (chroma2 < np.square(self.shadow_chroma * alpha) * bg.norm2)
             shadow = same_chroma & (alpha >= self.shadow_darkest) & (alpha < 1.0)
+            if self.shadow_texture:
+                # Only shadow-like pixels that would otherwise be foreground matter.
+                candidates = shadow & (z > self.threshold**2)
+                if candidates.any():
+                    residual = self.shadow_residual(img, bg, sigma2 * noise_scale)
+                    shadow &= ~candidates | (residual < self.shadow_texture_limit)
         else:
             shadow = np.zeros(z.shape, bool)
         return z, shadow
+
+    def shadow_residual(self, img, bg: _CameraBackground, sigma2) -> np.ndarray:
+        """How far the frame is from the plate dimmed by a smoothly varying ratio (H×W).
+
+        A cast shadow dims the light falling on the surface, so the frame is the plate
+        times a ratio that varies slowly (the penumbra) and keeps the plate's texture
+        (multiplicative, so camera gamma keeps it too); a cloth replaces the plate: its
+        folds and edges, or the plate texture it hides, are not explained by any smooth
+        ratio. Per pixel, the ratio is the local least-squares one, ``G*(I·B) / G*(B·B)``
+        with a Gaussian G of ``shadow_texture_scale`` × the image height; the residual
+        ``|I − ratio·B|²`` over the difference variance, averaged over a somewhat larger
+        Gaussian, is about 3 (χ² with 3 degrees of freedom) for a shadow. Where frame and
+        plate are both flat the test cannot tell (nor can anything local): such pixels
+        stay shadow.
+        """
+        height = img.shape[0]
+        scale = self.shadow_texture_scale * height
+        ratio = cv2.GaussianBlur(np.einsum("hwc,hwc->hw", img, bg.image), (0, 0), scale)
+        ratio /= cv2.GaussianBlur(bg.norm2, (0, 0), scale)
+        rest = img - ratio[..., None] * bg.image
+        energy = np.einsum("hwc,hwc->hw", rest, rest) / sigma2
+        return cv2.GaussianBlur(energy, (0, 0), 1.5 * scale)
 
     def foreground(self, camera: str, image) -> np.ndarray:
         """Raw foreground (bool, H×W) before cleanup."""
@@ -388,12 +430,18 @@ class BackgroundSegmenter:
         kernel = _odd_kernel(self.close_size, height)
         if kernel is not None:
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        grouping = mask
+        kernel = _odd_kernel(self.group_size, height) if self.group_size else None
+        if kernel is not None:
+            grouping = cv2.dilate(mask, kernel)
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(grouping, connectivity=8)
         if count <= 1:
             return np.zeros_like(mask)
-        areas = stats[1:, cv2.CC_STAT_AREA]
+        # Pieces a few pixels apart (a leg cut by a crack of colour-close background) are
+        # sized as one, by the area of the mask inside their dilated union.
+        areas = np.bincount(labels[mask > 0], minlength=count)[1:]
         keep = np.nonzero(areas >= self.keep_fraction * areas.max())[0] + 1
-        mask = np.isin(labels, keep).astype(np.uint8)
+        mask = (np.isin(labels, keep) & (mask > 0)).astype(np.uint8)
         if self.hole_fraction is None or self.hole_fraction > 0:
             mask = self._fill_holes(mask)
         return mask * 255

@@ -100,6 +100,50 @@ def test_clean_plate_with_shadow_and_noise(scene, background_seed):
     assert iou(mask_raw, truth) < iou(mask, truth) - 0.03
 
 
+def grain(seed, base) -> np.ndarray:
+    """A dark textured surface (gravel floor, woven cloth): ``base`` BGR times multi-scale grain."""
+    rng = np.random.default_rng(seed)
+    grain = np.zeros((H, W), np.float32)
+    for scale, amp in ((16, 0.10), (4, 0.20), (2, 0.12)):
+        small = rng.normal(0, 1, (H // scale + 2, W // scale + 2)).astype(np.float32)
+        grain += amp * cv2.resize(small, (W, H), interpolation=cv2.INTER_CUBIC)
+    return np.asarray(base, np.float32) * (1.0 + grain)[..., None]
+
+
+def _jpeg(image, quality=80):
+    ok, buf = cv2.imencode(".jpg", np.clip(image, 0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+
+
+@pytest.mark.parametrize("seed", [30, 40])
+def test_dark_textured_cloth_stays_and_its_textured_shadow_goes(seed):
+    # Dark blue-grey floor, a person in a cloth of the floor's hue at 0.6 of its brightness
+    # (so every cloth pixel is shadow-like in brightness and chroma), and a soft shadow
+    # halving the floor's light beside the feet; sensor noise and JPEG on frame and plate.
+    base = (75.0, 60.0, 55.0)
+    floor = grain(seed, base)
+    truth = person_mask(300, 100)
+    shade = np.zeros((H, W), np.float32)
+    cv2.ellipse(shade, (400, 428), (100, 18), 0, 0, 360, 1.0, -1)
+    shade = cv2.GaussianBlur(shade, (0, 0), 4)
+    frame = floor * (1.0 - 0.5 * shade)[..., None]
+    frame[truth] = grain(seed + 1, np.asarray(base) * 0.6)[truth]
+    rng = np.random.default_rng(seed)
+    frame = _jpeg(frame + rng.normal(0, 4, frame.shape))
+    plate = {"cam": _jpeg(floor + rng.normal(0, 4, floor.shape))}
+    in_shadow = (shade > 0.3) & ~truth
+
+    mask = BackgroundSegmenter().fit_plates(plate).segment("cam", frame)[0] > 0
+    assert iou(mask, truth) >= 0.9
+    assert mask[in_shadow].mean() < 0.05
+    # Brightness and chroma alone take the cloth for shadow; without suppression the
+    # shadow joins the person.
+    colour_only = BackgroundSegmenter(shadow_texture=False).fit_plates(plate).segment("cam", frame)[0]
+    assert iou(colour_only, truth) < 0.5
+    unsuppressed = BackgroundSegmenter(shadow_suppression=False).fit_plates(plate).segment("cam", frame)[0] > 0
+    assert unsuppressed[in_shadow].mean() > 0.5
+
+
 def seg_plates(seg):
     return {cam: bg.image.astype(np.uint8) for cam, bg in seg.backgrounds_.items()}
 
@@ -275,10 +319,12 @@ def test_grabcut_refinement_beats_the_plain_difference_on_colour_close_clothes(s
     frame = cv2.imdecode(buf, cv2.IMREAD_COLOR)
     plate = np.clip(bg + np.random.default_rng(5).normal(0, 4, bg.shape), 0, 255).astype(np.uint8)
     refined = BackgroundSegmenter().fit_plates({"cam": plate})
-    plain = BackgroundSegmenter(adaptive_noise=False, refine=None).fit_plates({"cam": plate})
+    plain = BackgroundSegmenter(refine=None).fit_plates({"cam": plate})
     a = iou(refined.segment("cam", frame)[0], truth)
     b = iou(plain.segment("cam", frame)[0], truth)
-    assert a >= 0.85 and a > b + 0.02, (a, b)
+    # The shadow test keeps the clothes over the block (see the dark-cloth test below), so
+    # what is left to the refinement is the boundary: JPEG ringing and the close colours.
+    assert a >= 0.95 and a > b + 0.01, (a, b)
 
 
 def test_background_from_the_whole_take_and_multi_view_stream(tmp_path):
