@@ -17,9 +17,10 @@ Methods:
   plate dimmed by a smooth ratio (it keeps the plate's texture), and pieces of the mask a few
   pixels apart are sized together; ``_colourshadow``: without the texture test;
   ``_nogroup``: without the grouping; ``_noshadow``: without shadow suppression;
+  ``_norefine``: without the GrabCut refinement (the cleaned difference);
 - ``plate+hull``: then cut to the multi-view visual hull (pipeline.capture.visual_hull);
 - ``take_median``: no plate, per-pixel median over frames spread across the take (+ the
-  same refinement); ``take_median+hull``: then the hull;
+  same refinement; the same suffixes as ``plate``); ``take_median+hull``: then the hull;
 - ``mediapipe_pose`` / ``mediapipe_selfie``: the learned segmenters of mediapipe 0.10.14
   (only when it is installed), on the full frame; ``+hull`` likewise.
 
@@ -61,10 +62,13 @@ METHODS = {
         "plate_colourshadow",
         "plate_nogroup",
         "plate_noshadow",
+        "plate_norefine",
         "plate+hull",
     ],
     "no plate": [
+        "take_median_colourshadow_nogroup",
         "take_median",
+        "take_median+hull",
         "take_median_noshadow",
         "take_median_noshadow+hull",
         "mediapipe_pose",
@@ -121,6 +125,19 @@ def with_hull(take, masks):
     return out, failed
 
 
+def variant_options(method, variants):
+    """BackgroundSegmenter options of a method name's suffixes (``plate_noshadow``...)."""
+    unknown = set(variants) - {"colourshadow", "nogroup", "noshadow", "norefine"}
+    if unknown:
+        raise SystemExit(f"unknown method {method}")
+    return {
+        "shadow_suppression": "noshadow" not in variants,
+        "shadow_texture": "colourshadow" not in variants,
+        "group_size": 0.0 if "nogroup" in variants else BackgroundSegmenter().group_size,
+        "refine": None if "norefine" in variants else "grabcut",
+    }
+
+
 def run(method, take):
     base = method.split("+")[0]
     if base == "plate_basic":
@@ -128,18 +145,10 @@ def run(method, take):
         seg.fit_plates(dict(enumerate(take["plates"])))
         masks = segment_all(seg, take)
     elif base.startswith("plate"):
-        variants = set(base.split("_")[1:])
-        unknown = variants - {"colourshadow", "nogroup", "noshadow"}
-        if unknown:
-            raise SystemExit(f"unknown method {method}")
-        seg = BackgroundSegmenter(
-            shadow_suppression="noshadow" not in variants,
-            shadow_texture="colourshadow" not in variants,
-            group_size=0.0 if "nogroup" in variants else BackgroundSegmenter().group_size,
-        )
+        seg = BackgroundSegmenter(**variant_options(method, base.split("_")[1:]))
         masks = segment_all(seg.fit_plates(dict(enumerate(take["plates"]))), take)
-    elif base in ("take_median", "take_median_noshadow"):
-        masks = segment_all(take_median(take, shadow_suppression=base == "take_median"), take)
+    elif base.startswith("take_median"):
+        masks = segment_all(take_median(take, **variant_options(method, base.split("_")[2:])), take)
     elif base.startswith("mediapipe_"):
         masks = mediapipe_masks(take, base.split("_")[1])
         if masks is None:
