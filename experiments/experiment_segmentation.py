@@ -26,7 +26,7 @@ Methods:
 
     python experiments/experiment_segmentation.py [--takes A B C] [--cases ...] [--methods ...]
 
-Take C (other photographs) is held out: it was not looked at while choosing the method.
+Takes C and D (other photographs) are held out: not looked at while choosing the method.
 
 Results: out/bench/segmentation.json and a markdown table on stdout.
 """

@@ -58,6 +58,15 @@ TAKES = {
         "frames": "3:303:10",
         "actor": "male",
     },
+    # A second held-out set, measured once after C with the method unchanged (grass: grey
+    # blades; clock: grey wall and dark hands; hubble_deep_field: near-black sky; cell: dark
+    # grey micrograph).
+    "D": {
+        "backgrounds": ["grass", "clock", "hubble_deep_field", "cell"],
+        "motion": "02_01.amc",
+        "frames": "7:307:10",
+        "actor": "male",
+    },
 }
 
 
