@@ -4,14 +4,14 @@
 the object is written to a temporary file (world coordinates) and
 ``python -m pipeline actor build`` runs with the pipeline's interpreter (the fitter needs
 SciPy, which Blender's Python lacks; bone heat and actor.blend run in further Blender
-children there, so a crash cannot take the user's Blender down). The new armature, its skinned
-mesh and the bind action are then appended from ACTOR_DIR/actor.blend into the scene.
+children there, so a crash cannot take the user's Blender down). It runs as Capture does
+(``child_jobs``): its stages in the status bar, Esc stops it and its Blender children, and
+the actor folder is written only when complete. The new armature, its skinned mesh and the
+bind action are then appended from ACTOR_DIR/actor.blend into the scene.
 """
 
 from __future__ import annotations
 
-import os
-import subprocess
 import tempfile
 from pathlib import Path
 
@@ -21,6 +21,7 @@ from bpy.props import BoolProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from ._core import expected_errors, pipeline_module
+from .child_jobs import PipelineJobOperator
 
 _AXES = [("AUTO", "Detect", "Detect from the body's shape")] + [
     (a, a, f"{a} axis") for a in ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
@@ -77,12 +78,13 @@ def append_actor(context, blend_path):
     return rig, [o for o in objects if o.type == "MESH"]
 
 
-class MOCAP_OT_build_actor(bpy.types.Operator):
+class MOCAP_OT_build_actor(PipelineJobOperator, bpy.types.Operator):
     """Fit the template skeleton inside the selected mesh or point cloud, skin it, and add the rigged actor"""
 
     bl_idname = "mocap.build_actor"
     bl_label = "Build Actor"
     bl_options = {"REGISTER", "UNDO"}
+    job_label = "Build Actor"
 
     asf_path: StringProperty(
         name="Template ASF", subtype="FILE_PATH", description="CMU-style skeleton whose hierarchy and DOFs to keep"
@@ -109,6 +111,8 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
         name="Hide Source", default=True, description="Hide the scanned object once the actor is added"
     )
 
+    _tmp = None
+
     @classmethod
     def poll(cls, context):
         obj = context.active_object
@@ -121,7 +125,7 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
         errors = pipeline_module("core.errors")
         outputs = pipeline_module("core.outputs")
         pointcloud = pipeline_module("scan.pointcloud")
-        from .ops_capture import _package_root, pipeline_python
+        from .ops_capture import pipeline_python
 
         obj = context.active_object
         if not self.asf_path or not self.directory:
@@ -139,43 +143,44 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
         vertices, faces = object_geometry(obj)
         is_scan = len(faces) == 0
         self.report({"INFO"}, f"Building actor from {obj.name} ({len(vertices)} {'points' if is_scan else 'vertices'})")
-        with tempfile.TemporaryDirectory(prefix="mocap-actor-") as tmp:
-            path = Path(tmp) / ("scan.ply" if is_scan else "mesh.obj")
-            try:
-                if is_scan:
-                    pointcloud.write_ply(path, vertices)
-                else:
-                    pointcloud.write_obj(path, vertices, faces)
-            except (errors.PipelineError, OSError) as exc:
-                self.report({"ERROR"}, str(exc))
-                return {"CANCELLED"}
-            cmd = build_command(
-                pipeline_python(context),
-                path,
-                is_scan,
-                bpy.path.abspath(self.asf_path),
-                out,
-                self.weight_method.lower(),
-                self.up_axis,
-                self.front_axis,
-                self.overwrite,
-            )
-            env = dict(os.environ)
-            root = str(_package_root())
-            env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
-            proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
-        for line in proc.stdout.splitlines():
-            print(line)
-        if proc.returncode != 0:
-            messages = [ln[len("error: ") :] for ln in proc.stderr.splitlines() if ln.startswith("error: ")]
-            self.report(
-                {"ERROR"},
-                messages[-1]
-                if messages
-                else f"actor build failed (exit {proc.returncode}): {proc.stderr.strip()[-300:]}",
-            )
+        # the geometry file lives as long as the job, which may outlast this call (modal)
+        self._tmp = tempfile.TemporaryDirectory(prefix="mocap-actor-")
+        path = Path(self._tmp.name) / ("scan.ply" if is_scan else "mesh.obj")
+        try:
+            if is_scan:
+                pointcloud.write_ply(path, vertices)
+            else:
+                pointcloud.write_obj(path, vertices, faces)
+        except (errors.PipelineError, OSError) as exc:
+            self.job_ended(context)
+            self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        for line in proc.stdout.splitlines():
+        self._source = obj.name
+        self._out = out
+        command = build_command(
+            pipeline_python(context),
+            path,
+            is_scan,
+            bpy.path.abspath(self.asf_path),
+            out,
+            self.weight_method.lower(),
+            self.up_axis,
+            self.front_axis,
+            self.overwrite,
+        )
+        return self.run_job(context, command)
+
+    def job_ended(self, context):
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+    def job_finished(self, context, job):
+        out = self._out
+        if job.returncode != 0:
+            self.report({"ERROR"}, f"Build Actor failed: {job.error_message()}")
+            return {"CANCELLED"}
+        for line in job.lines:
             if line.startswith(("actor:", "joints:", "bind pose:", "weights:")):
                 level = "WARNING" if "fallback" in line else "INFO"
                 self.report({level}, line)
@@ -184,8 +189,9 @@ class MOCAP_OT_build_actor(bpy.types.Operator):
             self.report({"ERROR"}, f"{out / 'actor.blend'} holds no armature")
             return {"CANCELLED"}
         rig["actor_dir"] = str(out)
-        if self.hide_source:
-            obj.hide_set(True)
+        source = bpy.data.objects.get(self._source)
+        if self.hide_source and source is not None:
+            source.hide_set(True)
         for other in context.view_layer.objects.selected:
             other.select_set(False)
         rig.select_set(True)

@@ -3,27 +3,21 @@
 The pipeline needs scikit-learn and OpenCV, which Blender's own Python lacks, so
 "Capture" starts ``python -m pipeline capture …`` with the interpreter set in the add-on
 preferences (default: the project's ``.venv``), follows its progress lines without
-blocking the UI, can be cancelled with Esc, and finally keys the result on the armature.
-In background mode (``blender --background``) the same operator simply waits.
+blocking the UI, can be cancelled with Esc (``child_jobs``), and finally keys the result on
+the armature. In background mode (``blender --background``) the same operator simply waits.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import queue
-import re
-import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ._core import pipeline_module
-
-_PROGRESS_RE = re.compile(r"(\d+)/(\d+)")
+from .child_jobs import PipelineJobOperator
 
 
 def _package_root() -> Path:
@@ -218,11 +212,12 @@ class MOCAP_OT_apply_take(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class MOCAP_OT_capture(bpy.types.Operator):
+class MOCAP_OT_capture(PipelineJobOperator, bpy.types.Operator):
     """Capture motion from calibrated footage with a trained actor model"""
 
     bl_idname = "mocap.capture"
     bl_label = "Capture"
+    job_label = "Capture"
 
     model: StringProperty(name="Model", subtype="DIR_PATH", description="Trained MODEL folder")
     cameras: StringProperty(
@@ -294,10 +289,6 @@ class MOCAP_OT_capture(bpy.types.Operator):
         "the wrong way stays so)",
     )
 
-    _process = None
-    _timer = None
-    _lines = None
-
     def invoke(self, context, event):
         return context.window_manager.invoke_props_dialog(self, width=420)
 
@@ -329,19 +320,9 @@ class MOCAP_OT_capture(bpy.types.Operator):
             bpy.path.abspath(self.out), outputs.VERB_CAPTURE, self.overwrite, "Take Folder", "tick Overwrite"
         )
 
-    def _start(self, command):
-        env = dict(os.environ)
-        root = str(_package_root())
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
-        return subprocess.Popen(
-            command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
-        )
-
-    def _finish(self, context, returncode, lines):
-        if returncode != 0:
-            errors = [ln for ln in lines if ln.startswith("error: ")]
-            message = errors[-1][len("error: ") :] if errors else (lines[-1] if lines else f"exit code {returncode}")
-            self.report({"ERROR"}, f"Capture failed: {message}")
+    def job_finished(self, context, job):
+        if job.returncode != 0:
+            self.report({"ERROR"}, f"Capture failed: {job.error_message()}")
             return {"CANCELLED"}
         take = Path(bpy.path.abspath(self.out)) / "capture.amc"
         try:
@@ -359,60 +340,7 @@ class MOCAP_OT_capture(bpy.types.Operator):
         except pipeline_module("core.errors").PipelineError as exc:
             self.report({"ERROR"}, f"Capture refused: {exc}")
             return {"CANCELLED"}
-        try:
-            process = self._start(command)
-        except Exception as exc:  # noqa: BLE001
-            self.report({"ERROR"}, f"Could not start the pipeline: {exc}")
-            return {"CANCELLED"}
-        if bpy.app.background or not context.window_manager.windows:
-            out, _ = process.communicate()
-            lines = [ln for ln in out.splitlines() if ln.strip()]
-            for line in lines:
-                print(line)
-            return self._finish(context, process.returncode, lines)
-        self._process = process
-        self._lines = []
-        self._queue = queue.Queue()
-        threading.Thread(target=self._pump, args=(process, self._queue), daemon=True).start()
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.progress_begin(0, 100)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
-
-    @staticmethod
-    def _pump(process, lines_queue):
-        for line in process.stdout:
-            lines_queue.put(line.rstrip("\n"))
-
-    def modal(self, context, event):
-        wm = context.window_manager
-        if event.type == "ESC":
-            self._process.terminate()
-            self._cleanup(context)
-            self.report({"WARNING"}, "Capture cancelled")
-            return {"CANCELLED"}
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        while not self._queue.empty():
-            line = self._queue.get()
-            self._lines.append(line)
-            match = _PROGRESS_RE.search(line)
-            if match and int(match.group(2)) > 0:
-                wm.progress_update(int(100 * int(match.group(1)) / int(match.group(2))))
-            context.workspace.status_text_set(f"Capture: {line[-120:]}")
-        if self._process.poll() is None:
-            return {"RUNNING_MODAL"}
-        self._cleanup(context)
-        return self._finish(context, self._process.returncode, self._lines)
-
-    def _cleanup(self, context):
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        wm.progress_end()
-        context.workspace.status_text_set(None)
+        return self.run_job(context, command)
 
 
 classes = (MocapPreferences, MOCAP_OT_apply_take, MOCAP_OT_capture)

@@ -1,7 +1,8 @@
 """The shared ground every stage stands on: the error family (:class:`PipelineError`),
 atomic writes and versioned JSON files, the rules of where a verb may write its outputs,
-progress lines, workers that end with their parent, rotation maths, the ASF/world axis
-convention, and the runner that calls Blender worker functions in a child process.
+progress lines, workers that end with their parent, child jobs followed and stopped,
+rotation maths, the ASF/world axis convention, and the runner that calls Blender worker
+functions in a child process.
 
 Takes nothing from the other stages; gives them these building blocks.
 """
@@ -25,7 +26,7 @@ from .outputs import (
     output_directory,
     write_marker,
 )
-from .processes import die_with_parent
+from .processes import ChildJob, die_with_parent, progress_fraction
 from .progress import Progress
 from .rotations import (
     angle_between,
@@ -40,6 +41,7 @@ from .rotations import (
 )
 
 __all__ = [
+    "ChildJob",
     "die_with_parent",
     "ASF_TO_WORLD",
     "MARKER",
@@ -65,6 +67,7 @@ __all__ = [
     "matrix_to_euler",
     "matrix_to_quaternion",
     "output_directory",
+    "progress_fraction",
     "project_to_rotation",
     "quaternion_to_matrix",
     "read_versioned_json",
