@@ -8,6 +8,8 @@ PANEL_OPERATORS = [
     ("export_anim.acclaim", "Export Acclaim", "EXPORT"),
     ("mocap.capture", "Capture", "REC"),
     ("mocap.apply_take", "Apply Take", "ACTION"),
+    ("export_anim.mocap_bvh", "Export Take BVH", "EXPORT"),
+    ("export_scene.mocap_fbx", "Export Take FBX", "EXPORT"),
     ("mocap.add_calibrated_cameras", "Add Calibrated Cameras", "CAMERA_DATA"),
     ("mocap.export_calibrated_cameras", "Export Calibrated Cameras", "EXPORT"),
     ("mocap.use_calibrated_camera", "Use Calibrated Camera", "VIEW_CAMERA"),

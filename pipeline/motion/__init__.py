@@ -7,7 +7,7 @@ Takes files and numbers; gives :class:`Skeleton`, :class:`Motion` and pose sets.
 
 from .acclaim import ROTATION_DOFS, TRANSLATION_DOFS, Motion, Skeleton, read_amc, read_asf, write_amc, write_asf
 from .armature_pose import rest_motion
-from .bvh import write_bvh
+from .bvh import BvhFile, read_bvh, write_bvh
 from .kinematics import (
     axis_matrix,
     forward_kinematics,
@@ -21,6 +21,8 @@ from .pose_mixing import TRUNK, body_parts, mix_pose_set, mix_rotations, part_in
 from .training_poses import PoseSet, concatenate, poses_from_motions, sample_synthetic_poses
 
 __all__ = [
+    "BvhFile",
+    "read_bvh",
     "MAJOR_BONES",
     "Motion",
     "PoseSet",
