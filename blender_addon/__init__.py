@@ -6,7 +6,7 @@ a broken optional dependency cannot stop the rest of the add-on from loading.
 
 import importlib
 
-_MODULES = ("ops_acclaim", "ops_capture", "ops_cameras", "ops_actor", "ops_export", "panel")
+_MODULES = ("ops_acclaim", "ops_capture", "ops_cameras", "ops_actor", "ops_export", "ops_footage", "panel")
 
 
 def _modules():

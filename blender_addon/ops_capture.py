@@ -184,6 +184,8 @@ def apply_take(context, filepath, fps=None):
         obj, target, motion, fps=fps, action_name=amc.parent.name or amc.stem, scene=context.scene
     )
     action.use_fake_user = True
+    # where the take came from: Show Footage finds its footage and masks there
+    action["mocap_take"] = str(amc.parent)
     return obj, action
 
 
@@ -280,6 +282,12 @@ class MOCAP_OT_capture(PipelineJobOperator, bpy.types.Operator):
         soft_max=6,
         description="Refinement passes over the take, forwards and backwards",
     )
+    show_footage: BoolProperty(
+        name="Show Footage",
+        default=True,
+        description="Afterwards, show the footage and the masks behind each calibrated camera "
+        "(the calibration's cameras are added if the scene has none)",
+    )
     refine_search: BoolProperty(
         name="Search",
         default=True,
@@ -331,7 +339,21 @@ class MOCAP_OT_capture(PipelineJobOperator, bpy.types.Operator):
             self.report({"ERROR"}, f"Capture finished but the take could not be applied: {exc}")
             return {"CANCELLED"}
         self.report({"INFO"}, f"Captured {action.name} onto {obj.name}")
+        if self.show_footage:
+            self._show_footage(context, take.parent)
         return {"FINISHED"}
+
+    def _show_footage(self, context, take_dir):
+        """The take's footage behind the cameras; a problem here is a warning, the take stands."""
+        from . import cameras_blender, ops_footage
+
+        try:
+            if not cameras_blender.calibrated_cameras(context.scene):
+                cameras_blender.load_into_scene(context.scene, bpy.path.abspath(self.cameras))
+        except Exception as exc:  # noqa: BLE001 - reported to the user, never a traceback
+            self.report({"WARNING"}, f"The take's cameras could not be added to show its footage: {exc}")
+            return
+        ops_footage.show_footage(self, context, str(take_dir), failure="WARNING")
 
     def execute(self, context):
         try:

@@ -8,6 +8,7 @@ PANEL_OPERATORS = [
     ("export_anim.acclaim", "Export Acclaim", "EXPORT"),
     ("mocap.capture", "Capture", "REC"),
     ("mocap.apply_take", "Apply Take", "ACTION"),
+    ("mocap.show_footage", "Show Footage", "IMAGE_BACKGROUND"),
     ("export_anim.mocap_bvh", "Export Take BVH", "EXPORT"),
     ("export_scene.mocap_fbx", "Export Take FBX", "EXPORT"),
     ("mocap.add_calibrated_cameras", "Add Calibrated Cameras", "CAMERA_DATA"),

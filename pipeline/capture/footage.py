@@ -468,8 +468,11 @@ class Footage:
                 else {"file": str(self._streams[cam.name].path), "decision": "unreadable"}
             )
             entry["offset_frames"] = self.offsets.get(cam.name, 0)
-            frames = self._streams[cam.name].frames
+            stream = self._streams[cam.name]
+            frames = stream.frames
             entry["frames"] = None if frames is None else len(frames)
+            # the take's number of the camera's first frame: where a viewer lines it up
+            entry["first_frame"] = frames[0] if frames else getattr(stream, "first_frame", None)
             if cam.name in self.references and entry.get("reference") is None:
                 entry["reference_unused"] = str(self.references[cam.name])
             cameras[cam.name] = entry
