@@ -193,10 +193,11 @@ def read_bvh(path) -> BvhFile:
             offset = [number("an offset") for _ in range(3)]
             expect("CHANNELS")
             count = int(number("a channel count"))
-            listed = [take("a channel")[0] for _ in range(count)]
-            bad = [c for c in listed if c not in _CHANNEL_NAMES]
+            listed = [take("a channel") for _ in range(count)]
+            bad = [(c, n) for c, n in listed if c not in _CHANNEL_NAMES]
             if bad:
-                raise FileFormatError(path, f"joint {name!r}: unknown channel {bad[0]!r}", line)
+                raise FileFormatError(path, f"joint {name!r}: unknown channel {bad[0][0]!r}", bad[0][1])
+            listed = [c for c, _ in listed]
             names.append(name)
             parents.append(stack[-1] if stack else -1)
             offsets.append(offset)

@@ -143,3 +143,27 @@ def test_convert_replaces_an_existing_bvh_only_with_overwrite(tmp_path):
     proc = run_cli("convert", asf, amc, out, "--overwrite")
     assert proc.returncode == 0, proc.stderr
     assert out.read_text().startswith("HIERARCHY")
+
+
+def test_read_bvh_gives_back_the_written_rotations_and_names_a_bad_line(tmp_path):
+    from pipeline.core.errors import FileFormatError
+    from pipeline.motion import read_bvh, write_bvh
+    from pipeline.motion.kinematics import local_rotations
+
+    skel = read_asf(ASSETS / "cmu" / "02.asf")
+    motion = read_amc(ASSETS / "cmu" / "02_01.amc", skel).select(np.arange(0, 60, 5))
+    write_bvh(skel, motion, tmp_path / "walk.bvh", fps=30)
+    bvh = read_bvh(tmp_path / "walk.bvh")
+    names, local = local_rotations(skel, motion)
+    assert bvh.n_frames == 12 and bvh.frame_time == pytest.approx(1 / 30) and set(bvh.names) == set(names)
+    for j, name in enumerate(names):
+        np.testing.assert_allclose(bvh.local_rotations(name), local[:, j], atol=1e-5)
+    lines = (tmp_path / "walk.bvh").read_text().splitlines()
+    at = next(i for i, line in enumerate(lines) if "CHANNELS 3" in line)
+    lines[at] = lines[at].replace("Zrotation", "Wrotation")
+    (tmp_path / "bad.bvh").write_text("\n".join(lines))
+    with pytest.raises(FileFormatError, match=rf"bad\.bvh:{at + 1}: joint '.*': unknown channel 'Wrotation'"):
+        read_bvh(tmp_path / "bad.bvh")
+    (tmp_path / "short.bvh").write_text("\n".join(lines[:-3]).replace("Wrotation", "Zrotation"))
+    with pytest.raises(FileFormatError, match="short.bvh: the motion holds"):
+        read_bvh(tmp_path / "short.bvh")
