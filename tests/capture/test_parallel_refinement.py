@@ -15,7 +15,7 @@ from support import ASSETS, REPO, ok, run_cli, write_masks
 
 from pipeline.capture import capture
 from pipeline.capture.parallel_refinement import OVERLAP, segment_ends
-from pipeline.core import PipelineError
+from pipeline.core import ChildJob, PipelineError
 from pipeline.render.dataset import open_dataset
 
 CALIB = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
@@ -142,3 +142,28 @@ def test_workers_below_one_are_refused(trained, tmp_path):
     with pytest.raises(PipelineError, match="--workers must be 1 or more"):
         capture(trained / "model", CALIB, tmp_path / "take", masks_dir=tmp_path, refine=True, workers=0)
     assert not (tmp_path / "take").exists()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_the_add_ons_stop_ends_a_parallel_capture_and_leaves_no_take(trained, tmp_path):
+    """The add-on's Esc signals the job's whole process group (``ChildJob.stop``): the
+    workers get SIGTERM as well as the capture."""
+    write_masks(open_dataset(trained / "test"), tmp_path / "masks", limit=40)
+    take = tmp_path / "take"
+    command = [sys.executable, "-m", "pipeline", "capture", str(trained / "model"), "--cameras", str(CALIB)]
+    command += ["--masks", str(tmp_path / "masks"), "--out", str(take), "--refine", "--workers", "2"]
+    job = ChildJob(command, cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        workers = _poll(lambda: len(_children(job.process.pid)) == 2 and _children(job.process.pid), 120, "two workers")
+        _poll(lambda: all(_cpu_seconds(w) > 1.0 for w in workers), 300, "the workers to refine")
+        job.stop()
+        while job.returncode is None:
+            job.poll(timeout=0.1)
+    finally:
+        if job.process.poll() is None:
+            job.process.kill()
+            job.process.wait()
+    assert job.returncode != 0 and not any("Traceback" in line for line in job.lines), job.lines[-20:]
+    _poll(lambda: not any(_alive(w) for w in workers), 30, "the workers to end")
+    assert not take.exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["masks"]  # no temporary take beside it
