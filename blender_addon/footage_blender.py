@@ -5,6 +5,8 @@ skeleton, frame by frame: the scene frame that holds the take's first frame show
 footage of that frame. Footage from image folders becomes an image sequence, a video a
 movie clip, and the masks the capture wrote (``TAKE_DIR/masks``) a second, fainter image
 sequence over it. Both sit behind the scene (depth Back), so the armature stays in front.
+Footage of another size that the capture placed by registration is drawn over the part of
+the camera frame it covers (``take_footage.blender_background_placement``).
 Images and clips made here carry the custom property ``mocap_take``, which is how showing
 a take again replaces them rather than piling up backgrounds.
 """
@@ -16,7 +18,7 @@ from pathlib import Path
 import bpy
 
 from ._core import pipeline_module
-from .cameras_blender import PROP, calibrated_cameras
+from .cameras_blender import PROP, calibrated_cameras, stored_calibration
 
 TAKE_PROP = "mocap_take"  # also the property Apply Take puts on the take's action
 
@@ -62,9 +64,20 @@ def _add_movie(camera_data, source, take_dir, first_scene_frame, take_first, alp
 def _finish(background, alpha):
     background.alpha = alpha
     background.display_depth = "BACK"
-    background.frame_method = "FIT"
+    # footage and masks cover the calibrated image: Stretch fills the frame, whatever the
+    # pixel aspect (placed footage gets Fit with its region in _place)
+    background.frame_method = "STRETCH"
     background.show_background_image = True
     return background
+
+
+def _place(background, region, calibration):
+    """Footage covering only ``region`` of the calibrated image drawn just there."""
+    take_footage = pipeline_module("capture.take_footage")
+    scale, x, y = take_footage.blender_background_placement(region, calibration.K, calibration.size)
+    background.frame_method = "FIT"
+    background.scale = scale
+    background.offset = (x, y)
 
 
 def show_take_footage(
@@ -89,7 +102,9 @@ def show_take_footage(
             continue
         if footage is not None:
             add = _add_movie if footage.kind == "movie" else _add_sequence
-            add(data, footage, take_dir, first_scene_frame, plan.first_frame, footage_alpha)
+            background = add(data, footage, take_dir, first_scene_frame, plan.first_frame, footage_alpha)
+            if footage.region is not None:
+                _place(background, footage.region, stored_calibration(obj))
         if mask is not None:
             _add_sequence(data, mask, take_dir, first_scene_frame, plan.first_frame, mask_alpha)
         data.show_background_images = True

@@ -11,9 +11,10 @@ sequence (the file numbered ``file_first + k`` is take frame ``take_frame + k``)
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from ..cameras import blender_camera_parameters
 from ..core import FileFormatError, PipelineError
 from .footage import IMAGE_SUFFIXES, frame_number_of
 
@@ -28,6 +29,9 @@ class TakeSource:
     take_frame: int  # the take's frame number of the source's first frame
     count: int  # frames from the first to the last (a sequence may have gaps in between)
     file_first: int = 0  # a sequence: the number in its first file's name
+    # footage placed by registration (another size than the calibration): the part of the
+    # calibrated image it covers, (left, top, width, height) in fractions of that image
+    region: tuple[float, float, float, float] | None = None
 
 
 @dataclass
@@ -102,13 +106,44 @@ def take_footage(take_dir) -> TakeFootage:
                 continue
             result.footage[camera] = source
         if entry.get("decision") == "placed":
-            result.notes.append(
-                f"camera {camera!r}: its footage was placed in the calibrated image by registration "
-                "(another size); it is shown fitted to the camera frame, not shifted"
-            )
+            result.footage[camera] = replace(result.footage[camera], region=_placed_region(entry))
     masks = take_dir / "masks"
     for folder in sorted(masks.iterdir()) if masks.is_dir() else ():
         source = _sequence(folder.name, folder, 0)
         if source is not None:
             result.masks[folder.name] = source
     return result
+
+
+def _placed_region(entry) -> tuple[float, float, float, float]:
+    # footage pixel u lands at calibrated u_cal with u_cal + 0.5 = scale·(u + 0.5) + offset,
+    # so its edges span [offset, offset + scale·size] in calibrated edge coordinates
+    (w, h), (cw, ch) = entry["size"], entry["calibrated_size"]
+    scale, (ox, oy) = float(entry["scale"]), entry["offset"]
+    return (ox / cw, oy / ch, scale * w / cw, scale * h / ch)
+
+
+def blender_background_placement(region, K, size) -> tuple[float, float, float]:
+    """Blender background image settings (scale, offset x, offset y; frame method Fit)
+    that show footage covering ``region`` (see :class:`TakeSource`) of the calibrated image
+    of a camera with intrinsics ``K`` at ``size``, as Blender sets that camera up
+    (``cameras.blender_camera_parameters``).
+
+    Blender 4.2–5.0 draws a Fit background as a quad of the camera frame's width × scale
+    (image wider than the frame) or height × scale, centred on the frame plus the offset,
+    whose x is multiplied by min(1, a) and y divided by max(1, a)·(image aspect / a), a
+    being the frame's aspect (overlay_image.cc, camera_background_images_matrix_get); the
+    frame's larger side under its sensor fit is 1. Exact for square pixels; with fx ≠ fy a
+    Fit quad keeps the image's own aspect, off by the pixel aspect (under 0.5 % for real
+    calibrations)."""
+    x0, y0, fw, fh = (float(v) for v in region)
+    params = blender_camera_parameters(K, size)
+    width, height = params.resolution_x, params.resolution_y
+    frame_aspect = width * params.pixel_aspect_x / (height * params.pixel_aspect_y)
+    frame_w = 1.0 if params.sensor_fit == "HORIZONTAL" else frame_aspect
+    frame_h = frame_w / frame_aspect
+    image_aspect = (fw * width) / (fh * height)
+    scale = fw if image_aspect > frame_aspect else fh
+    dx = (x0 + fw / 2 - 0.5) * frame_w
+    dy = -(y0 + fh / 2 - 0.5) * frame_h  # image rows go down, Blender's y up
+    return scale, dx / min(1.0, frame_aspect), dy * max(1.0, frame_aspect) * image_aspect / frame_aspect

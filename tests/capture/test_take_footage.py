@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 from support import ASSETS, run_bpy, run_cli
 
-from pipeline.capture.take_footage import take_footage
+from pipeline.capture.take_footage import blender_background_placement, take_footage
 from pipeline.render.dataset import open_dataset
 
 CALIB = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
@@ -123,3 +123,20 @@ emit({{"bg": backgrounds([]), "first_key": first_key}})
         # first frame 100 sits at scene frame 1
         assert clip["start"] == (-1 if cam == early else 1)
         assert clip["duration"] == (15 if cam == early else 13)
+
+
+def test_placed_footage_is_drawn_over_the_part_of_the_frame_it_covers():
+    def K(w, h, f=1000.0):
+        return np.array([[f, 0, w / 2 - 0.5], [0, f, h / 2 - 0.5], [0, 0, 1]])
+
+    # footage of the calibrated size: the whole frame
+    assert blender_background_placement((0, 0, 1, 1), K(1920, 1080), (1920, 1080)) == (1, 0, 0)
+    # the top-right quarter of a landscape frame: half its size, its centre a quarter of the
+    # width right and a quarter of the height up (Blender divides y by the frame's aspect)
+    scale, x, y = blender_background_placement((0.5, 0, 0.5, 0.5), K(1920, 1080), (1920, 1080))
+    assert (scale, x, y) == (0.5, 0.25, 0.25)
+    # a portrait video 8 columns narrower than its calibration, at the left edge: its
+    # centre 4 of the frame's 1088 columns left of the frame's (Blender multiplies x by the
+    # frame's aspect, and the frame is that wide under vertical fit)
+    scale, x, y = blender_background_placement((0, 0, 1080 / 1088, 1), K(1088, 1920), (1088, 1920))
+    assert scale == 1 and abs(x - (-4 / 1088)) < 1e-12 and y == 0
