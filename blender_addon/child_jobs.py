@@ -45,7 +45,7 @@ class PipelineJobOperator:
     def run_job(self, context, command):
         try:
             job = start_pipeline_job(command)
-        except OSError as exc:
+        except (OSError, ValueError) as exc:  # no such interpreter, a bad argument
             self._end(context)
             self.report({"ERROR"}, f"Could not start the pipeline: {exc}")
             return {"CANCELLED"}

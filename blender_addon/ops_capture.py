@@ -282,12 +282,6 @@ class MOCAP_OT_capture(PipelineJobOperator, bpy.types.Operator):
         soft_max=6,
         description="Refinement passes over the take, forwards and backwards",
     )
-    show_footage: BoolProperty(
-        name="Show Footage",
-        default=True,
-        description="Afterwards, show the footage and the masks behind each calibrated camera "
-        "(the calibration's cameras are added if the scene has none)",
-    )
     refine_search: BoolProperty(
         name="Search",
         default=True,
@@ -295,6 +289,12 @@ class MOCAP_OT_capture(PipelineJobOperator, bpy.types.Operator):
         "configurations and track the body facing the other way too "
         "(slower; without it a limb on the wrong side or a body facing "
         "the wrong way stays so)",
+    )
+    show_footage: BoolProperty(
+        name="Show Footage",
+        default=True,
+        description="Afterwards, show the footage and the masks behind each calibrated camera "
+        "(the calibration's cameras are added if the scene has none)",
     )
 
     def invoke(self, context, event):
