@@ -44,11 +44,12 @@ STAGES = [
     ("limb search", [("refine_frame.py", "_search_limbs")], "cum"),
     ("reversed-heading track", [("refine_take.py", "step")], "cum"),
     ("skinning and kinematics", [("kinematics.py", "forward_kinematics"), ("skinning.py", "deform"),
-                                 ("posed_skin.py", "points")], "cum"),
+                                 ("posed_skin.py", "_pose"), ("posed_skin.py", "_derivatives")], "cum"),
     ("projection", [("camera.py", "project_camera_points")], "cum"),
     ("distance look-ups", [("refine_frame.py", "inside"), ("refine_frame.py", "inside_field")], "cum"),
     ("coverage", [("refine_frame.py", "coverage"), ("", "cdist_sqeuclidean")], "cum"),
-    ("Jacobian assembly", [("refine_frame.py", "_data_terms"), ("refine_frame.py", "_data_terms_fast")], "own"),
+    ("Jacobian assembly", [("refine_frame.py", "_data_terms"), ("refine_frame.py", "_data_terms_fast"),
+                           ("refine_frame.py", "jacobian")], "own"),
     ("solver's own work", [("_lsq/trf.py", "trf_bounds"), ("damped_least_squares.py", "run"),
                            ("damped_least_squares.py", "_normal_equations")], "own"),
     ("of which SVD", [("linalg/_decomp_svd.py", "svd")], "own"),
@@ -56,8 +57,13 @@ STAGES = [
 
 
 def stage_seconds(stats: pstats.Stats) -> dict:
+    return stage_seconds_of(stats, STAGES)
+
+
+def stage_seconds_of(stats: pstats.Stats, stages) -> dict:
+    """Seconds per stage of ``stages``: [(stage, [(file suffix, function)], "cum" or "own")]."""
     out = {}
-    for stage, functions, kind in STAGES:
+    for stage, functions, kind in stages:
         total = 0.0
         for (file, _, name), (_, _, own, cum, _) in stats.stats.items():
             if any(name == f and file.endswith(s) for s, f in functions):

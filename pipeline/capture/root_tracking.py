@@ -223,10 +223,12 @@ class RootRefiner:
         offsets = np.concatenate([np.eye(3) * h, -np.eye(3) * h])
         if self.use in ("box", "both"):
             idx = [np.argmin(uv[:, 0]), np.argmin(uv[:, 1]), np.argmax(uv[:, 0]), np.argmax(uv[:, 1])]
+            # the four extremes' central differences in one projection
+            moved_all = cam.project((world[idx][:, None, :] + offsets[None]).reshape(-1, 3)).reshape(4, 6, 2)
             for side, (k, comp) in enumerate(zip(idx, (0, 1, 0, 1))):
                 if not obs.valid_sides[side]:
                     continue
-                moved = cam.project(world[k] + offsets)[:, comp]
+                moved = moved_all[side, :, comp]
                 grad = (moved[:3] - moved[3:]) / (2 * h)
                 scale = metres_per_px[comp]
                 rows_r.append((uv[k, comp] - obs.box[side]) * scale)
