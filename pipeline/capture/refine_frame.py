@@ -635,20 +635,16 @@ class SilhouetteRefiner:
         rarely swap places after a few steps, and the losers' remaining evaluations were
         most of a frame's time. Returns (start, cost, channels, evaluations) per start."""
         solvers = []
-        with one_blas_thread():  # ≈ 50 parameters: threads only contend
-            for x0 in x_starts:
-                to_channels, z0 = self._solved_space(x0)
-                frame = self.posed_.frame(self._motion(base, x0[None]), x0)
-                solvers.append(
-                    (
-                        BoundedLM(self._fast_objective(frame, views, offset, z0, sigma), z0, z_lo, z_hi, sigma),
-                        to_channels,
-                    )
-                )
-            if len(solvers) > 1:
-                for lm, _ in solvers:
-                    lm.run(min(_RACE_NFEV, self.max_nfev))
-            min(solvers, key=lambda sv: sv[0].cost)[0].run(self.max_nfev)
+        for x0 in x_starts:
+            to_channels, z0 = self._solved_space(x0)
+            frame = self.posed_.frame(self._motion(base, x0[None]), x0)
+            solvers.append(
+                (BoundedLM(self._fast_objective(frame, views, offset, z0, sigma), z0, z_lo, z_hi, sigma), to_channels)
+            )
+        if len(solvers) > 1:
+            for lm, _ in solvers:
+                lm.run(min(_RACE_NFEV, self.max_nfev))
+        min(solvers, key=lambda sv: sv[0].cost)[0].run(self.max_nfev)
         return [(s, lm.cost, to_channels(lm.x[None])[0], lm.nfev) for s, (lm, to_channels) in enumerate(solvers)]
 
     def _fast_objective(self, frame, views, offset, z0, sigma):
@@ -709,6 +705,12 @@ class SilhouetteRefiner:
         the prior; the lowest cost wins. ``search``: the estimate's limbs are first searched
         over the candidates of :meth:`fit` (if it was given poses).
         """
+        # every array here is small (thousands of points, ≈ 50 parameters): BLAS threads
+        # only spin, and the machine's cores are for the refinement's worker processes
+        with one_blas_thread():
+            return self._refine(motion, cameras, masks, skeleton, starts, offset, previous, search)
+
+    def _refine(self, motion, cameras, masks, skeleton, starts, offset, previous, search):
         self._check_fitted()
         t0 = time.perf_counter()
         if motion.n_frames != 1:
@@ -793,17 +795,16 @@ class SilhouetteRefiner:
                 _, data_jac = self._data_terms(views, pts[0], derivatives)
                 return np.vstack([data_jac, np.diag(1.0 / sigma)])
 
-            with one_blas_thread():  # ≈ 50 parameters: threads only contend
-                res = least_squares(
-                    fun,
-                    z0,
-                    jac=jac,
-                    bounds=(z_lo, z_hi),
-                    x_scale=sigma,
-                    max_nfev=self.max_nfev,
-                    method="trf",
-                    tr_solver="exact",
-                )
+            res = least_squares(
+                fun,
+                z0,
+                jac=jac,
+                bounds=(z_lo, z_hi),
+                x_scale=sigma,
+                max_nfev=self.max_nfev,
+                method="trf",
+                tr_solver="exact",
+            )
             return float(res.cost), to_channels(res.x[None])[0], int(res.nfev)
 
         x_starts = [
