@@ -9,7 +9,8 @@ process CPU and wall seconds per frame and frames per second, then the share of 
 (cumulative seconds of the functions that do it): reading the footage, segmentation (of
 which the GrabCut edge refinement), silhouette features and the estimate, the root
 tracker, smoothing, and judging the take (the posed actor's silhouettes rendered against
-the masks). Loading the model is timed apart and left out of the frames per second.
+the masks). The capture loads the model itself, which is in its figures: a fraction of a
+second against the take's time.
 cProfile slows Python-heavy code more than array code: read the shares with that in mind,
 and quote the machine and its load.
 """
@@ -31,7 +32,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_refine_profile import stage_seconds_of  # noqa: E402
 
 from pipeline.capture import capture  # noqa: E402
-from pipeline.learn.training import open_model  # noqa: E402
 
 STAGES = [
     ("the whole capture", [("take.py", "capture")], "cum"),
@@ -54,9 +54,6 @@ def main(argv=None):
     ap.add_argument("--fps", type=float, default=60.0)
     ap.add_argument("--limit", type=int, default=0, help="the first N images of each camera (0: all)")
     args = ap.parse_args(argv)
-    t0, c0 = time.perf_counter(), time.process_time()
-    open_model(args.model)
-    load_wall, load_cpu = time.perf_counter() - t0, time.process_time() - c0
     with tempfile.TemporaryDirectory() as tmp:
         frames = Path(args.frames)
         if args.limit:
@@ -68,17 +65,16 @@ def main(argv=None):
         profile = cProfile.Profile()
         t0, c0 = time.perf_counter(), time.process_time()
         profile.enable()
-        summary = capture(
-            args.model, args.cameras, Path(tmp) / "take", frames_dir=frames, background_dir=args.background,
+        capture(
+            args.model, args.cameras, Path(tmp) / "take", frames_dir=frames, background=args.background,
             fps=args.fps, refine=False,
         )  # fmt: skip
         profile.disable()
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    n = len(summary["frames"])
+        n = len(list(next(p for p in sorted(frames.iterdir()) if p.is_dir()).iterdir()))
     seconds = stage_seconds_of(pstats.Stats(profile), STAGES)
     whole = seconds["the whole capture"] or 1.0
     print(f"{n} frames; {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
-    print(f"model load: {load_wall:.2f} s wall, {load_cpu:.2f} s CPU (not counted below)")
     print(
         f"capture, under cProfile: {cpu / n * 1000:.0f} ms CPU and {wall / n * 1000:.0f} ms wall per frame "
         f"({n / wall:.1f} frames/s wall)"
