@@ -55,8 +55,7 @@ from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
 from ..actor import LinearBlendSkin
-from ..core import ASF_TO_WORLD, PipelineError, euler_to_matrix, matrix_to_euler
-from ..core.threads import one_blas_thread
+from ..core import ASF_TO_WORLD, PipelineError, euler_to_matrix, matrix_to_euler, one_blas_thread
 from ..motion import (
     MAJOR_BONES,
     ROTATION_DOFS,

@@ -14,6 +14,7 @@ _CONTROLLER = []
 def one_blas_thread():
     """A context manager holding every loaded BLAS to one thread."""
     if not _CONTROLLER:
+        # deferred: the controller lists the BLAS libraries loaded when it is made: at first use
         from threadpoolctl import ThreadpoolController
 
         _CONTROLLER.append(ThreadpoolController())

@@ -41,13 +41,15 @@ def test_a_camera_at_another_resolution_has_not_moved():
 
 def test_each_change_is_measured_and_named():
     cam = _rig()[1]
-    change = camera_change(cam, _moved(cam, shift=(0.03, -0.04, 0.0), turn_deg=2.5, zoom=1.03))
-    assert change.centre_m == pytest.approx(0.05, abs=1e-9)
+    # moved well inside the 5 cm limit: a shift of exactly 5 cm falls either side of it
+    # with the rounding of the camera's centre
+    change = camera_change(cam, _moved(cam, shift=(0.03, -0.035, 0.0), turn_deg=2.5, zoom=1.03))
+    assert change.centre_m == pytest.approx(np.hypot(0.03, 0.035), abs=1e-9)
     assert change.axis_deg == pytest.approx(2.5, abs=1e-6)
     assert change.focal == pytest.approx(0.03, abs=1e-9)
     words = change.beyond()
     assert len(words) == 2 and "turned 2.50°" in words[0] and "focal length by 3.0%" in words[1]
-    assert change.beyond(centre_m=0.049)[0].startswith("moved 5.0 cm")
+    assert change.beyond(centre_m=0.045)[0].startswith("moved 4.6 cm")
 
 
 def test_a_turn_about_the_optical_axis_alone_is_not_a_change_of_axis():
