@@ -15,18 +15,23 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-import cv2
-import numpy as np
-from test_pose_estimator import ARM_PARENTS, arm_error_deg, random_arm_poses, render_arm
+# the synthetic arm and its renderer are the estimator tests' own
+_TESTS = Path(__file__).resolve().parents[1] / "tests"
+sys.path[:0] = [str(_TESTS / "learn"), str(_TESTS)]
 
-from pipeline.core.rotations import euler_to_matrix, matrix_to_euler
-from pipeline.learn import pose_estimator as pe
-from pipeline.learn.model_io import load_model, save_model
-from pipeline.learn.silhouette_features import extract_features
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+from test_pose_estimator import ARM_PARENTS, arm_error_deg, random_arm_poses, render_arm  # noqa: E402
+
+from pipeline.core.rotations import euler_to_matrix, matrix_to_euler  # noqa: E402
+from pipeline.learn import pose_estimator as pe  # noqa: E402
+from pipeline.learn.model_io import load_model, save_model  # noqa: E402
+from pipeline.learn.silhouette_features import extract_features  # noqa: E402
 
 N_BONES = 31
 
