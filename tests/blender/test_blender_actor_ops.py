@@ -3,7 +3,7 @@ stops it (the job's whole process group ends and no actor folder or half output 
 
 import time
 
-from support import ASSETS, run_bpy
+from support import ASSETS, process_running, run_bpy
 
 # A mesh object of the bundled male body (an OBJ in ASF space, Y up: Build Actor detects it).
 MESH = f"""
@@ -81,16 +81,8 @@ emit({{"seen": seen, "members": members, "code": job.returncode, "lines": job.li
     assert len(result["members"]) >= 2, result  # the verb and its Blender child
     assert result["code"] != 0
     deadline = time.monotonic() + 60
-    while any(_running(pid) for pid in result["members"]) and time.monotonic() < deadline:
+    while any(process_running(pid) for pid in result["members"]) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert not any(_running(pid) for pid in result["members"]), result["members"]
+    assert not any(process_running(pid) for pid in result["members"]), result["members"]
     assert not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mesh.obj"]  # no temporary folder left
-
-
-def _running(pid):
-    try:
-        with open(f"/proc/{pid}/stat") as handle:
-            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False

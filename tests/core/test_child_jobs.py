@@ -4,6 +4,8 @@ import os
 import sys
 import time
 
+from support import process_running
+
 from pipeline.core import ChildJob, progress_fraction
 
 
@@ -46,15 +48,6 @@ def test_stop_ends_the_child_and_the_processes_it_started():
     assert job.returncode != 0
     # the grandchild outlived its SIGTERM and was killed with the group once the child ended
     deadline = time.monotonic() + 60
-    while _running(pid) and time.monotonic() < deadline:
+    while process_running(pid) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert not _running(pid), f"process {pid} of the stopped job is still running"
-
-
-def _running(pid):
-    """Alive and not a zombie (one whose new parent has not reaped it yet is gone)."""
-    try:
-        with open(f"/proc/{pid}/stat") as handle:
-            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
+    assert not process_running(pid), f"process {pid} of the stopped job is still running"

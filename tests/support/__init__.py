@@ -91,6 +91,15 @@ def ok(proc):
     return proc
 
 
+def process_running(pid) -> bool:
+    """Alive and not a zombie (one whose new parent has not reaped it yet is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def write_masks(dataset, folder, limit):
     """The first ``limit`` frames of a rendered dataset's masks as a ``--masks`` folder."""
     for cam in dataset.camera_names:
