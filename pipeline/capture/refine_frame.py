@@ -455,8 +455,9 @@ class SilhouetteRefiner:
         projection (the lens distortion's own slope left out: it changes the solver's steps a
         little, not the cost it minimises) and one look-up of the distance and its gradient.
         ``prior`` (residuals (n,), Jacobian (n, n)): appended, so the arrays are made once.
-        ``derivatives`` may be a function giving them: the Jacobian is then a function too,
-        made only when called (a solver needs it at the steps it accepts, not at the others)."""
+        ``derivatives`` is a function giving them, and the Jacobian returned is a function
+        too, made only when called (a solver needs it at the steps it accepts, not at the
+        others)."""
         p = len(points)
         s = self.saturation
         rows = sum(p + len(v.contour) for v in views) + (0 if prior is None else len(prior[0]))
@@ -481,7 +482,7 @@ class SilhouetteRefiner:
             res[at:] = prior[0]
 
         def jacobian():
-            d = derivatives() if callable(derivatives) else derivatives
+            d = derivatives()
             jac = np.empty((rows, d.shape[2]))
             first = 0
             for cam, xc, grad, inside_slope, idx, direction, w_cover in seen:
@@ -500,7 +501,7 @@ class SilhouetteRefiner:
                 jac[first:] = prior[1]
             return jac
 
-        return (res, jacobian) if callable(derivatives) else (res, jacobian())
+        return res, jacobian
 
     def _sigmas(self):
         scale = self.skeleton_.scale
@@ -560,7 +561,7 @@ class SilhouetteRefiner:
                 rest = _rest_coverage(view, fixed)
                 c = self.coverage_weight / max(len(view.contour), 1)
                 for k, limb in enumerate(pix.reshape(len(xs), -1, 2)):
-                    d = np.minimum(rest, cKDTree(limb).query(view.contour, k=1)[0]) / view.unit
+                    d = np.minimum(rest, _nearest(limb, view.contour)[0]) / view.unit
                     cost[k] += c * np.sum(_saturate(d, s)[0] ** 2)
             x = xs[int(np.argmin(cost))]
         return x
