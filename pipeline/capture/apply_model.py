@@ -12,7 +12,6 @@ from ..motion import Motion, forward_kinematics, retarget, root_translation
 from ..render import Dataset, open_dataset
 from .parallel_refinement import check_workers, refine_in_parallel
 from .refine_frame import SilhouetteRefiner
-from .refine_take import refine_sequence
 from .root_tracking import RootTracker, body_points_from_pose, world_to_asf_root
 
 
@@ -110,8 +109,8 @@ def predict_dataset(
     ``refine_passes`` tracking passes, the limb search and the reversed-heading track unless
     ``refine_search`` is off), also starting from the ``refine_starts`` nearest training
     poses; ``refine_impl`` as :class:`SilhouetteRefiner`'s ``impl``; ``workers`` processes
-    refine stretches of the dataset in parallel (None: the machine's cores; see
-    :mod:`pipeline.capture.parallel_refinement`)."""
+    refine segments of the dataset in parallel (None: the machine's cores; the motion is the
+    same for any number: :mod:`pipeline.capture.parallel_refinement`)."""
     if refine and refine_passes < 1:
         raise PipelineError(f"--refine-passes must be 1 or more, got {refine_passes}")
     workers = check_workers(workers)
@@ -126,14 +125,9 @@ def predict_dataset(
         starts = model.estimator.candidates(features, refine_starts) if refine_starts > 0 else None
         refiner = refiner_for_model(model, search=refine_search, impl=refine_impl)
         with Progress(dataset.n_frames * refine_passes, label="refine", unit="frames") as progress:
-            if workers > 1:
-                rotations, world = refine_in_parallel(
-                    refiner, model, rotations, world, cams, rows, refine_passes, workers, progress, starts
-                )
-            else:
-                rotations, world, _ = refine_sequence(
-                    refiner, model, rotations, world, cams, rows, refine_passes, progress, starts
-                )
+            rotations, world = refine_in_parallel(
+                refiner, model, rotations, world, cams, rows, refine_passes, workers, progress, starts
+            )
     root = world_to_asf_root(fill_position_gaps(world), model.skeleton.scale)
     return rotations_to_motion(model, rotations, root, dataset.frame_ids), quality
 

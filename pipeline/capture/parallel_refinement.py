@@ -1,19 +1,24 @@
-"""A take refined in parallel processes: its frames cut into contiguous segments, each
-refined by :func:`~pipeline.capture.refine_take.refine_sequence` in a worker process, and
-stitched back in order.
+"""A take refined in segments, in parallel processes: its frames cut into contiguous
+segments, each refined by :func:`~pipeline.capture.refine_take.refine_sequence`, in a worker
+process when there are several, and stitched back in order.
 
 A segment's track starts from the estimates of the ``overlap`` frames before it (its
 warm-up), refined with it and then dropped, so each frame comes from the segment it belongs
-to and its track is already settled there, as the serial path's track is carried on by the
-last answer of the batch before. The segments are balanced: the first, without a warm-up,
-keeps ``overlap`` frames more, so every worker has the same number of frames to refine.
+to and its track is already settled there. Where the segments fall depends on the take's
+length alone, never on the number of workers, and each segment is refined the same way
+wherever it runs: the take comes out the same from one worker as from several, on any
+machine. (A track carried from one segment into the next would make every segment wait for
+the one before.) The segments are balanced: an even number of them (one for a short take),
+the first, without a warm-up, keeping ``overlap`` frames more, so that two workers have the
+same number of frames to refine.
 
 The workers are forked (Linux), so the fitted refiner, the model and the cameras are
 inherited, not sent; only a segment's estimates and silhouettes go through the pipe. Each
 worker computes with one thread. They report each finished pass to the parent, which keeps
 the one progress line. They ignore Ctrl-C and die with the parent: the parent ends them when
 it stops for any reason (:meth:`ParallelRefinement.close`), and the kernel ends them when
-the parent is killed outright (``PR_SET_PDEATHSIG``).
+the parent is killed outright (``PR_SET_PDEATHSIG``). One worker refines the segments in
+this process, one after the other.
 """
 
 from __future__ import annotations
@@ -55,14 +60,14 @@ def check_workers(workers) -> int:
     return int(workers)
 
 
-def segment_ends(total: int, workers: int, longest: int, overlap: int = OVERLAP) -> list[int]:
-    """The end frame (exclusive) of each segment of a take of ``total`` frames cut for
-    ``workers`` processes: a multiple of ``workers`` segments, each refining at most about
-    ``longest`` frames (warm-up included), all refining the same number of frames, none
-    keeping fewer than ``overlap`` frames (fewer segments then)."""
+def segment_ends(total: int, longest: int, overlap: int = OVERLAP) -> list[int]:
+    """The end frame (exclusive) of each segment of a take of ``total`` frames: an even
+    number of segments, each refining at most about ``longest`` frames (warm-up included),
+    all refining the same number of frames, none keeping fewer than ``overlap`` frames
+    (fewer segments then, down to one)."""
     if total <= 0:
         return []
-    count = workers * max(1, math.ceil(total / (workers * max(longest, 2 * overlap + 1))))
+    count = 2 * max(1, math.ceil(total / (2 * max(longest, 2 * overlap + 1))))
     while count > 1:
         work = math.ceil((total + (count - 1) * overlap) / count)
         if work - overlap >= max(overlap, 1):
@@ -142,7 +147,7 @@ class ParallelRefinement:
             raise PipelineError(f"refinement passes must be 1 or more, got {passes}")
         self.passes, self.overlap, self.longest = passes, overlap, longest
         self.progress, self.per_pass = progress, per_pass
-        self.ends = segment_ends(total, workers, longest, overlap) if total else None
+        self.ends = segment_ends(total, longest, overlap) if total else None
         self.workers = workers
         self.rotations, self.world, self.starts = [], [], []
         self.windows = {}  # frame index → its row of silhouettes, while a segment may still need it
@@ -153,9 +158,13 @@ class ParallelRefinement:
         self.segments = 0
         _SHARED.clear()
         _SHARED.update(refiner=refiner, model=model, cameras=list(cameras), passes=passes, parent=os.getpid())
-        context = multiprocessing.get_context("fork")
-        self.reports = context.Queue()
-        self.pool = context.Pool(workers, initializer=_worker_start, initargs=(self.reports,))
+        if workers == 1:
+            self.reports, self.pool = queue.SimpleQueue(), None
+            _SHARED["reports"] = _Reports(self._report)  # the progress line moves pass by pass
+        else:
+            context = multiprocessing.get_context("fork")
+            self.reports = context.Queue()
+            self.pool = context.Pool(workers, initializer=_worker_start, initargs=(self.reports,))
 
     def __enter__(self):
         return self
@@ -223,9 +232,13 @@ class ParallelRefinement:
             [self.windows[f] for f in frames],
             starts,
         )
-        self.pending[self.segments] = (start, begin, end, self.pool.apply_async(_refine_segment, (task,)))
         self.passes_done[self.segments] = self.credited[self.segments] = 0
         self.kept[self.segments] = end - start
+        if self.pool is None:
+            result = _Refined(_refine_segment(task))
+        else:
+            result = self.pool.apply_async(_refine_segment, (task,))
+        self.pending[self.segments] = (start, begin, end, result)
         self.segments += 1
         self.cut = end
         for f in range(begin, max(begin, end - self.overlap)):
@@ -279,6 +292,29 @@ class ParallelRefinement:
         if self.progress is not None and units > self.credited[segment]:
             self.progress.update(units - self.credited[segment])
         self.credited[segment] = max(units, self.credited[segment])
+
+
+class _Reports:
+    """The reports of segments refined in this process, taken as they come."""
+
+    def __init__(self, take):
+        self.put = lambda report: take(*report)
+
+
+class _Refined:
+    """A segment refined in this process, answering as the pool's pending results do."""
+
+    def __init__(self, value):
+        self.value = value
+
+    def ready(self) -> bool:
+        return True
+
+    def wait(self, timeout=None) -> bool:
+        return True
+
+    def get(self):
+        return self.value
 
 
 def _running(pid: int) -> bool:

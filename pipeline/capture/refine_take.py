@@ -240,15 +240,13 @@ def refine_sequence(
     passes: int = 3,
     progress=None,
     start_rotations=None,
-    previous=None,
     search_passes: int = 1,
     extrapolate: bool = True,
 ):
     """Refine consecutive frames of a take with tracking, ``passes`` times, alternating
     forwards and backwards. A frame that converged hands its pose to its neighbours in both
     directions, so one well-fitted frame repairs the frames before it as well as after it;
-    each pass starts from the last one's answers. ``previous`` (B, 3, 3) precedes the first
-    frame in the first pass (e.g. the last frame of an earlier batch). The first
+    each pass starts from the last one's answers. The first
     ``search_passes`` passes search the limbs of their starting estimates. Arguments and
     returns as :func:`refine_rotations`; the infos are the last pass's."""
     if passes < 1:
@@ -270,7 +268,6 @@ def refine_sequence(
             None,
             starts,
             track=True,
-            previous=previous if p == 0 else None,
             search=p < search_passes,
             extrapolate=extrapolate,
         )

@@ -33,7 +33,6 @@ from .apply_model import BodyPoints, fill_position_gaps, refiner_for_model
 from .footage import open_image_folders, open_videos, parse_camera_files, parse_camera_offsets, read_background_plates
 from .parallel_refinement import ParallelRefinement, check_workers
 from .person_segmentation import PersonSegmenter
-from .refine_take import refine_sequence
 from .root_tracking import RootTracker, world_to_asf_root
 from .segmentation import silhouette_stream
 from .silhouette_check import SilhouetteAgreement, judge_capture, overlay_view, pick_frames
@@ -138,9 +137,9 @@ def capture(
     trained (:func:`pipeline.cameras.check_unmoved`) is an error, or with ``force`` a
     warning in quality.json (``camera_check`` and ``notes``).
 
-    ``workers``: processes refining the take in parallel (None: the machine's cores); 1
-    refines it in this process, batch by batch, each batch's track carried on from the last
-    answer of the batch before (see :mod:`pipeline.capture.parallel_refinement` for more)."""
+    ``workers``: processes refining the take's segments in parallel (None: the machine's
+    cores); 1 refines them in this process. The take is the same either way (see
+    :mod:`pipeline.capture.parallel_refinement`)."""
     check_output_dir(out, VERB_CAPTURE, overwrite)
     workers = check_workers(workers)
     if blend:
@@ -219,8 +218,9 @@ def capture(
     results = {"frames": [], "rotations": [], "world": [], "quality": [], "views": []}
     with output_directory(out, VERB_CAPTURE, overwrite) as tmp, contextlib.ExitStack() as stack:
         parallel = None
-        if refiner is not None and workers > 1:
-            # the refinement runs beside the streaming and estimating, and advances the progress
+        if refiner is not None:
+            # with workers, the refinement runs beside the streaming and estimating; it
+            # advances the progress
             parallel = stack.enter_context(
                 ParallelRefinement(
                     refiner,
@@ -273,20 +273,6 @@ def capture(
             starts = estimator.candidates(views, refine_starts) if refiner is not None and refine_starts > 0 else None
             if parallel is not None:
                 parallel.add(rotations, np.array(world), windows, starts)
-            elif refiner is not None:
-                # the track goes on from the last frame of the batch before
-                previous = results["rotations"][-1][-1] if results["rotations"] else None
-                rotations, world, _ = refine_sequence(
-                    refiner,
-                    model,
-                    rotations,
-                    np.array(world),
-                    [seen[n] for n in names],
-                    windows,
-                    refine_passes,
-                    start_rotations=starts,
-                    previous=previous,
-                )
             results["world"].extend(list(world))
             results["frames"].extend(frames)
             results["rotations"].append(rotations)

@@ -129,8 +129,8 @@ def add_refine_arguments(parser) -> None:
         type=positive_int,
         default=None,
         metavar="N",
-        help="with --refine, processes refining the take in parallel, each a stretch of it "
-        "(default: the machine's cores; 1: in this one process, as before)",
+        help="with --refine, processes refining the take's segments in parallel (default: "
+        "the machine's cores; 1: in this one process); the take is the same for any N",
     )
 
 

@@ -131,42 +131,6 @@ emit({{"rigs": len([o for o in bpy.data.objects if o.type == 'ARMATURE']), "acti
     assert again["rigs"] == 1 and again["actions"] == info["actions"] + 1
 
 
-def test_refined_capture_carries_its_track_across_batches(trained, tmp_path, monkeypatch):
-    """Refined in one process, the take is refined in batches (2 frames here): each batch's
-    track starts from the last refined pose of the batch before, and every frame comes out."""
-    from pipeline.capture import take
-    from pipeline.motion.acclaim import load_motion
-
-    calls = []
-    real = take.refine_sequence
-
-    def recording(*args, previous=None, **kwargs):
-        out = real(*args, previous=previous, **kwargs)
-        calls.append((None if previous is None else np.array(previous), out[0].copy()))
-        return out
-
-    monkeypatch.setattr(take, "refine_sequence", recording)
-    test = open_dataset(trained / "test")
-    _write_masks(test, tmp_path / "masks", limit=5)
-    take.capture(
-        trained / "model",
-        CALIB,
-        tmp_path / "take",
-        masks_dir=tmp_path / "masks",
-        batch=2,
-        refine=True,
-        refine_passes=1,
-        smooth=0,
-        workers=1,
-    )
-    assert [len(out) for _, out in calls] == [2, 2, 1]
-    assert calls[0][0] is None
-    for (_, before), (previous, _) in zip(calls, calls[1:]):
-        np.testing.assert_allclose(previous, before[-1])
-    _, motion = load_motion(tmp_path / "take" / "capture_raw.amc")
-    assert motion.n_frames == 5
-
-
 def test_capture_refuses_bad_input_cleanly(trained, tmp_path):
     test = open_dataset(trained / "test")
     _write_masks(test, tmp_path / "masks")

@@ -2,7 +2,6 @@
 one-process refinement, one progress line, and Ctrl-C or SIGTERM ends every worker and
 leaves no take behind."""
 
-import json
 import os
 import signal
 import subprocess
@@ -10,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from support import ASSETS, REPO, ok, run_cli, write_masks
 
@@ -21,11 +21,11 @@ from pipeline.render.dataset import open_dataset
 CALIB = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
 
 
-@pytest.mark.parametrize("total, workers, longest", [(24, 2, 128), (50, 2, 128), (1000, 2, 128), (300, 3, 64)])
-def test_segments_are_balanced_and_cover_the_take(total, workers, longest):
-    ends = segment_ends(total, workers, longest)
+@pytest.mark.parametrize("total, longest", [(24, 128), (50, 128), (1000, 128), (300, 64)])
+def test_segments_are_balanced_and_cover_the_take(total, longest):
+    ends = segment_ends(total, longest)
     assert ends[-1] == total and ends == sorted(set(ends))
-    assert len(ends) % workers == 0
+    assert len(ends) % 2 == 0  # two workers are equally busy
     # each segment refines its frames and the warm-up before it (the first has none)
     work = [ends[0]] + [e - s + OVERLAP for s, e in zip(ends, ends[1:])]
     assert len(set(work[:-1])) <= 1 and work[-1] <= work[0]
@@ -34,36 +34,47 @@ def test_segments_are_balanced_and_cover_the_take(total, workers, longest):
 
 
 def test_a_short_take_is_one_segment():
-    assert segment_ends(20, 2, 128) == [20]
-    assert segment_ends(0, 2, 128) == []
+    assert segment_ends(20, 128) == [20]
+    assert segment_ends(0, 128) == []
 
 
-def test_two_workers_agree_with_one(trained, tmp_path):
+def test_the_take_is_the_same_from_one_worker_as_from_two(trained, tmp_path, monkeypatch):
+    """The segments fall where the take's length puts them: one worker refines them in
+    turn, in its own process, two in parallel, and the frames come out the same."""
+    from pipeline.capture import parallel_refinement
+    from pipeline.motion.acclaim import load_motion
+
     frames = 24  # two segments: frames 0-15, and 16-23 tracked from frame 8
-    assert segment_ends(frames, 2, 128) == [16, 24]
+    assert segment_ends(frames, 128) == [16, 24]
     write_masks(open_dataset(trained / "test"), tmp_path / "masks", limit=frames)
+    refined = []
+    real = parallel_refinement.refine_sequence
+
+    def recording(*args, **kwargs):
+        refined.append(len(args[2]))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(parallel_refinement, "refine_sequence", recording)
+    args = dict(masks_dir=tmp_path / "masks", smooth=0, fps=20, refine=True, refine_passes=1, workers=1)
+    capture(trained / "model", CALIB, tmp_path / "1", **args)
+    assert refined == [16, 8 + OVERLAP]  # in this process, segment by segment
     runs = {}
     for workers in ("1", "2"):
-        args = ["--masks", tmp_path / "masks", "--out", tmp_path / workers, "--smooth", "0", "--fps", "20"]
-        refine = ["--refine", "--refine-passes", "1", "--workers", workers]
-        runs[workers] = ok(run_cli("capture", trained / "model", "--cameras", CALIB, *args, *refine))
-    proc = ok(
-        run_cli(
-            "evaluate",
-            "--asf",
-            tmp_path / "1" / "actor.asf",
-            tmp_path / "1" / "capture_raw.amc",
-            tmp_path / "2" / "capture_raw.amc",
-        )
-    )
-    agreement = json.loads(proc.stdout)
-    assert agreement["frames"] == frames
-    assert agreement["bone_axis_deg"] < 0.5
+        command = ["--masks", tmp_path / "masks", "--out", tmp_path / f"cli{workers}", "--smooth", "0", "--fps", "20"]
+        command += ["--refine", "--refine-passes", "1", "--workers", workers]
+        runs[workers] = ok(run_cli("capture", trained / "model", "--cameras", CALIB, *command))
+    takes = [load_motion(tmp_path / t / "capture_raw.amc")[1] for t in ("1", "cli1", "cli2")]
+    assert all(t.n_frames == frames for t in takes)
+    for take in takes[1:]:
+        assert take.channels.keys() == takes[0].channels.keys()
+        for bone, values in take.channels.items():
+            np.testing.assert_allclose(values, takes[0].channels[bone], atol=1e-4, err_msg=bone)
     # one progress line, advanced segment by segment: a segment's frames before the whole take
-    lines = [ln for ln in runs["2"].stderr.splitlines() if ln.startswith("capture ")]
-    done = [int(ln.split()[1].split("/")[0]) for ln in lines]
-    assert all(ln.split()[1].endswith(f"/{frames}") for ln in lines)
-    assert done[-1] == frames and done[0] in (8, 16) and done == sorted(done)
+    for run in runs.values():
+        lines = [ln for ln in run.stderr.splitlines() if ln.startswith("capture ")]
+        done = [int(ln.split()[1].split("/")[0]) for ln in lines]
+        assert all(ln.split()[1].endswith(f"/{frames}") for ln in lines)
+        assert done[-1] == frames and done[0] in (8, 16) and done == sorted(done)
 
 
 def _children(pid: int) -> list[int]:
