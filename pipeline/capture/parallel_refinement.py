@@ -98,7 +98,6 @@ def _worker_start(reports) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     die_with_parent(_SHARED.get("parent"))
-    cv2.setNumThreads(1)  # the workers fill the cores; threads within one only contend
     _SHARED["reports"] = reports
 
 
@@ -164,7 +163,16 @@ class ParallelRefinement:
         else:
             context = multiprocessing.get_context("fork")
             self.reports = context.Queue()
-            self.pool = context.Pool(workers, initializer=_worker_start, initargs=(self.reports,))
+            # The workers fill the cores, so OpenCV's threads within one would only contend.
+            # They are stopped here, before the fork: a child cannot stop them (a pool its
+            # parent had used waits on threads the child does not have, for ever), and one
+            # that inherits none starts none.
+            threads = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+            try:
+                self.pool = context.Pool(workers, initializer=_worker_start, initargs=(self.reports,))
+            finally:
+                cv2.setNumThreads(threads)
 
     def __enter__(self):
         return self

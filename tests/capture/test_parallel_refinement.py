@@ -77,6 +77,31 @@ def test_the_take_is_the_same_from_one_worker_as_from_two(trained, tmp_path, mon
         assert done[-1] == frames and done[0] in (8, 16) and done == sorted(done)
 
 
+def test_a_parallel_capture_after_opencv_has_run_threads_in_the_same_process(trained, tmp_path):
+    """A program that captures twice (an unrefined take, then a refined one, as the demo
+    and the experiments do) has OpenCV's threads idle when the workers fork; a worker that
+    stopped them itself would wait for ever."""
+    write_masks(open_dataset(trained / "test"), tmp_path / "masks", limit=12)
+    script = f"""
+import time
+from pipeline.capture import capture
+common = dict(masks_dir={str(tmp_path / "masks")!r}, smooth=0, fps=20)
+capture({str(trained / "model")!r}, {str(CALIB)!r}, {str(tmp_path / "a")!r}, **common)
+time.sleep(1)  # OpenCV's threads go from spinning to waiting
+capture({str(trained / "model")!r}, {str(CALIB)!r}, {str(tmp_path / "b")!r}, refine=True, refine_passes=1,
+        workers=2, **common)
+"""
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", script], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+            capture_output=True, text=True, timeout=600,
+        )  # fmt: skip
+    except subprocess.TimeoutExpired:
+        pytest.fail("the refined capture's workers did not finish in 10 minutes")
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert (tmp_path / "b" / "capture.amc").is_file()
+
+
 def _children(pid: int) -> list[int]:
     path = Path(f"/proc/{pid}/task/{pid}/children")
     return [int(p) for p in path.read_text().split()] if path.exists() else []
