@@ -28,6 +28,7 @@ import multiprocessing
 import os
 import queue
 import signal
+import threading
 
 import cv2
 import numpy as np
@@ -98,6 +99,14 @@ def _worker_start(reports) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     die_with_parent(_SHARED.get("parent"))
+    if threading.get_ident() != _SHARED.get("forker"):
+        # The pool forked this worker from its own thread in place of one that died, while
+        # the parent reports that and ends the pool. It must not take a task: waiting for
+        # one holds the pool's queue lock, and the kernel ends this process holding it when
+        # the pool's thread ends (PR_SET_PDEATHSIG follows the forking thread), which would
+        # leave the parent's terminate waiting for the lock for ever.
+        while True:
+            signal.pause()
     _SHARED["reports"] = reports
 
 
@@ -169,6 +178,7 @@ class ParallelRefinement:
             # that inherits none starts none.
             threads = cv2.getNumThreads()
             cv2.setNumThreads(1)
+            _SHARED["forker"] = threading.get_ident()
             try:
                 self.pool = context.Pool(workers, initializer=_worker_start, initargs=(self.reports,))
             finally:
