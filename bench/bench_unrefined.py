@@ -1,24 +1,37 @@
 """The unrefined capture from colour footage: frames per second after loading, and where
-the time goes by stage.
+the time goes by stage, in the default and the real-time mode.
 
     .venv/bin/python bench/bench_unrefined.py --model MODEL --cameras CALIB \\
-        --frames FOOTAGE_DIR --background PLATES_DIR [--fps 60] [--limit 60]
+        --frames FOOTAGE_DIR --background PLATES_DIR [--fps 60] [--limit 60] \\
+        [--truth TEST_DATASET] [--modes default realtime] [--segmentation person] [--no-profile]
 
-Runs ``capture`` (no refinement) in this process under cProfile, once, and prints its
-process CPU and wall seconds per frame and frames per second, then the share of each stage
-(cumulative seconds of the functions that do it): reading the footage, segmentation (of
-which the GrabCut edge refinement), silhouette features and the estimate, the root
-tracker, smoothing, and judging the take (the posed actor's silhouettes rendered against
-the masks). The capture loads the model itself, which is in its figures: a fraction of a
-second against the take's time.
-cProfile slows Python-heavy code more than array code: read the shares with that in mind,
-and quote the machine and its load.
+For each mode (``default``: ``capture`` without ``--refine``; ``realtime``: with
+``--realtime``) the capture runs once in this process without a profiler, and its
+quality.json ``timing`` gives the wall seconds after loading (the model, the calibration,
+opening the footage and reading the plates are left out): the frames per second of the
+stages of a live capture (decoding, segmentation, features, estimate, root, smoothing
+and writing the take), and of everything after loading (judging included). With
+``--truth`` (the rendered test take, its poses.amc and actor.asf) the mean bone-axis angle
+of the smoothed and the raw capture against the true poses
+(:func:`pipeline.motion.metrics.evaluate_motions`); the real-time mode's masks are
+compared with the default mode's (mean IoU per view).
+
+Then, unless ``--no-profile``, each mode runs again under cProfile, and the share of each
+stage (cumulative seconds of the functions that do it) is printed. cProfile sees only the
+calling thread: in the real-time mode decoding and segmentation run in threads of their
+own and show as the caller's wait for them. cProfile slows Python-heavy code more than
+array code: read the shares with that in mind. The machine's load is printed at the start
+and the end; quote it.
+
+``--segmentation person`` (the learned person segmenter, no plates; ``--background`` is
+then not needed) measures that segmenter instead of the background subtraction.
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import json
 import os
 import pstats
 import shutil
@@ -27,17 +40,25 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_refine_profile import stage_seconds_of  # noqa: E402
 
 from pipeline.capture import capture  # noqa: E402
+from pipeline.capture.segmentation import iou  # noqa: E402
+from pipeline.motion import read_amc, read_asf  # noqa: E402
+from pipeline.motion.metrics import evaluate_motions  # noqa: E402
+from pipeline.render import open_dataset  # noqa: E402
 
 STAGES = [
     ("the whole capture", [("take.py", "capture")], "cum"),
     ("reading the footage", [("footage.py", "frames")], "cum"),
     ("segmentation", [("segmentation.py", "segment_views")], "cum"),
     ("  of which GrabCut edges", [("segmentation.py", "refine_edges")], "cum"),
+    ("waiting for the reading and segmenting threads", [("segmentation.py", "_segmented_ahead")], "cum"),
     ("features and estimate", [("apply_model.py", "__call__")], "cum"),
     ("root tracking", [("root_tracking.py", "locate")], "cum"),
     ("smoothing", [("temporal_smoothing.py", "smooth_rotations")], "cum"),
@@ -45,15 +66,65 @@ STAGES = [
 ]
 
 
+def _load() -> str:
+    return "load {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+
+
+def _run(args, frames, out, realtime, profile=None):
+    options = dict(frames_dir=frames, fps=args.fps, refine=False, realtime=realtime)
+    if args.segmentation == "person":
+        options["segmentation"] = "person"
+    else:
+        options["background"] = args.background
+    t0, c0 = time.perf_counter(), time.process_time()
+    if profile is not None:
+        profile.enable()
+    try:
+        capture(args.model, args.cameras, out, **options)
+    finally:
+        if profile is not None:
+            profile.disable()
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+def _accuracy(truth_dir, take):
+    dataset = open_dataset(truth_dir)
+    skeleton = read_asf(take / "actor.asf")
+    out = {}
+    for label, name in (("smoothed", "capture.amc"), ("raw", "capture_raw.amc")):
+        motion = read_amc(take / name, skeleton)
+        ev = evaluate_motions(dataset.skeleton, dataset.poses, motion, align="intersect", estimate_skeleton=skeleton)
+        out[label] = (ev["bone_axis_deg"], ev["frames"])
+    return out
+
+
+def _mask_agreement(take_a, take_b):
+    """Mean IoU of the masks the two takes share, and how many there are."""
+    values = []
+    for folder in sorted(p for p in (take_a / "masks").iterdir() if p.is_dir()):
+        for path in sorted(folder.iterdir()):
+            other = take_b / "masks" / folder.name / path.name
+            if other.is_file():
+                values.append(iou(cv2.imread(str(path), 0), cv2.imread(str(other), 0)))
+    return (float(np.mean(values)) if values else float("nan")), len(values)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", required=True)
     ap.add_argument("--cameras", required=True)
     ap.add_argument("--frames", required=True, help="footage: a folder of one image folder per camera")
-    ap.add_argument("--background", required=True, help="clean plates: one image per camera")
+    ap.add_argument("--background", help="clean plates: one image per camera (not with --segmentation person)")
+    ap.add_argument("--segmentation", choices=("background", "person"), default="background")
     ap.add_argument("--fps", type=float, default=60.0)
     ap.add_argument("--limit", type=int, default=0, help="the first N images of each camera (0: all)")
+    ap.add_argument("--truth", help="the test dataset the footage was rendered from (true poses)")
+    ap.add_argument("--modes", nargs="+", choices=("default", "realtime"), default=["default", "realtime"])
+    ap.add_argument("--no-profile", action="store_true", help="skip the profiled runs")
     args = ap.parse_args(argv)
+    if args.segmentation == "background" and not args.background:
+        ap.error("--background is needed unless --segmentation person")
+    print(f"start: {os.cpu_count()} cores, {_load()}")
     with tempfile.TemporaryDirectory() as tmp:
         frames = Path(args.frames)
         if args.limit:
@@ -62,26 +133,48 @@ def main(argv=None):
                 (frames / cam.name).mkdir(parents=True)
                 for image in sorted(cam.iterdir())[: args.limit]:
                     shutil.copy(image, frames / cam.name / image.name)
-        profile = cProfile.Profile()
-        t0, c0 = time.perf_counter(), time.process_time()
-        profile.enable()
-        capture(
-            args.model, args.cameras, Path(tmp) / "take", frames_dir=frames, background=args.background,
-            fps=args.fps, refine=False,
-        )  # fmt: skip
-        profile.disable()
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         n = len(list(next(p for p in sorted(frames.iterdir()) if p.is_dir()).iterdir()))
-    seconds = stage_seconds_of(pstats.Stats(profile), STAGES)
-    whole = seconds["the whole capture"] or 1.0
-    print(f"{n} frames; {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
-    print(
-        f"capture, under cProfile: {cpu / n * 1000:.0f} ms CPU and {wall / n * 1000:.0f} ms wall per frame "
-        f"({n / wall:.1f} frames/s wall)"
-    )
-    print("| stage | ms/frame (profiled) | share |\n|---|---|---|")
-    for stage, value in seconds.items():
-        print(f"| {stage} | {value / n * 1000:.0f} | {100 * value / whole:.0f} % |")
+        print(f"{n} frames, segmentation {args.segmentation}")
+        print(
+            "| mode | frames/s, decode to smoothing | frames/s after loading (all) | loading s | "
+            "CPU ms/frame | bone-axis ° smoothed | raw |\n|---|---|---|---|---|---|---|"
+        )
+        takes = {}
+        for mode in args.modes:
+            take = takes[mode] = Path(tmp) / f"take_{mode}"
+            wall, cpu = _run(args, frames, take, mode == "realtime")
+            timing = json.loads((take / "quality.json").read_text())["timing"]
+            live = timing["frames_s"] + timing["smoothing_and_writing_s"]
+            after = wall - timing["loading_s"]
+            accuracy = _accuracy(args.truth, take) if args.truth else None
+            angles = (
+                f"{accuracy['smoothed'][0]:.2f} | {accuracy['raw'][0]:.2f}"
+                if accuracy
+                else "– | –"
+            )  # fmt: skip
+            print(
+                f"| {mode} | {n / live:.1f} | {n / after:.1f} | {timing['loading_s']:.2f} | "
+                f"{cpu / n * 1000:.0f} | {angles} |",
+                flush=True,
+            )
+        if len(takes) == 2:
+            mean, count = _mask_agreement(takes["default"], takes["realtime"])
+            print(f"real-time masks against the default's: mean IoU {mean:.4f} over {count} views")
+        print(f"after the timed runs: {_load()}", flush=True)
+        if not args.no_profile:
+            for mode in args.modes:
+                profile = cProfile.Profile()
+                wall, cpu = _run(args, frames, Path(tmp) / f"profiled_{mode}", mode == "realtime", profile)
+                seconds = stage_seconds_of(pstats.Stats(profile), STAGES)
+                whole = seconds["the whole capture"] or 1.0
+                print(
+                    f"\n{mode}, under cProfile: {cpu / n * 1000:.0f} ms CPU and {wall / n * 1000:.0f} ms wall per "
+                    f"frame ({n / wall:.1f} frames/s wall, loading included)"
+                )
+                print("| stage | ms/frame (profiled) | share |\n|---|---|---|")
+                for stage, value in seconds.items():
+                    print(f"| {stage} | {value / n * 1000:.0f} | {100 * value / whole:.0f} % |")
+    print(f"\nend: {_load()}")
 
 
 if __name__ == "__main__":

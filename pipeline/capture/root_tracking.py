@@ -186,12 +186,63 @@ def _convex_subset(points: np.ndarray, limit: int = 100) -> np.ndarray:
         return points
 
 
+class _CameraStack:
+    """Cameras projecting together: each camera's rotation, translation, intrinsics and
+    distortion stacked, so one call projects a point set in all of them (the per-call cost
+    of numpy on a hundred points is what a per-camera loop pays)."""
+
+    def __init__(self, cameras):
+        self.names = [c.name for c in cameras]
+        self.R = np.stack([c.R for c in cameras])
+        self.t = np.stack([c.t for c in cameras])
+        self.focal = np.stack([[c.K[0, 0], c.K[1, 1]] for c in cameras])
+        self.centre = np.stack([[c.K[0, 2], c.K[1, 2]] for c in cameras])
+        self.k = np.zeros((len(cameras), 12))
+        for i, c in enumerate(cameras):
+            self.k[i, : c.dist.size] = c.dist
+
+    @staticmethod
+    def supports(cameras) -> bool:
+        return all(c.dist.size != 14 for c in cameras)  # the tilted sensor: cv2 only
+
+    def to_camera(self, points) -> np.ndarray:
+        """(C, M, 3) camera coordinates of world points (M, 3) shared or (C, M, 3) per camera."""
+        points = np.asarray(points, dtype=float)
+        if points.ndim == 2:
+            return np.einsum("cij,mj->cmi", self.R, points) + self.t[:, None, :]
+        return np.einsum("cij,cmj->cmi", self.R, points) + self.t[:, None, :]
+
+    def project(self, points) -> np.ndarray:
+        """(C, M, 2) pixels, as :meth:`pipeline.cameras.Camera.project` in each camera."""
+        p = self.to_camera(points)
+        z = p[..., 2]
+        inv_z = np.divide(1.0, z, out=np.ones_like(z), where=z != 0)
+        x, y = p[..., 0] * inv_z, p[..., 1] * inv_z
+        k = [self.k[:, i, None] for i in range(12)]
+        r2 = x * x + y * y
+        r4 = r2 * r2
+        r6 = r4 * r2
+        a1 = 2 * x * y
+        a2 = r2 + 2 * x * x
+        a3 = r2 + 2 * y * y
+        cdist = 1 + k[0] * r2 + k[1] * r4 + k[4] * r6
+        icdist2 = 1.0 / (1 + k[5] * r2 + k[6] * r4 + k[7] * r6)
+        xd = x * cdist * icdist2 + k[2] * a1 + k[3] * a2 + k[8] * r2 + k[9] * r4
+        yd = y * cdist * icdist2 + k[2] * a3 + k[3] * a1 + k[10] * r2 + k[11] * r4
+        out = np.empty(p.shape[:-1] + (2,))
+        out[..., 0] = xd * self.focal[:, 0, None] + self.centre[:, 0, None]
+        out[..., 1] = yd * self.focal[:, 1, None] + self.centre[:, 1, None]
+        return out
+
+
 class RootRefiner:
     """Gauss-Newton on the root translation so projected body points match silhouettes.
 
     ``use``: "box" (bounding boxes; right for dense surface points such as mesh vertices),
     "centroid" (mean of projected points against the silhouette centroid; exact only
     when the observations are themselves centroids of projected points) or "both".
+    ``stacked``: every view's residuals from one projection of the points in all cameras
+    (:class:`_CameraStack`; the same equations, rounded differently), for the box only.
     """
 
     def __init__(
@@ -201,6 +252,7 @@ class RootRefiner:
         max_iterations: int = 30,
         tolerance: float = 1e-7,
         step: float = 1e-4,
+        stacked: bool = False,
     ):
         if use not in ("box", "centroid", "both"):
             raise PipelineError(f"unknown refinement target {use!r}: box, centroid or both")
@@ -209,6 +261,56 @@ class RootRefiner:
         self.max_iterations = max_iterations
         self.tolerance = tolerance
         self.step = step
+        self.stacked = stacked
+
+    def _stacked_residuals(self, stack: _CameraStack, obs, pts: np.ndarray, t, centre):
+        """{camera: (residual vector, Jacobian)} of every camera of ``stack``, as
+        :meth:`_residuals` gives them for the box, from two projections in all cameras."""
+        depth = stack.to_camera((centre + t)[None])[:, 0, 2]
+        if np.any(depth <= 0):
+            raise PipelineError(f"camera {stack.names[int(np.argmin(depth))]!r}: the body is behind the camera")
+        metres_per_px = depth[:, None] / stack.focal  # (C, 2)
+        world = pts + t
+        uv = stack.project(world)  # (C, N, 2)
+        # (C, 4): the points at the left, top, right and bottom of each view
+        idx = np.stack([uv[..., 0].argmin(1), uv[..., 1].argmin(1), uv[..., 0].argmax(1), uv[..., 1].argmax(1)], 1)
+        h = self.step
+        offsets = np.concatenate([np.eye(3) * h, -np.eye(3) * h])
+        moved = stack.project((world[idx][:, :, None, :] + offsets).reshape(len(idx), -1, 3)).reshape(-1, 4, 6, 2)
+        comp = np.array([0, 1, 0, 1])
+        sides = np.arange(4)
+        moved = np.where(comp[None, :, None] == 0, moved[..., 0], moved[..., 1])  # (C, 4, 6): the side's coordinate
+        grad = (moved[..., :3] - moved[..., 3:]) / (2 * h)  # (C, 4, 3)
+        extreme = np.take_along_axis(uv, idx[..., None], axis=1)[:, sides, comp]  # (C, 4)
+        scale = metres_per_px[:, comp]
+        out = {}
+        for c, name in enumerate(stack.names):
+            o = obs[name]
+            keep = o.valid_sides
+            out[name] = ((extreme[c] - o.box) * scale[c])[keep], (grad[c] * scale[c][:, None])[keep]
+        return out
+
+    def _solve_stacked(self, stack, cams, obs, pts, t0, centre):
+        t = np.asarray(t0, dtype=float).copy()
+        iterations = 0
+        for iterations in range(1, self.max_iterations + 1):
+            parts = self._stacked_residuals(stack, obs, pts, t, centre)
+            r = np.concatenate([parts[c.name][0] for c in cams])
+            J = np.concatenate([parts[c.name][1] for c in cams])
+            if len(r) < 3 or np.linalg.matrix_rank(J, tol=1e-9) < 3:
+                raise PipelineError(
+                    f"too few silhouette constraints to place the body ({len(r)} usable box sides/centroid coordinates)"
+                )
+            delta = np.linalg.lstsq(J, -r, rcond=None)[0]
+            t += delta
+            if np.linalg.norm(delta) < self.tolerance:
+                break
+        parts = self._stacked_residuals(stack, obs, pts, t, centre)
+        residuals = {}
+        for c in cams:
+            r = parts[c.name][0]
+            residuals[c.name] = float(np.sqrt(np.mean(r**2))) if r.size else 0.0
+        return t, residuals, iterations
 
     def _residuals(self, cam: Camera, obs: SilhouetteObservation, pts: np.ndarray, t, centre_of_body):
         """Residual vector (metres) and its Jacobian (k, 3) for one view."""
@@ -249,6 +351,8 @@ class RootRefiner:
         return np.array(rows_r), np.array(rows_j)
 
     def _solve(self, cams, obs, pts, t0, centre):
+        if getattr(self, "stack_", None) is not None:
+            return self._solve_stacked(self.stack_, cams, obs, pts, t0, centre)
         t = np.asarray(t0, dtype=float).copy()
         iterations = 0
         for iterations in range(1, self.max_iterations + 1):
@@ -279,6 +383,7 @@ class RootRefiner:
         cams = [c for c in cameras if observations.get(c.name) is not None]
         if not cams:
             raise PipelineError("no view with a silhouette to place the body")
+        self.stack_ = _CameraStack(cams) if self.stacked and self.use == "box" and _CameraStack.supports(cams) else None
         t, residuals, iterations = self._solve(cams, observations, pts, initial, centre)
         dropped = []
         # Leave-one-out while some view disagrees with the others and ≥ 2 would remain.
@@ -304,6 +409,7 @@ class RootRefiner:
             cam = next(c for c in cameras if c.name == name)
             r, _ = self._residuals(cam, observations[name], pts, t, centre)
             all_residuals[name] = float(np.sqrt(np.mean(r**2))) if r.size else 0.0
+        self.stack_ = None
         return RootFit(t, all_residuals, [c.name for c in cams], dropped, iterations)
 
 
@@ -328,7 +434,8 @@ class RootTracker:
 
     Without body points the result is the triangulated silhouette centre moved by
     ``centre_offset`` (world metres, root − centre; zero by default), which is the
-    pose-free fallback.
+    pose-free fallback. ``max_iterations`` and ``tolerance`` (metres) end each Gauss-Newton
+    solve of :class:`RootRefiner`; ``stacked`` solves it in all cameras at once.
     """
 
     def __init__(
@@ -337,8 +444,14 @@ class RootTracker:
         inlier_distance: float = 0.15,
         outlier_residual: float = 0.05,
         centre_offset=(0.0, 0.0, 0.0),
+        max_iterations: int = 30,
+        tolerance: float = 1e-7,
+        stacked: bool = False,
     ):
         self.use = use
+        self.max_iterations = max_iterations
+        self.tolerance = tolerance
+        self.stacked = stacked
         self.inlier_distance = inlier_distance
         self.outlier_residual = outlier_residual
         self.centre_offset = centre_offset
@@ -379,7 +492,9 @@ class RootTracker:
             return None, centre, None, "lost"
         # Every view with a silhouette takes part: centroid rays of a real body do not
         # meet exactly, so the refinement, not the triangulation, judges outliers.
-        refiner = RootRefiner(self.use, self.outlier_residual)
+        refiner = RootRefiner(
+            self.use, self.outlier_residual, self.max_iterations, self.tolerance, stacked=self.stacked
+        )
         try:
             fit = refiner.fit(cameras, obs, pts, initial)
         except PipelineError:

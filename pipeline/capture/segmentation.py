@@ -35,6 +35,9 @@ partly out of view, so the crop lacks part of the body).
 from __future__ import annotations
 
 import math
+import queue
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
@@ -334,13 +337,33 @@ class BackgroundSegmenter:
                 # Only shadow-like pixels that would otherwise be foreground matter.
                 candidates = shadow & (z > self.threshold**2)
                 if candidates.any():
-                    residual = self.shadow_residual(img, bg, sigma2 * noise_scale)
-                    shadow &= ~candidates | (residual < self.shadow_texture_limit)
+                    shadow &= ~candidates | self._textureless(img, bg, sigma2 * noise_scale, candidates)
         else:
             shadow = np.zeros(z.shape, bool)
         return z, shadow
 
-    def shadow_residual(self, img, bg: _CameraBackground, sigma2) -> np.ndarray:
+    def _textureless(self, img, bg: _CameraBackground, sigma2, candidates) -> np.ndarray:
+        """Where the residual of :meth:`shadow_residual` is below ``shadow_texture_limit``,
+        computed only on the candidates' box plus the reach of its two Gaussians (beyond
+        it the result is not looked at, inside it is the whole image's): the candidates
+        lie near the person, a small part of the frame."""
+        height, width = candidates.shape
+        scale = self.shadow_texture_scale * height
+        # OpenCV's float Gaussian reaches 4σ; the residual is blurred twice (σ, then 1.5σ)
+        reach = int(math.ceil(4.0 * scale) + math.ceil(4.0 * 1.5 * scale)) + 2
+        rows, cols = np.nonzero(candidates.any(axis=1))[0], np.nonzero(candidates.any(axis=0))[0]
+        y0, y1 = max(0, rows[0] - reach), min(height, rows[-1] + 1 + reach)
+        x0, x1 = max(0, cols[0] - reach), min(width, cols[-1] + 1 + reach)
+        out = np.ones(candidates.shape, bool)
+        if (y1 - y0) * (x1 - x0) >= 0.8 * height * width:
+            return self.shadow_residual(img, bg, sigma2) < self.shadow_texture_limit
+        crop = _CameraBackground.__new__(_CameraBackground)
+        crop.image, crop.norm2 = bg.image[y0:y1, x0:x1], bg.norm2[y0:y1, x0:x1]
+        residual = self.shadow_residual(img[y0:y1, x0:x1], crop, sigma2[y0:y1, x0:x1], height=height)
+        out[y0:y1, x0:x1] = residual < self.shadow_texture_limit
+        return out
+
+    def shadow_residual(self, img, bg: _CameraBackground, sigma2, height: int | None = None) -> np.ndarray:
         """How far the frame is from the plate dimmed by a smoothly varying ratio (H×W).
 
         A cast shadow dims the light falling on the surface, so the frame is the plate
@@ -352,9 +375,9 @@ class BackgroundSegmenter:
         ``|I − ratio·B|²`` over the difference variance, averaged over a somewhat larger
         Gaussian, is about 3 (χ² with 3 degrees of freedom) for a shadow. Where frame and
         plate are both flat the test cannot tell (nor can anything local): such pixels
-        stay shadow.
+        stay shadow. ``height`` is the whole image's when ``img`` is a crop of it.
         """
-        height = img.shape[0]
+        height = img.shape[0] if height is None else height
         scale = self.shadow_texture_scale * height
         ratio = cv2.GaussianBlur(np.einsum("hwc,hwc->hw", img, bg.image), (0, 0), scale)
         ratio /= cv2.GaussianBlur(bg.norm2, (0, 0), scale)
@@ -548,6 +571,7 @@ def silhouette_stream(
     whole_take: bool = False,
     multi_view: bool = False,
     hull_cameras=None,
+    ahead: int = 0,
 ):
     """(frame_number, {camera: mask or None}) for a whole take, whatever the input kind.
 
@@ -565,6 +589,11 @@ def silhouette_stream(
     needs no background (``needs_background`` False, e.g.
     :class:`pipeline.capture.person_segmentation.PersonSegmenter`) segments each frame as
     it comes. Flags go into ``footage.quality``.
+
+    ``ahead`` > 0 decodes the footage in a thread of its own and segments each camera in
+    another, up to ``ahead`` frames ahead of the caller (OpenCV and numpy release the GIL,
+    so they run beside the caller's work); the masks and flags are the same as without
+    (GrabCut's aside: its random start follows the state of the thread it runs in).
     """
     if footage.is_mask:
         checker = segmenter or BackgroundSegmenter()
@@ -580,11 +609,102 @@ def silhouette_stream(
         _fit_background(segmenter, footage, plates, background_frames, whole_take)
     carved = [c for c in footage.cameras if hull_cameras is None or c.name in hull_cameras]
     hull = VisualHull(carved) if multi_view else None
-    for frame, images in footage:
-        masks = segmenter.segment_frame(frame, images, footage.quality)
+    if ahead > 0:
+        segmented = _segmented_ahead(segmenter, footage, ahead)
+    else:
+        segmented = ((frame, segmenter.segment_frame(frame, images, footage.quality)) for frame, images in footage)
+    for frame, masks in segmented:
         if hull is not None:
             cut, failed = hull.consistent({c.name: masks.get(c.name) for c in carved})
             masks.update(cut)
             for cam, detail in failed.items():
                 footage.quality.add(frame, cam, "segmentation_failed", detail)
         yield frame, masks
+
+
+_END = object()  # the reader's last word: the footage is over
+SEGMENTING_THREADS = 2  # a camera always in the same one, in take order
+
+
+def _segmented_ahead(segmenter, footage, ahead: int):
+    """(frame, {camera: mask or None}) of ``footage`` in order, as ``segment_frame`` gives
+    them, read by one thread and segmented by :data:`SEGMENTING_THREADS` others, up to
+    ``ahead`` frames in advance. A camera is always segmented by the same thread, which
+    keeps its frames in take order (a person segmenter tracks its person from frame to
+    frame). The flags are added here, in the caller's thread, once a frame's masks are all
+    done: the record sees one writer per frame, the reader having added that frame's
+    footage flags before handing it on."""
+    frames: queue.Queue = queue.Queue(maxsize=ahead)
+    stop = threading.Event()
+
+    def read():
+        try:
+            for item in footage:
+                while not stop.is_set():
+                    try:
+                        frames.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            frames.put(_END)
+        except BaseException as error:  # handed to the caller, which raises it
+            frames.put(error)
+
+    def take():
+        item = frames.get()
+        if isinstance(item, BaseException):
+            raise item
+        return item
+
+    reader = threading.Thread(target=read, name="footage-reader", daemon=True)
+    workers: dict = {}
+    lanes: dict = {}  # camera → the thread that segments it
+    pending: list = []
+    try:
+        reader.start()
+        done = False
+        while True:
+            while not done and len(pending) < ahead:
+                item = take()
+                if item is _END:
+                    done = True
+                    break
+                frame, images = item
+                futures = {}
+                for cam, image in images.items():
+                    if image is None:
+                        futures[cam] = None
+                        continue
+                    if cam not in lanes:
+                        lanes[cam] = len(lanes) % SEGMENTING_THREADS
+                    if lanes[cam] not in workers:
+                        workers[lanes[cam]] = ThreadPoolExecutor(1, thread_name_prefix=f"segment-{lanes[cam]}")
+                    futures[cam] = workers[lanes[cam]].submit(segmenter.segment, cam, image)
+                pending.append((frame, futures))
+            if not pending:
+                return
+            frame, futures = pending.pop(0)
+            masks = {}
+            for cam, future in futures.items():
+                if future is None:
+                    masks[cam] = None
+                    continue
+                mask, flags = future.result()
+                for flag, detail in flags:
+                    footage.quality.add(frame, cam, flag, detail)
+                masks[cam] = mask
+            yield frame, masks
+    finally:
+        stop.set()
+        for future in (f for _, futures in pending for f in futures.values() if f is not None):
+            future.cancel()
+        for worker in workers.values():
+            worker.shutdown(wait=True)
+        while reader.is_alive():
+            try:
+                frames.get(timeout=0.1)
+            except queue.Empty:
+                pass
+        reader.join()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import time
 from pathlib import Path
 
 import cv2
@@ -27,6 +28,7 @@ from ..core import (
     output_directory,
     run_blender_job,
 )
+from ..core.threads import one_blas_thread
 from ..learn import TrainedModel, open_model, rotations_to_motion
 from ..motion import forward_kinematics, write_amc, write_asf, write_bvh
 from .apply_model import BodyPoints, fill_position_gaps, refiner_for_model
@@ -34,13 +36,24 @@ from .footage import open_image_folders, open_videos, parse_camera_files, parse_
 from .parallel_refinement import ParallelRefinement, check_workers
 from .person_segmentation import PersonSegmenter
 from .root_tracking import RootTracker, world_to_asf_root
-from .segmentation import silhouette_stream
+from .segmentation import BackgroundSegmenter, silhouette_stream
 from .silhouette_check import SilhouetteAgreement, judge_capture, overlay_view, pick_frames
 from .temporal_smoothing import confidence_from_quality, smooth_rotations, smooth_translations
 
 OVERLAY_FRAMES = 4  # frames of the take drawn with the posed model over every camera (TAKE_DIR/overlays)
 SEGMENTATIONS = ("background", "person")
 SEGMENT_SCALE_MIN = 0.25  # segment at no less than 1/4 of the calibrated size (see segmentation)
+# the real-time root: each Gauss-Newton solve in all cameras at once, stopping at a step of
+# 0.1 mm or 8 iterations
+REALTIME_ROOT = dict(max_iterations=8, tolerance=1e-4, stacked=True)
+# the real-time stream: frames estimated and placed 8 at a time, while the threads decode and
+# segment up to 16 frames ahead (at the calibrated size, 16 frames of 4 full-HD cameras are
+# 400 MB of images)
+REALTIME_BATCH, REALTIME_AHEAD = 8, 16
+# the real-time segmentation works at half the resolution (a quarter of the pixels; the
+# segmenter's sizes are fractions of the image height, so it behaves the same), not below
+# 1/10 of the calibrated size; the estimator's crops are smaller still
+REALTIME_SCALE, REALTIME_SCALE_MIN = 0.5, 0.1
 
 
 def _model_cameras(model: TrainedModel, calibration):
@@ -117,6 +130,7 @@ def capture(
     trim: bool = False,
     overwrite: bool = False,
     force: bool = False,
+    realtime: bool = False,
 ) -> dict:
     """Run a whole capture; returns a summary dict. ``smooth`` is in seconds-free units:
     the smoother's cut-off period in frames is ``smooth × fps / 12`` (0 turns it off).
@@ -139,8 +153,22 @@ def capture(
 
     ``workers``: processes refining the take's segments in parallel (None: the machine's
     cores); 1 refines them in this process. The take is the same either way (see
-    :mod:`pipeline.capture.parallel_refinement`)."""
+    :mod:`pipeline.capture.parallel_refinement`).
+
+    ``realtime`` trades some accuracy for speed, for a take that is not refined: the
+    footage is segmented at half the working resolution (:data:`REALTIME_SCALE`; the masks
+    in TAKE_DIR/masks are that size), the background subtraction keeps its shadow test but
+    skips the GrabCut edge refinement, the footage is decoded and segmented in threads of
+    their own beside the estimate, the root is solved in all cameras at once and each
+    solve stops at :data:`REALTIME_ROOT`, and the take is not judged (no IoU, no overlays;
+    quality.json says so; the cameras the model does not use are not read).
+    quality.json's ``timing`` gives the seconds of each part, in either mode."""
+    started = time.perf_counter()
     check_output_dir(out, VERB_CAPTURE, overwrite)
+    if realtime and refine:
+        raise PipelineError("--realtime captures without refinement: leave out --refine (or --realtime)")
+    if realtime and workers is not None:
+        raise PipelineError("--workers sets the refinement's processes, and --realtime does not refine: leave it out")
     workers = check_workers(workers)
     if blend:
         check_blend_target(blend)
@@ -160,6 +188,8 @@ def capture(
     cams, model_scale = _model_cameras(model, calibration)
     camera_check = check_unmoved(model.recorded_cameras, cams, force=force)
     work_scale = min(1.0, max(model_scale, SEGMENT_SCALE_MIN))
+    if realtime:
+        work_scale = max(work_scale * REALTIME_SCALE, REALTIME_SCALE_MIN)
     if videos is not None and not isinstance(videos, dict):
         videos = parse_camera_files(videos)
     if offsets is not None and not isinstance(offsets, dict):
@@ -168,6 +198,12 @@ def capture(
         references = parse_camera_files(references, "--reference")
     judges = _judging_cameras(calibration, model.camera_names, videos, frames_dir or masks_dir)
     notes, judge_plates, judge_plate_record = [], {}, {}
+    if realtime and judges:
+        notes.append(
+            f"camera(s) {', '.join(c.name for c in judges)} not read: the model does not use them and "
+            "--realtime does not judge"
+        )
+        judges = []
     if background is not None and judges:
         judges, judge_plates, notes = _with_plates(judges, background, work_scale, references, judge_plate_record)
     options = dict(scale=work_scale, fps=fps, offsets=offsets, references=references, trim=trim)
@@ -187,6 +223,8 @@ def capture(
             raise PipelineError("--segmentation person needs no background: leave out --background and its kin")
         segmenter = PersonSegmenter()
     elif is_colour:
+        if realtime:
+            segmenter = BackgroundSegmenter(refine=None)
         if background is not None:
             footage_record["background_plates"] = {}
             plates = read_background_plates(
@@ -202,7 +240,9 @@ def capture(
     model_sizes = [tuple(s) for s in model.info["image_sizes"]]
     names = model.camera_names
     estimator = model.estimator
-    tracker = RootTracker()
+    tracker = RootTracker(**REALTIME_ROOT) if realtime else RootTracker()
+    if realtime:
+        batch = min(batch, REALTIME_BATCH)
     body = BodyPoints(model)
     refiner = None
     if refine:
@@ -216,7 +256,13 @@ def capture(
     progress = Progress(len(total) if total else 0, label="capture", unit="frames")
     out = Path(out)
     results = {"frames": [], "rotations": [], "world": [], "quality": [], "views": []}
+    timing = {"loading_s": time.perf_counter() - started}
     with output_directory(out, VERB_CAPTURE, overwrite) as tmp, contextlib.ExitStack() as stack:
+        if realtime:
+            # the stream's threads fill the cores: BLAS's and OpenCV's own threads would
+            # only spin against them (a small matrix product then takes 50 times as long)
+            stack.enter_context(one_blas_thread())
+            stack.enter_context(_opencv_threads(1))
         parallel = None
         if refiner is not None:
             # with workers, the refinement runs beside the streaming and estimating; it
@@ -244,6 +290,7 @@ def capture(
             whole_take=background_take and plates is None,
             multi_view=carve,
             hull_cameras=names,
+            ahead=REALTIME_AHEAD if realtime else 0,
         )
 
         def flush(frames, masks_work):
@@ -281,6 +328,7 @@ def capture(
             if parallel is None:
                 progress.update(len(frames))
 
+        loop_started = time.perf_counter()
         frames, masks_work = [], []
         for frame, masks in stream:
             masks = {n: _outside_cleared(m, regions[n]) for n, m in masks.items()}
@@ -300,6 +348,7 @@ def capture(
             results["rotations"], results["world"] = [refined], list(refined_world)
             parallel.close()
         progress.close()
+        timing["frames_s"] = time.perf_counter() - loop_started
         if not results["frames"]:
             raise PipelineError("the footage has no frames")
         frame_ids = np.array(results["frames"], dtype=int)
@@ -334,18 +383,27 @@ def capture(
         write_amc(raw, model.skeleton, tmp / "capture_raw.amc")
         write_amc(final, model.skeleton, tmp / "capture.amc")
         write_bvh(model.skeleton, final, tmp / "capture.bvh", fps=fps)
+        timing["smoothing_and_writing_s"] = time.perf_counter() - loop_started - timing["frames_s"]
         record = footage.quality  # the overlays read the footage again, which starts a new record
-        shown = pick_frames(frame_ids, OVERLAY_FRAMES)
-        agreement, rendered = _judge(model, final, [seen[n] for n in footage.names], mask_dir, shown, regions)
+        judged = time.perf_counter()
+        if realtime:
+            agreement, rendered = None, {}
+            notes.append("not judged (--realtime): no IoU of the posed actor against the masks, no overlays")
+        else:
+            shown = pick_frames(frame_ids, OVERLAY_FRAMES)
+            agreement, rendered = _judge(model, final, [seen[n] for n in footage.names], mask_dir, shown, regions)
         if rendered:
             _write_overlays(
                 tmp / "overlays", footage, final, model.skeleton, rendered, agreement, judges, seen, regions
             )
+        timing["judging_s"] = time.perf_counter() - judged
         report = _quality_report(
             frame_ids, names, present, qual, lost, weights, record, agreement, [c.name for c in judges]
         )
         # reading the footage starts a new record each time: notes made before go in here
         report["notes"] = [*camera_check["notes"], *notes, *report["notes"]]
+        report["realtime"] = bool(realtime)
+        report["timing"] = {k: round(v, 4) for k, v in timing.items()}
         report["footage"] = footage_record
         report["camera_check"] = camera_check
         (tmp / "quality.json").write_text(json.dumps(report, indent=1) + "\n")
@@ -359,6 +417,16 @@ def capture(
             fps=fps,
         )
     return report["summary"]
+
+
+@contextlib.contextmanager
+def _opencv_threads(count: int):
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(count)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 def _judging_cameras(calibration, used, videos, folder) -> list:

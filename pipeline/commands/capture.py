@@ -67,6 +67,14 @@ def register(subparsers):
         help="frame rate of the footage; default: the videos' own rate (image folders: 120)",
     )
     p.add_argument("--mode", choices=("fast", "exact"), default="fast", help="placement of new frames")
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="trade some accuracy for speed (not with --refine or --workers): segmentation at half "
+        "the resolution (so are the masks written) without the GrabCut edge refinement, decoding "
+        "and segmentation in threads beside the estimate, a looser root solve, and no judging of "
+        "the take (no IoU, no overlays; quality.json says so)",
+    )
     add_refine_arguments(p)
     p.add_argument("--first-frame", type=non_negative_int, default=0, help="frame number of a video's first frame")
     p.add_argument(
@@ -128,6 +136,7 @@ def _capture(args) -> int:
         refine_search=args.refine_search,
         refine_impl=args.refine_impl,
         workers=args.workers,
+        realtime=args.realtime,
     )
     print(json.dumps(summary, indent=2))
     return 0
