@@ -99,13 +99,17 @@ def _accuracy(truth_dir, take):
 
 
 def _mask_agreement(take_a, take_b):
-    """Mean IoU of the masks the two takes share, and how many there are."""
+    """Mean IoU of the masks the two takes share (``take_b``'s at ``take_a``'s size), and
+    how many there are."""
     values = []
     for folder in sorted(p for p in (take_a / "masks").iterdir() if p.is_dir()):
         for path in sorted(folder.iterdir()):
             other = take_b / "masks" / folder.name / path.name
             if other.is_file():
-                values.append(iou(cv2.imread(str(path), 0), cv2.imread(str(other), 0)))
+                a, b = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), cv2.imread(str(other), cv2.IMREAD_GRAYSCALE)
+                if b.shape != a.shape:  # the real-time masks are segmented at half the resolution
+                    b = cv2.resize(b, a.shape[::-1], interpolation=cv2.INTER_LINEAR) > 127
+                values.append(iou(a, b))
     return (float(np.mean(values)) if values else float("nan")), len(values)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..actor import load_actor
+from ..actor import LinearBlendSkin, bone_frames, load_actor
 from ..core import PipelineError, Progress, asf_to_world
 from ..learn import TrainedModel, dataset_features, rotations_to_motion
 from ..motion import Motion, forward_kinematics, retarget, root_translation
@@ -70,9 +70,12 @@ def fit_refiner(model, actor, pool=None, search: bool = True, **params) -> Silho
 
 class BodyPoints:
     """Surface points of the posed actor relative to its root, in world axes, for the
-    root refinement; points along the bones when the model carries no actor."""
+    root refinement; points along the bones when the model carries no actor.
 
-    def __init__(self, model: TrainedModel, max_points: int = 1500):
+    ``skin_kept`` skins only the points kept (every ``V // max_points``-th vertex) instead
+    of the whole mesh before keeping them: the same points, rounded differently."""
+
+    def __init__(self, model: TrainedModel, max_points: int = 1500, skin_kept: bool = False):
         self.model = model
         self.actor = None
         if model.actor_dir is not None:
@@ -81,6 +84,12 @@ class BodyPoints:
             except PipelineError:
                 self.actor = None
         self.max_points = max_points
+        self.kept_skin = None
+        if skin_kept and self.actor is not None:
+            skin = self.actor.skin
+            step = max(1, len(skin.rest_vertices) // max_points)
+            rest, weights = skin.rest_vertices[::step], skin.weights[::step]
+            self.kept_skin = LinearBlendSkin(rest, weights, skin.bone_names, skin.rest_rotations, skin.rest_origins)
 
     def __call__(self, rotations) -> list[np.ndarray]:
         n = rotations.shape[0]
@@ -88,6 +97,9 @@ class BodyPoints:
         pose = forward_kinematics(self.model.skeleton, motion)
         if self.actor is None:
             return [body_points_from_pose(pose, i) for i in range(n)]
+        if self.kept_skin is not None:
+            _, rotations, origins = bone_frames(self.actor.skeleton, self.actor.motion_for(motion, self.model.skeleton))
+            return list(asf_to_world(self.kept_skin.deform(rotations, origins) - pose.starts[:, :1]))
         verts = self.actor.pose_vertices(motion, self.model.skeleton) - pose.starts[:, :1]
         step = max(1, verts.shape[1] // self.max_points)
         return [asf_to_world(v[::step]) for v in verts]

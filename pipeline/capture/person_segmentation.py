@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import threading
 import warnings
 
 import cv2
@@ -36,6 +37,9 @@ from ..core import PipelineError
 from .segmentation import BackgroundSegmenter, segment_views
 
 MEDIAPIPE_VERSION = "0.10.14"
+# one tracker made at a time: making one silences the process's stderr, which two threads
+# doing it at once would leave silenced (each restores what it found)
+_MAKING = threading.Lock()
 
 
 def _pose_solution():
@@ -97,7 +101,7 @@ class PersonSegmenter:
         if self.model_complexity not in (0, 1):
             raise PipelineError(f"model_complexity must be 0 or 1 (in the wheel), not {self.model_complexity}")
         pose = _pose_solution()
-        with _native_stderr_silenced():
+        with _MAKING, _native_stderr_silenced():
             trackers[camera] = pose.Pose(
                 static_image_mode=False,
                 model_complexity=int(self.model_complexity),

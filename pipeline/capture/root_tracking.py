@@ -197,9 +197,13 @@ class _CameraStack:
         self.t = np.stack([c.t for c in cameras])
         self.focal = np.stack([[c.K[0, 0], c.K[1, 1]] for c in cameras])
         self.centre = np.stack([[c.K[0, 2], c.K[1, 2]] for c in cameras])
-        self.k = np.zeros((len(cameras), 12))
+        k = np.zeros((len(cameras), 12))
         for i, c in enumerate(cameras):
-            self.k[i, : c.dist.size] = c.dist
+            k[i, : c.dist.size] = c.dist
+        self.k = [k[:, i, None] for i in range(12)]
+        # the rational and thin-prism terms are zero in most calibrations: skipped then
+        self.rational, self.prism = bool(np.any(k[:, 5:8])), bool(np.any(k[:, 8:]))
+        self.Rt = np.ascontiguousarray(self.R.transpose(0, 2, 1))
 
     @staticmethod
     def supports(cameras) -> bool:
@@ -207,10 +211,7 @@ class _CameraStack:
 
     def to_camera(self, points) -> np.ndarray:
         """(C, M, 3) camera coordinates of world points (M, 3) shared or (C, M, 3) per camera."""
-        points = np.asarray(points, dtype=float)
-        if points.ndim == 2:
-            return np.einsum("cij,mj->cmi", self.R, points) + self.t[:, None, :]
-        return np.einsum("cij,cmj->cmi", self.R, points) + self.t[:, None, :]
+        return np.matmul(np.asarray(points, dtype=float), self.Rt) + self.t[:, None, :]
 
     def project(self, points) -> np.ndarray:
         """(C, M, 2) pixels, as :meth:`pipeline.cameras.Camera.project` in each camera."""
@@ -218,17 +219,20 @@ class _CameraStack:
         z = p[..., 2]
         inv_z = np.divide(1.0, z, out=np.ones_like(z), where=z != 0)
         x, y = p[..., 0] * inv_z, p[..., 1] * inv_z
-        k = [self.k[:, i, None] for i in range(12)]
+        k = self.k
         r2 = x * x + y * y
         r4 = r2 * r2
-        r6 = r4 * r2
         a1 = 2 * x * y
         a2 = r2 + 2 * x * x
         a3 = r2 + 2 * y * y
-        cdist = 1 + k[0] * r2 + k[1] * r4 + k[4] * r6
-        icdist2 = 1.0 / (1 + k[5] * r2 + k[6] * r4 + k[7] * r6)
-        xd = x * cdist * icdist2 + k[2] * a1 + k[3] * a2 + k[8] * r2 + k[9] * r4
-        yd = y * cdist * icdist2 + k[2] * a3 + k[3] * a1 + k[10] * r2 + k[11] * r4
+        cdist = 1 + k[0] * r2 + k[1] * r4 + k[4] * (r4 * r2)
+        if self.rational:
+            cdist = cdist / (1 + k[5] * r2 + k[6] * r4 + k[7] * (r4 * r2))
+        xd = x * cdist + k[2] * a1 + k[3] * a2
+        yd = y * cdist + k[2] * a3 + k[3] * a1
+        if self.prism:
+            xd += k[8] * r2 + k[9] * r4
+            yd += k[10] * r2 + k[11] * r4
         out = np.empty(p.shape[:-1] + (2,))
         out[..., 0] = xd * self.focal[:, 0, None] + self.centre[:, 0, None]
         out[..., 1] = yd * self.focal[:, 1, None] + self.centre[:, 1, None]
@@ -291,21 +295,26 @@ class RootRefiner:
         return out
 
     def _solve_stacked(self, stack, cams, obs, pts, t0, centre):
+        """:meth:`_solve` from :meth:`_stacked_residuals`; one SVD per step (the rank
+        lstsq finds, to its own relative tolerance), and a converged solve reports the
+        residuals before its last step, less than ``tolerance`` from the answer."""
         t = np.asarray(t0, dtype=float).copy()
-        iterations = 0
+        iterations, converged = 0, False
         for iterations in range(1, self.max_iterations + 1):
             parts = self._stacked_residuals(stack, obs, pts, t, centre)
             r = np.concatenate([parts[c.name][0] for c in cams])
             J = np.concatenate([parts[c.name][1] for c in cams])
-            if len(r) < 3 or np.linalg.matrix_rank(J, tol=1e-9) < 3:
+            delta, _, rank, singular = np.linalg.lstsq(J, -r, rcond=None)
+            if len(r) < 3 or rank < 3 or singular[-1] <= 1e-9:
                 raise PipelineError(
                     f"too few silhouette constraints to place the body ({len(r)} usable box sides/centroid coordinates)"
                 )
-            delta = np.linalg.lstsq(J, -r, rcond=None)[0]
             t += delta
             if np.linalg.norm(delta) < self.tolerance:
+                converged = True
                 break
-        parts = self._stacked_residuals(stack, obs, pts, t, centre)
+        if not converged:
+            parts = self._stacked_residuals(stack, obs, pts, t, centre)
         residuals = {}
         for c in cams:
             r = parts[c.name][0]

@@ -46,10 +46,10 @@ SEGMENT_SCALE_MIN = 0.25  # segment at no less than 1/4 of the calibrated size (
 # the real-time root: each Gauss-Newton solve in all cameras at once, stopping at a step of
 # 0.1 mm or 8 iterations
 REALTIME_ROOT = dict(max_iterations=8, tolerance=1e-4, stacked=True)
-# the real-time stream: frames estimated and placed 8 at a time, while the threads decode and
-# segment up to 16 frames ahead (at the calibrated size, 16 frames of 4 full-HD cameras are
-# 400 MB of images)
-REALTIME_BATCH, REALTIME_AHEAD = 8, 16
+# the real-time stream: frames estimated and placed 16 at a time (0.5 s at 30 frames/s),
+# while the threads decode and segment up to 16 frames ahead (at the calibrated size, 16
+# frames of 4 full-HD cameras are 400 MB of images)
+REALTIME_BATCH, REALTIME_AHEAD = 16, 16
 # the real-time segmentation works at half the resolution (a quarter of the pixels; the
 # segmenter's sizes are fractions of the image height, so it behaves the same), not below
 # 1/10 of the calibrated size; the estimator's crops are smaller still
@@ -243,7 +243,7 @@ def capture(
     tracker = RootTracker(**REALTIME_ROOT) if realtime else RootTracker()
     if realtime:
         batch = min(batch, REALTIME_BATCH)
-    body = BodyPoints(model)
+    body = BodyPoints(model, skin_kept=realtime)
     refiner = None
     if refine:
         refiner = refiner_for_model(model, search=refine_search, impl=refine_impl)

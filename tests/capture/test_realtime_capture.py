@@ -216,3 +216,19 @@ def test_the_shadow_test_on_the_candidates_box_is_the_whole_images():
     assert whole[candidates].any() and not whole[candidates].all()
     assert np.array_equal(boxed[candidates], whole[candidates])
     assert not whole[60:100, 80:110].any() and whole[140:160, 50:70].all()
+
+
+def test_skinning_only_the_kept_points_gives_the_same_points(trained):
+    from pipeline.capture.apply_model import BodyPoints
+    from pipeline.learn import open_model
+
+    model = open_model(trained / "model")
+    rng = np.random.default_rng(2)
+    rotations = np.stack(
+        [np.stack([cv2.Rodrigues(rng.normal(scale=0.3, size=3))[0] for _ in model.bone_names]) for _ in range(5)]
+    )
+    whole, kept = BodyPoints(model)(rotations), BodyPoints(model, skin_kept=True)(rotations)
+    assert len(whole) == len(kept) == 5
+    for a, b in zip(whole, kept):
+        assert a.shape == b.shape and len(a) > 100
+        np.testing.assert_allclose(b, a, atol=1e-9)
