@@ -13,8 +13,10 @@ stages of a live capture (decoding, segmentation, features, estimate, root, smoo
 and writing the take), and of everything after loading (judging included). With
 ``--truth`` (the rendered test take, its poses.amc and actor.asf) the mean bone-axis angle
 of the smoothed and the raw capture against the true poses
-(:func:`pipeline.motion.metrics.evaluate_motions`); the real-time mode's masks are
-compared with the default mode's (mean IoU per view).
+(:func:`pipeline.motion.metrics.evaluate_motions`) and the median distance of the smoothed
+root from the true one (the captured actor is not the one rendered: part of it is their
+build, the same in both modes); the real-time mode's masks are compared with the default
+mode's (mean IoU per view, at the default's size).
 
 Then, unless ``--no-profile``, each mode runs again under cProfile, and the share of each
 stage (cumulative seconds of the functions that do it) is printed. cProfile sees only the
@@ -59,7 +61,8 @@ STAGES = [
     ("segmentation", [("segmentation.py", "segment_views")], "cum"),
     ("  of which GrabCut edges", [("segmentation.py", "refine_edges")], "cum"),
     ("waiting for the reading and segmenting threads", [("segmentation.py", "_segmented_ahead")], "cum"),
-    ("features and estimate", [("apply_model.py", "__call__")], "cum"),
+    ("features and estimate", [("pose_estimator.py", "predict_with_quality")], "cum"),
+    ("the posed body's points for the root", [("apply_model.py", "__call__")], "cum"),
     ("root tracking", [("root_tracking.py", "locate")], "cum"),
     ("smoothing", [("temporal_smoothing.py", "smooth_rotations")], "cum"),
     ("judging (silhouette IoU)", [("take.py", "_judge")], "cum"),
@@ -87,7 +90,15 @@ def _run(args, frames, out, realtime, profile=None):
     return time.perf_counter() - t0, time.process_time() - c0
 
 
+def _root(motion, skeleton):
+    """The root translation per frame, metres (ASF axes)."""
+    order = [c.lower() for c in skeleton.root.order]
+    return motion.channels["root"][:, [order.index(k) for k in ("tx", "ty", "tz")]] * skeleton.scale
+
+
 def _accuracy(truth_dir, take):
+    """{smoothed, raw: (mean bone-axis angle °, frames)} and the smoothed root's median
+    distance from the true one (cm; the actors differ, so part of it is their build)."""
     dataset = open_dataset(truth_dir)
     skeleton = read_asf(take / "actor.asf")
     out = {}
@@ -95,6 +106,11 @@ def _accuracy(truth_dir, take):
         motion = read_amc(take / name, skeleton)
         ev = evaluate_motions(dataset.skeleton, dataset.poses, motion, align="intersect", estimate_skeleton=skeleton)
         out[label] = (ev["bone_axis_deg"], ev["frames"])
+        if label == "smoothed":
+            truth = dataset.poses
+            _, ti, ei = np.intersect1d(truth.frame_ids, motion.frame_ids, return_indices=True)
+            gap = _root(truth.select(ti), dataset.skeleton) - _root(motion.select(ei), skeleton)
+            out["root_cm"] = float(np.median(np.linalg.norm(gap, axis=1)) * 100)
     return out
 
 
@@ -141,7 +157,7 @@ def main(argv=None):
         print(f"{n} frames, segmentation {args.segmentation}")
         print(
             "| mode | frames/s, decode to smoothing | frames/s after loading (all) | loading s | "
-            "CPU ms/frame | bone-axis ° smoothed | raw |\n|---|---|---|---|---|---|---|"
+            "CPU ms/frame | bone-axis ° smoothed | raw | root to truth, median cm |\n|---|---|---|---|---|---|---|---|"
         )
         takes = {}
         for mode in args.modes:
@@ -152,9 +168,9 @@ def main(argv=None):
             after = wall - timing["loading_s"]
             accuracy = _accuracy(args.truth, take) if args.truth else None
             angles = (
-                f"{accuracy['smoothed'][0]:.2f} | {accuracy['raw'][0]:.2f}"
+                f"{accuracy['smoothed'][0]:.2f} | {accuracy['raw'][0]:.2f} | {accuracy['root_cm']:.1f}"
                 if accuracy
-                else "– | –"
+                else "– | – | –"
             )  # fmt: skip
             print(
                 f"| {mode} | {n / live:.1f} | {n / after:.1f} | {timing['loading_s']:.2f} | "
