@@ -51,6 +51,7 @@ from bench_refine_profile import stage_seconds_of  # noqa: E402
 
 from pipeline.capture import capture  # noqa: E402
 from pipeline.capture.segmentation import iou  # noqa: E402
+from pipeline.core import asf_to_world  # noqa: E402
 from pipeline.motion import read_amc, read_asf  # noqa: E402
 from pipeline.motion.metrics import evaluate_motions  # noqa: E402
 from pipeline.render import open_dataset  # noqa: E402
@@ -91,14 +92,14 @@ def _run(args, frames, out, realtime, profile=None):
 
 
 def _root(motion, skeleton):
-    """The root translation per frame, metres (ASF axes)."""
+    """The root translation per frame, metres, ASF axes."""
     order = [c.lower() for c in skeleton.root.order]
     return motion.channels["root"][:, [order.index(k) for k in ("tx", "ty", "tz")]] * skeleton.scale
 
 
 def _accuracy(truth_dir, take):
     """{smoothed, raw: (mean bone-axis angle °, frames)} and the smoothed root's median
-    distance from the true one (cm; the actors differ, so part of it is their build)."""
+    distance from the true world root (cm; the actors differ, so part of it is their build)."""
     dataset = open_dataset(truth_dir)
     skeleton = read_asf(take / "actor.asf")
     out = {}
@@ -109,7 +110,7 @@ def _accuracy(truth_dir, take):
         if label == "smoothed":
             truth = dataset.poses
             _, ti, ei = np.intersect1d(truth.frame_ids, motion.frame_ids, return_indices=True)
-            gap = _root(truth.select(ti), dataset.skeleton) - _root(motion.select(ei), skeleton)
+            gap = dataset.world_roots[ti] - asf_to_world(_root(motion.select(ei), skeleton))
             out["root_cm"] = float(np.median(np.linalg.norm(gap, axis=1)) * 100)
     return out
 

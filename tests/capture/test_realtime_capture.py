@@ -232,3 +232,23 @@ def test_skinning_only_the_kept_points_gives_the_same_points(trained):
     for a, b in zip(whole, kept):
         assert a.shape == b.shape and len(a) > 100
         np.testing.assert_allclose(b, a, atol=1e-9)
+
+
+def test_realtime_from_ready_made_masks(trained, tmp_path):
+    test = open_dataset(trained / "test")
+    for cam in test.camera_names:
+        (tmp_path / "masks" / cam).mkdir(parents=True)
+        for fid, mask in zip(test.frame_ids, test.masks(cam)):
+            cv2.imwrite(str(tmp_path / "masks" / cam / f"{int(fid):05d}.png"), mask)
+    args = ["capture", trained / "model", "--cameras", CALIB, "--masks", tmp_path / "masks", "--fps", "30"]
+    _ok(run_cli(*args, "--out", tmp_path / "default"))
+    _ok(run_cli(*args, "--out", tmp_path / "realtime", "--realtime"))
+    cam = test.camera_names[0]
+    first = sorted((tmp_path / "default" / "masks" / cam).iterdir())[0].name
+    full = cv2.imread(str(tmp_path / "default" / "masks" / cam / first), cv2.IMREAD_GRAYSCALE)
+    half = cv2.imread(str(tmp_path / "realtime" / "masks" / cam / first), cv2.IMREAD_GRAYSCALE)
+    assert (half.shape[0] * 2, half.shape[1] * 2) == full.shape
+    skeleton = read_asf(tmp_path / "default" / "actor.asf")
+    a = read_amc(tmp_path / "default" / "capture.amc", skeleton)
+    b = read_amc(tmp_path / "realtime" / "capture.amc", skeleton)
+    assert evaluate_motions(skeleton, a, b)["bone_axis_deg"] < 8.0
