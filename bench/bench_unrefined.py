@@ -21,7 +21,8 @@ mode's (mean IoU per view, at the default's size).
 Then, unless ``--no-profile``, each mode runs again under cProfile, and the share of each
 stage (cumulative seconds of the functions that do it) is printed. cProfile sees only the
 calling thread: in the real-time mode decoding and segmentation run in threads of their
-own and show as the caller's wait for them. cProfile slows Python-heavy code more than
+own and show as the caller's wait for them; an instrumented real-time run gives each
+stage's CPU in the thread it runs in instead. cProfile slows Python-heavy code more than
 array code: read the shares with that in mind. The machine's load is printed at the start
 and the end; quote it.
 
@@ -32,13 +33,16 @@ then not needed) measures that segmenter instead of the background subtraction.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
+import importlib
 import json
 import os
 import pstats
 import shutil
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -68,6 +72,44 @@ STAGES = [
     ("smoothing", [("temporal_smoothing.py", "smooth_rotations")], "cum"),
     ("judging (silhouette IoU)", [("take.py", "_judge")], "cum"),
 ]
+
+
+# what the threads of the real-time mode spend their CPU on: (label, module, owner, function)
+THREAD_STAGES = [
+    ("decoding (reader thread)", "pipeline.capture.footage", None, "_read_image_file"),
+    ("segmentation (segmenting threads)", "pipeline.capture.segmentation", "BackgroundSegmenter", "segment"),
+    ("person segmentation (segmenting threads)", "pipeline.capture.person_segmentation", "PersonSegmenter", "segment"),
+    ("estimate", "pipeline.learn.pose_estimator", "PoseEstimatorBase", "predict_with_quality"),
+    ("the posed body's points", "pipeline.capture.apply_model", "BodyPoints", "__call__"),
+    ("root tracking", "pipeline.capture.root_tracking", "RootTracker", "locate"),
+]
+
+
+@contextlib.contextmanager
+def _thread_cpu(seconds: dict):
+    """Each of THREAD_STAGES wrapped to add the CPU seconds of the thread it runs in to
+    ``seconds`` (time.thread_time: a thread waiting for the GIL or a lock costs nothing)."""
+    lock, undo = threading.Lock(), []
+    for label, module, owner, name in THREAD_STAGES:
+        holder = importlib.import_module(module)
+        holder = getattr(holder, owner) if owner else holder
+        original = getattr(holder, name)
+
+        def timed(*a, _original=original, _label=label, **k):
+            start = time.thread_time()
+            try:
+                return _original(*a, **k)
+            finally:
+                with lock:
+                    seconds[_label] = seconds.get(_label, 0.0) + time.thread_time() - start
+
+        setattr(holder, name, timed)
+        undo.append((holder, name, original))
+    try:
+        yield seconds
+    finally:
+        for holder, name, original in undo:
+            setattr(holder, name, original)
 
 
 def _load() -> str:
@@ -182,6 +224,16 @@ def main(argv=None):
             mean, count = _mask_agreement(takes["default"], takes["realtime"])
             print(f"real-time masks against the default's: mean IoU {mean:.4f} over {count} views")
         print(f"after the timed runs: {_load()}", flush=True)
+        if "realtime" in args.modes:
+            with _thread_cpu({}) as seconds:
+                wall, cpu = _run(args, frames, Path(tmp) / "instrumented", True)
+            print(
+                f"\nrealtime, each stage's CPU in the thread it runs in (an instrumented run: "
+                f"{cpu / n * 1000:.0f} ms CPU and {wall / n * 1000:.0f} ms wall per frame, loading included)"
+            )
+            print("| stage | CPU ms/frame |\n|---|---|")
+            for label, value in seconds.items():
+                print(f"| {label} | {value / n * 1000:.1f} |")
         if not args.no_profile:
             for mode in args.modes:
                 profile = cProfile.Profile()
