@@ -18,6 +18,10 @@ root from the true one (the captured actor is not the one rendered: part of it i
 build, the same in both modes); the real-time mode's masks are compared with the default
 mode's (mean IoU per view, at the default's size).
 
+``--before TREE`` also times the default capture of another source tree (the code before
+a change), in a process of its own and loading included (such a tree may record no
+timing).
+
 Then, unless ``--no-profile``, each mode runs again under cProfile, and the share of each
 stage (cumulative seconds of the functions that do it) is printed. cProfile sees only the
 calling thread: in the real-time mode decoding and segmentation run in threads of their
@@ -40,6 +44,7 @@ import json
 import os
 import pstats
 import shutil
+import subprocess
 import sys
 import tempfile
 import threading
@@ -139,6 +144,35 @@ def _root(motion, skeleton):
     return motion.channels["root"][:, [order.index(k) for k in ("tx", "ty", "tz")]] * skeleton.scale
 
 
+_BEFORE = """
+import json, sys, time
+from pipeline.capture import capture
+model, cameras, out, options = json.loads(sys.argv[1])
+t0, c0 = time.perf_counter(), time.process_time()
+capture(model, cameras, out, **options)
+print(json.dumps([time.perf_counter() - t0, time.process_time() - c0]))
+"""
+
+
+def _run_before(args, tree, frames, out):
+    """The default capture of another source tree, in a process of its own: (wall, CPU)
+    seconds of the whole call, loading included (older trees record no timing)."""
+    options = dict(frames_dir=str(frames), fps=args.fps, refine=False)
+    if args.segmentation == "person":
+        options["segmentation"] = "person"
+    else:
+        options["background"] = args.background
+    env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
+    proc = subprocess.run(
+        [sys.executable, "-c", _BEFORE, json.dumps([args.model, args.cameras, str(out), options])],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def _accuracy(truth_dir, take):
     """{smoothed, raw: (mean bone-axis angle °, frames)} and the smoothed root's median
     distance from the true world root (cm; the actors differ, so part of it is their build)."""
@@ -155,6 +189,13 @@ def _accuracy(truth_dir, take):
             gap = dataset.world_roots[ti] - asf_to_world(_root(motion.select(ei), skeleton))
             out["root_cm"] = float(np.median(np.linalg.norm(gap, axis=1)) * 100)
     return out
+
+
+def _angles(accuracy) -> str:
+    """The accuracy columns of a row of the table."""
+    if not accuracy:
+        return "– | – | –"
+    return f"{accuracy['smoothed'][0]:.2f} | {accuracy['raw'][0]:.2f} | {accuracy['root_cm']:.1f}"
 
 
 def _mask_agreement(take_a, take_b):
@@ -184,6 +225,7 @@ def main(argv=None):
     ap.add_argument("--truth", help="the test dataset the footage was rendered from (true poses)")
     ap.add_argument("--modes", nargs="+", choices=("default", "realtime"), default=["default", "realtime"])
     ap.add_argument("--no-profile", action="store_true", help="skip the profiled runs")
+    ap.add_argument("--before", metavar="TREE", help="also time the default capture of this source tree (e.g. main)")
     args = ap.parse_args(argv)
     if args.segmentation == "background" and not args.background:
         ap.error("--background is needed unless --segmentation person")
@@ -203,6 +245,13 @@ def main(argv=None):
             "CPU ms/frame | bone-axis ° smoothed | raw | root to truth, median cm |\n|---|---|---|---|---|---|---|---|"
         )
         takes = {}
+        if args.before:
+            take = Path(tmp) / "take_before"
+            wall, cpu = _run_before(args, args.before, frames, take)
+            accuracy = _accuracy(args.truth, take) if args.truth else None
+            angles = _angles(accuracy)
+            print(f"| before ({args.before}), loading included | {n / wall:.1f} | {n / wall:.1f} | – | "
+                  f"{cpu / n * 1000:.0f} | {angles} |", flush=True)  # fmt: skip
         for mode in args.modes:
             take = takes[mode] = Path(tmp) / f"take_{mode}"
             wall, cpu = _run(args, frames, take, mode == "realtime")
@@ -210,11 +259,7 @@ def main(argv=None):
             live = timing["frames_s"] + timing["smoothing_and_writing_s"]
             after = wall - timing["loading_s"]
             accuracy = _accuracy(args.truth, take) if args.truth else None
-            angles = (
-                f"{accuracy['smoothed'][0]:.2f} | {accuracy['raw'][0]:.2f} | {accuracy['root_cm']:.1f}"
-                if accuracy
-                else "– | – | –"
-            )  # fmt: skip
+            angles = _angles(accuracy)
             print(
                 f"| {mode} | {n / live:.1f} | {n / after:.1f} | {timing['loading_s']:.2f} | "
                 f"{cpu / n * 1000:.0f} | {angles} |",
