@@ -294,14 +294,19 @@ class RootRefiner:
             out[name] = ((extreme[c] - o.box) * scale[c])[keep], (grad[c] * scale[c][:, None])[keep]
         return out
 
-    def _solve_stacked(self, stack, cams, obs, pts, t0, centre):
+    def _solve_stacked(self, stack, cams, obs, pts, t0, centre, first=None):
         """:meth:`_solve` from :meth:`_stacked_residuals`; one SVD per step (the rank
         lstsq finds, to its own relative tolerance), and a converged solve reports the
-        residuals before its last step, less than ``tolerance`` from the answer."""
+        residuals before its last step, less than ``tolerance`` from the answer. ``first``:
+        the stacked residuals at ``t0`` if already known (every leave-one-out trial starts
+        from the same point)."""
         t = np.asarray(t0, dtype=float).copy()
         iterations, converged = 0, False
         for iterations in range(1, self.max_iterations + 1):
-            parts = self._stacked_residuals(stack, obs, pts, t, centre)
+            if iterations == 1 and first is not None:
+                parts = first
+            else:
+                parts = self._stacked_residuals(stack, obs, pts, t, centre)
             r = np.concatenate([parts[c.name][0] for c in cams])
             J = np.concatenate([parts[c.name][1] for c in cams])
             delta, _, rank, singular = np.linalg.lstsq(J, -r, rcond=None)
@@ -359,9 +364,9 @@ class RootRefiner:
             return np.zeros(0), np.zeros((0, 3))
         return np.array(rows_r), np.array(rows_j)
 
-    def _solve(self, cams, obs, pts, t0, centre):
+    def _solve(self, cams, obs, pts, t0, centre, first=None):
         if getattr(self, "stack_", None) is not None:
-            return self._solve_stacked(self.stack_, cams, obs, pts, t0, centre)
+            return self._solve_stacked(self.stack_, cams, obs, pts, t0, centre, first)
         t = np.asarray(t0, dtype=float).copy()
         iterations = 0
         for iterations in range(1, self.max_iterations + 1):
@@ -398,10 +403,16 @@ class RootRefiner:
         # Leave-one-out while some view disagrees with the others and ≥ 2 would remain.
         while len(cams) >= 3 and max(residuals.values()) > self.outlier_residual:
             trials = []
+            shared = None
+            if self.stack_ is not None:
+                try:
+                    shared = self._stacked_residuals(self.stack_, observations, pts, t, centre)
+                except PipelineError:  # each trial then meets it, and is skipped, as before
+                    shared = None
             for c in cams:
                 rest = [k for k in cams if k is not c]
                 try:
-                    trial = self._solve(rest, observations, pts, t, centre)
+                    trial = self._solve(rest, observations, pts, t, centre, shared)
                 except PipelineError:
                     continue
                 trials.append((max(trial[1].values()), c, rest, trial))
