@@ -25,10 +25,10 @@ from ..core import (
     asf_to_world,
     check_blend_target,
     check_output_dir,
+    one_blas_thread,
     output_directory,
     run_blender_job,
 )
-from ..core.threads import one_blas_thread
 from ..learn import TrainedModel, open_model, rotations_to_motion
 from ..motion import forward_kinematics, write_amc, write_asf, write_bvh
 from .apply_model import BodyPoints, fill_position_gaps, refiner_for_model

@@ -5,7 +5,7 @@ import shutil
 
 import cv2
 import numpy as np
-from support import ASSETS, run_bpy, run_cli
+from support import ASSETS, WALK_BACKGROUND_BGR, render_colour_walk, run_bpy, run_cli
 
 from pipeline.render.dataset import open_dataset
 
@@ -154,34 +154,14 @@ def test_capture_refuses_bad_input_cleanly(trained, tmp_path):
 
 def test_capture_from_colour_videos_and_learned_background(trained, tmp_path):
     """Colour footage as one video per camera; the background is learned from its first frames."""
-    _ok(
-        run_cli(
-            "render",
-            "--actor",
-            trained / "actor",
-            "--cameras",
-            CALIB,
-            "--out",
-            tmp_path / "rgb",
-            "--motion",
-            ASSETS / "cmu" / "02_01.amc",
-            "--frames",
-            "100:160:3",
-            "--scale",
-            "0.0625",
-            "--rgb",
-            "--background",
-            "#6a7f8c",
-        )
-    )
-    data = open_dataset(tmp_path / "rgb")
+    data = render_colour_walk(trained / "actor", CALIB, tmp_path / "rgb", "100:160:3")
     videos = []
     for cam in data.camera_names:
         frames = data.rgb(cam)
         path = tmp_path / f"{cam}.avi"
         writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20, (frames.shape[2], frames.shape[1]))
         for _ in range(5):  # a clean plate: the empty scene before the actor walks in
-            writer.write(np.full_like(frames[0], (140, 127, 106)))
+            writer.write(np.full_like(frames[0], WALK_BACKGROUND_BGR))
         for image in frames:
             writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
         writer.release()

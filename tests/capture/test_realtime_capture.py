@@ -8,7 +8,7 @@ import threading
 import cv2
 import numpy as np
 import pytest
-from support import ASSETS, run_cli
+from support import ASSETS, WALK_BACKGROUND_BGR, render_colour_walk, run_cli
 
 from pipeline.cameras import load_calibration
 from pipeline.capture.footage import open_image_folders
@@ -20,7 +20,6 @@ from pipeline.motion.metrics import evaluate_motions
 from pipeline.render.dataset import open_dataset
 
 CALIB = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
-BACKGROUND_BGR = (140, 127, 106)  # "#6a7f8c"
 
 
 def _ok(proc):
@@ -32,34 +31,14 @@ def _ok(proc):
 def footage(trained, tmp_path_factory):
     """Colour frames of the held-out walk over a flat background, and its clean plates."""
     root = tmp_path_factory.mktemp("realtime")
-    _ok(
-        run_cli(
-            "render",
-            "--actor",
-            trained / "actor",
-            "--cameras",
-            CALIB,
-            "--out",
-            root / "rgb",
-            "--motion",
-            ASSETS / "cmu" / "02_01.amc",
-            "--frames",
-            "100:190:3",
-            "--scale",
-            "0.0625",
-            "--rgb",
-            "--background",
-            "#6a7f8c",
-        )
-    )
-    data = open_dataset(root / "rgb")
+    data = render_colour_walk(trained / "actor", CALIB, root / "rgb", "100:190:3")
     (root / "plates").mkdir()
     for cam in data.camera_names:
         (root / "frames" / cam).mkdir(parents=True)
         for fid, image in zip(data.frame_ids, data.rgb(cam)):
             cv2.imwrite(str(root / "frames" / cam / f"{int(fid):06d}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
         plate = np.zeros_like(data.rgb(cam)[0])
-        plate[:] = BACKGROUND_BGR
+        plate[:] = WALK_BACKGROUND_BGR
         cv2.imwrite(str(root / "plates" / f"{cam}.png"), plate)
     return root, data
 

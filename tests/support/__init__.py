@@ -108,6 +108,41 @@ def write_masks(dataset, folder, limit):
             cv2.imwrite(str(folder / cam / f"{int(fid):05d}.png"), mask)
 
 
+# The flat background of the colour walk (``render_colour_walk``): RGB, and as OpenCV
+# writes it
+WALK_BACKGROUND = "#6a7f8c"
+WALK_BACKGROUND_BGR = (140, 127, 106)
+
+
+def render_colour_walk(actor, calibration, out, frames):
+    """``frames`` of the bundled walk (CMU 02_01) rendered in colour over a flat background
+    at 1/16 scale, a stand-in for footage; returns the rendered dataset."""
+    from pipeline.render.dataset import open_dataset
+
+    walk = ASSETS / "cmu" / "02_01.amc"
+    ok(
+        run_cli(
+            "render",
+            "--actor",
+            actor,
+            "--cameras",
+            calibration,
+            "--out",
+            out,
+            "--motion",
+            walk,
+            "--frames",
+            frames,
+            "--scale",
+            "0.0625",
+            "--rgb",
+            "--background",
+            WALK_BACKGROUND,
+        )  # fmt: skip
+    )
+    return open_dataset(out)
+
+
 def _closure(name: str, seen: set[str]) -> set[str]:
     """``name`` and every distribution it requires (requirements of extras skipped)."""
     key = re.sub(r"[-_.]+", "-", name).lower()
