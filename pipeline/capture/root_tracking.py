@@ -364,9 +364,11 @@ class RootRefiner:
             return np.zeros(0), np.zeros((0, 3))
         return np.array(rows_r), np.array(rows_j)
 
-    def _solve(self, cams, obs, pts, t0, centre, first=None):
-        if getattr(self, "stack_", None) is not None:
-            return self._solve_stacked(self.stack_, cams, obs, pts, t0, centre, first)
+    def _solve(self, cams, obs, pts, t0, centre, stack=None, first=None):
+        """Gauss-Newton from ``t0``: (position, RMS residual per camera, iterations); with
+        ``stack`` (a :class:`_CameraStack`), :meth:`_solve_stacked`."""
+        if stack is not None:
+            return self._solve_stacked(stack, cams, obs, pts, t0, centre, first)
         t = np.asarray(t0, dtype=float).copy()
         iterations = 0
         for iterations in range(1, self.max_iterations + 1):
@@ -397,22 +399,22 @@ class RootRefiner:
         cams = [c for c in cameras if observations.get(c.name) is not None]
         if not cams:
             raise PipelineError("no view with a silhouette to place the body")
-        self.stack_ = _CameraStack(cams) if self.stacked and self.use == "box" and _CameraStack.supports(cams) else None
-        t, residuals, iterations = self._solve(cams, observations, pts, initial, centre)
+        stack = _CameraStack(cams) if self.stacked and self.use == "box" and _CameraStack.supports(cams) else None
+        t, residuals, iterations = self._solve(cams, observations, pts, initial, centre, stack)
         dropped = []
         # Leave-one-out while some view disagrees with the others and ≥ 2 would remain.
         while len(cams) >= 3 and max(residuals.values()) > self.outlier_residual:
             trials = []
             shared = None
-            if self.stack_ is not None:
+            if stack is not None:
                 try:
-                    shared = self._stacked_residuals(self.stack_, observations, pts, t, centre)
+                    shared = self._stacked_residuals(stack, observations, pts, t, centre)
                 except PipelineError:  # each trial then meets it, and is skipped, as before
                     shared = None
             for c in cams:
                 rest = [k for k in cams if k is not c]
                 try:
-                    trial = self._solve(rest, observations, pts, t, centre, shared)
+                    trial = self._solve(rest, observations, pts, t, centre, stack, shared)
                 except PipelineError:
                     continue
                 trials.append((max(trial[1].values()), c, rest, trial))
@@ -429,7 +431,6 @@ class RootRefiner:
             cam = next(c for c in cameras if c.name == name)
             r, _ = self._residuals(cam, observations[name], pts, t, centre)
             all_residuals[name] = float(np.sqrt(np.mean(r**2))) if r.size else 0.0
-        self.stack_ = None
         return RootFit(t, all_residuals, [c.name for c in cams], dropped, iterations)
 
 
