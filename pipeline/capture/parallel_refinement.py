@@ -30,11 +30,10 @@ import queue
 import signal
 import threading
 
-import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ..core import PipelineError, die_with_parent
+from ..core import PipelineError, die_with_parent, one_opencv_thread
 from .refine_take import refine_sequence
 
 OVERLAP = 8  # frames of warm-up before each segment but the first
@@ -172,17 +171,12 @@ class ParallelRefinement:
         else:
             context = multiprocessing.get_context("fork")
             self.reports = context.Queue()
+            _SHARED["forker"] = threading.get_ident()
             # The workers fill the cores, so OpenCV's threads within one would only contend.
             # They are stopped here, before the fork: a child cannot stop them (a pool its
-            # parent had used waits on threads the child does not have, for ever), and one
-            # that inherits none starts none.
-            threads = cv2.getNumThreads()
-            cv2.setNumThreads(1)
-            _SHARED["forker"] = threading.get_ident()
-            try:
+            # parent had used waits on threads the child does not have, for ever).
+            with one_opencv_thread():
                 self.pool = context.Pool(workers, initializer=_worker_start, initargs=(self.reports,))
-            finally:
-                cv2.setNumThreads(threads)
 
     def __enter__(self):
         return self

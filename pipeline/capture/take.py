@@ -26,6 +26,7 @@ from ..core import (
     check_blend_target,
     check_output_dir,
     one_blas_thread,
+    one_opencv_thread,
     output_directory,
     run_blender_job,
 )
@@ -262,7 +263,7 @@ def capture(
             # the stream's threads fill the cores: BLAS's and OpenCV's own threads would
             # only spin against them (a small matrix product then takes 50 times as long)
             stack.enter_context(one_blas_thread())
-            stack.enter_context(_opencv_threads(1))
+            stack.enter_context(one_opencv_thread())
         parallel = None
         if refiner is not None:
             # with workers, the refinement runs beside the streaming and estimating; it
@@ -417,16 +418,6 @@ def capture(
             fps=fps,
         )
     return report["summary"]
-
-
-@contextlib.contextmanager
-def _opencv_threads(count: int):
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(count)
-    try:
-        yield
-    finally:
-        cv2.setNumThreads(before)
 
 
 def _judging_cameras(calibration, used, videos, folder) -> list:

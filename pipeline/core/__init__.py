@@ -1,8 +1,9 @@
 """The shared ground every stage stands on: the error family (:class:`PipelineError`),
 atomic writes and versioned JSON files, the rules of where a verb may write its outputs,
 progress lines, workers that end with their parent, child jobs followed and stopped, one
-BLAS thread for small dense algebra, rotation maths, the ASF/world axis convention, and the
-runner that calls Blender worker functions in a child process.
+BLAS thread for small dense algebra and one OpenCV thread where the cores are taken,
+rotation maths, the ASF/world axis convention, and the runner that calls Blender worker
+functions in a child process.
 
 Takes nothing from the other stages; gives them these building blocks.
 """
@@ -39,7 +40,7 @@ from .rotations import (
     rotation_angle,
     weighted_rotation_mean,
 )
-from .threads import one_blas_thread
+from .threads import one_blas_thread, one_opencv_thread
 
 __all__ = [
     "ChildJob",
@@ -68,6 +69,7 @@ __all__ = [
     "matrix_to_euler",
     "matrix_to_quaternion",
     "one_blas_thread",
+    "one_opencv_thread",
     "output_directory",
     "progress_fraction",
     "project_to_rotation",
