@@ -19,30 +19,24 @@ import argparse
 import json
 
 import numpy as np
-from experiment_common import ASSETS, CALIB, OUT, Timings, _cli, finish, log, machine_line, mesh_actor
+from experiment_common import (
+    ASSETS,
+    CALIB,
+    OUT,
+    Timings,
+    _cli,
+    finish,
+    log,
+    machine_line,
+    masks_folder,
+    mesh_actor,
+    render_takes,
+)
 
 from pipeline.cameras.calibration import load_calibration, save_calibration
 from pipeline.motion.acclaim import load_motion
 from pipeline.motion.metrics import evaluate_motions
 from pipeline.render.dataset import open_dataset
-
-
-def _masks_folder(dataset, folder):
-    import cv2
-
-    for cam in dataset.camera_names:
-        (folder / cam).mkdir(parents=True, exist_ok=True)
-        for fid, mask in zip(dataset.frame_ids, dataset.masks(cam)):
-            cv2.imwrite(str(folder / cam / f"{int(fid):05d}.png"), mask)
-
-
-def _render(actor, calib, out, motions, frames, scale):
-    if (out / "manifest.json").is_file():
-        return
-    _cli(
-        "render", "--actor", actor, "--cameras", calib, "--out", out, "--motion", *motions,
-        "--frames", frames, "--scale", scale,
-    )  # fmt: skip
 
 
 def _errors(truth_asf, truth_amc, estimate):
@@ -67,7 +61,7 @@ def main():
     dances = [ASSETS / "cmu" / t for t in ("charleston1.amc", "pirouette.amc")]
 
     with timings("render wide"):
-        _render(actor, CALIB, root / "wide_test", [walk], args.frames, args.scale)
+        render_takes(actor, CALIB, root / "wide_test", [walk], args.frames, args.scale)
     wide_test = open_dataset(root / "wide_test")
     # the cut row, in the calibrated image: keep the top `keep` of the body's median extent
     cam0 = wide_test.camera_names[0]
@@ -87,9 +81,9 @@ def main():
     results = {"machine": machine_line(), "scale": args.scale, "cut_row": cut_row, "cut_fraction": cut_fraction}
     for rig, calib in (("wide", CALIB), ("cut", cut_calib)):
         with timings(f"render {rig}"):
-            _render(actor, calib, root / f"{rig}_train", dances, "::3", args.scale)
-            _render(actor, calib, root / f"{rig}_train_walk", [walk], args.train_walk, args.scale)
-            _render(actor, calib, root / f"{rig}_test", [walk], args.frames, args.scale)
+            render_takes(actor, calib, root / f"{rig}_train", dances, "::3", args.scale)
+            render_takes(actor, calib, root / f"{rig}_train_walk", [walk], args.train_walk, args.scale)
+            render_takes(actor, calib, root / f"{rig}_test", [walk], args.frames, args.scale)
         model = root / f"{rig}_model"
         if not (model / "training.json").is_file():
             with timings(f"train {rig}"):
@@ -97,8 +91,7 @@ def main():
                 _cli("train", *sets, "--out", model, "--k-lle", "12", "--k-gen", "4")
         test = open_dataset(root / f"{rig}_test")
         masks = root / f"{rig}_masks"
-        if not masks.is_dir():
-            _masks_folder(test, masks)
+        masks_folder(test, masks)
         for refine in (False, True):
             tag = f"{rig}_{'refined' if refine else 'unrefined'}"
             take = root / f"take_{tag}"

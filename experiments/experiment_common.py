@@ -301,6 +301,30 @@ def render_cached(name: str, actor_dir: Path, pose_set, scale: float, workers: i
     return open_dataset(out)
 
 
+def render_takes(actor, calib, out, motions, frames, scale, *extra) -> None:
+    """``python -m pipeline render`` of ``motions`` into ``out``, unless a finished render
+    is there already; ``extra``: more render arguments."""
+    if (out / "manifest.json").is_file():
+        return
+    _cli(
+        "render", "--actor", actor, "--cameras", calib, "--out", out, "--motion", *motions,
+        "--frames", frames, "--scale", scale, *extra,
+    )  # fmt: skip
+
+
+def masks_folder(dataset, folder) -> None:
+    """A rendered dataset's masks as a ``capture --masks`` folder (``<camera>/<frame>.png``),
+    unless the folder is there already."""
+    import cv2
+
+    if folder.is_dir():
+        return
+    for cam in dataset.camera_names:
+        (folder / cam).mkdir(parents=True, exist_ok=True)
+        for fid, mask in zip(dataset.frame_ids, dataset.masks(cam)):
+            cv2.imwrite(str(folder / cam / f"{int(fid):06d}.png"), mask)
+
+
 def _same_render(data, actor_dir, pose_set, scale) -> bool:
     from pipeline.render.render_dataset import pose_bytes
 

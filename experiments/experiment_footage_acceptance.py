@@ -46,7 +46,9 @@ from experiment_common import (
     finish,
     log,
     machine_line,
+    masks_folder,
     mesh_actor,
+    render_takes,
     scanned_actor,
 )
 from segmentation_scenes import degrade, fit_photo, photo
@@ -122,15 +124,6 @@ def _unseen_actors(base: str, root):
     return actors["scanned"], actors["mesh"]
 
 
-def _render(actor, calib, out, motions, frames, scale, *extra):
-    if (out / "manifest.json").is_file():
-        return
-    _cli(
-        "render", "--actor", actor, "--cameras", calib, "--out", out, "--motion", *motions,
-        "--frames", frames, "--scale", scale, *extra,
-    )  # fmt: skip
-
-
 def _footage(test, root, seed: int):
     """The test take's colour frames and clean plates, degraded, as folders of PNGs."""
     frames, plates = root / "footage", root / "plates"
@@ -157,15 +150,6 @@ def _backgrounds(cameras):
             image = image[:, ::-1]
         out.append(fit_photo(image, cam.width, cam.height))
     return out
-
-
-def _masks_folder(dataset, folder):
-    if folder.is_dir():
-        return
-    for cam in dataset.camera_names:
-        (folder / cam).mkdir(parents=True, exist_ok=True)
-        for fid, mask in zip(dataset.frame_ids, dataset.masks(cam)):
-            cv2.imwrite(str(folder / cam / f"{int(fid):06d}.png"), mask)
 
 
 def _iou(take, test) -> dict:
@@ -208,20 +192,20 @@ def main():
             trained_actor, filmed_actor = scanned_actor(args.body), mesh_actor(args.body)
     with timings("render"):
         if args.unseen:
-            _render(trained_actor, rig, root / "train", [*dances, ASSETS / "cmu" / "backflip.amc"], "::3", 0.125)
+            render_takes(trained_actor, rig, root / "train", [*dances, ASSETS / "cmu" / "backflip.amc"], "::3", 0.125)
         else:
-            _render(trained_actor, rig, root / "train", dances, "::3", 0.125)
-            _render(trained_actor, rig, root / "train_walk", [walk], "0:150:2", 0.125)
+            render_takes(trained_actor, rig, root / "train", dances, "::3", 0.125)
+            render_takes(trained_actor, rig, root / "train_walk", [walk], "0:150:2", 0.125)
         photos = root / "photos"
         if not photos.is_dir():
             photos.mkdir()
             for cam, image in zip(load_calibration(rig), _backgrounds([c.scaled(0.25) for c in load_calibration(rig)])):
                 cv2.imwrite(str(photos / f"{cam.name}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-        _render(filmed_actor, rig, root / "test", [walk], args.frames, 0.25, "--rgb", "--background", photos)
+        render_takes(filmed_actor, rig, root / "test", [walk], args.frames, 0.25, "--rgb", "--background", photos)
     test = open_dataset(root / "test")
     frames, plates = _footage(test, root, args.seed)
     masks = root / "true_masks"
-    _masks_folder(test, masks)
+    masks_folder(test, masks)
     model = root / "model"
     if not (model / "training.json").is_file():
         with timings("train"):
