@@ -5,7 +5,15 @@ Takes a mesh or scan and a template ASF; gives an :class:`Actor` that poses its 
 any motion.
 """
 
-from .build import build_actor, load_actor, summary_lines
+from .build import actor_digest, build_actor, load_actor, summary_lines
 from .skinning import LinearBlendSkin, bone_frames, sparse_influences
 
-__all__ = ["LinearBlendSkin", "bone_frames", "build_actor", "load_actor", "sparse_influences", "summary_lines"]
+__all__ = [
+    "LinearBlendSkin",
+    "actor_digest",
+    "bone_frames",
+    "build_actor",
+    "load_actor",
+    "sparse_influences",
+    "summary_lines",
+]

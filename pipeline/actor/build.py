@@ -22,6 +22,7 @@ what silhouette rendering needs.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import tempfile
 import time
@@ -135,6 +136,18 @@ def load_actor(path) -> Actor:
     if (path / "fit_report.json").is_file():
         report = json.loads((path / "fit_report.json").read_text(encoding="utf-8"))
     return Actor(skeleton, bind, vertices, faces, weights, names, rest_vertices, path, report)
+
+
+def actor_digest(path) -> str:
+    """What an actor folder holds, as a digest of the files that pose and draw it: an actor
+    built or fitted again in the same folder is another actor."""
+    digest = hashlib.sha256()
+    for name in ACTOR_FILES[:4]:
+        file = Path(path) / name
+        if not file.is_file():
+            raise FileFormatError(file, "missing from the actor directory")
+        digest.update(name.encode() + b"\0" + file.read_bytes())
+    return digest.hexdigest()[:16]
 
 
 # --------------------------------------------------------------------------- building
@@ -299,34 +312,53 @@ def build_actor(
         float(np.abs(rebuilt - canon).max()),
     )
     with output_directory(out_dir, VERB_ACTOR_BUILD, overwrite) as tmp:
-        write_asf(skeleton, tmp / "actor.asf")
-        write_amc(bind, skeleton, tmp / "bind.amc")
-        write_obj(
-            tmp / "mesh.obj",
-            canon,
-            faces,
-            comments=[
-                "actor mesh in its bind pose (bind.amc): metres, +Y up, facing +Z",
-                f"built from {source['input']}",
-            ],
+        actor = Actor(skeleton, bind, canon, faces, final, names, rest_vertices)
+        write_actor(
+            tmp, actor, weights, report, [f"built from {source['input']}"], blend, blend_function, progress, started
         )
-        np.savez(
-            tmp / "weights.npz",
-            format_version=np.array(FORMAT_VERSION),
-            weights=final.astype(np.float32),
-            bone_names=np.array(names),
-            rest_vertices=rest_vertices,
-            method=np.array(weights),
-        )
-        # the report goes in before the .blend so the Blender side can read a complete actor
-        write_text_atomic(tmp / "fit_report.json", json.dumps(report, indent=1))
-        if blend:
-            progress("building actor.blend in Blender")
-            info = (blend_function or write_blend_in_blender)(tmp, tmp / "actor.blend")
-            report["blend"] = info
-        report["seconds"] = round(time.monotonic() - started, 2)
-        write_text_atomic(tmp / "fit_report.json", json.dumps(report, indent=1))
     return report
+
+
+def write_actor(
+    folder,
+    actor: Actor,
+    method: str,
+    report: dict,
+    comments=(),
+    blend=True,
+    blend_function=None,
+    progress=print,
+    started=None,
+) -> None:
+    """The files of an actor folder (:data:`ACTOR_FILES`, and actor.blend with ``blend``)
+    written into ``folder``, the temporary folder of an :func:`output_directory`;
+    ``report`` is written as fit_report.json, gaining the .blend's record and the seconds
+    since ``started``."""
+    folder = Path(folder)
+    write_asf(actor.skeleton, folder / "actor.asf")
+    write_amc(actor.bind, actor.skeleton, folder / "bind.amc")
+    write_obj(
+        folder / "mesh.obj",
+        actor.vertices,
+        actor.faces,
+        comments=["actor mesh in its bind pose (bind.amc): metres, +Y up, facing +Z", *comments],
+    )
+    np.savez(
+        folder / "weights.npz",
+        format_version=np.array(FORMAT_VERSION),
+        weights=np.asarray(actor.weights).astype(np.float32),
+        bone_names=np.array(actor.bone_names),
+        rest_vertices=actor.rest_vertices,
+        method=np.array(method),
+    )
+    # the report goes in before the .blend so the Blender side can read a complete actor
+    write_text_atomic(folder / "fit_report.json", json.dumps(report, indent=1))
+    if blend:
+        progress("building actor.blend in Blender")
+        report["blend"] = (blend_function or write_blend_in_blender)(folder, folder / "actor.blend")
+    if started is not None:
+        report["seconds"] = round(time.monotonic() - started, 2)
+    write_text_atomic(folder / "fit_report.json", json.dumps(report, indent=1))
 
 
 def _round(v, nd=4):

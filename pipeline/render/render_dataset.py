@@ -26,7 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..actor import bone_frames, load_actor
+from ..actor import actor_digest, bone_frames, load_actor
 from ..cameras import write_json
 from ..core import (
     ASF_TO_WORLD,
@@ -380,6 +380,8 @@ def render_dataset(
         "cameras": [c.name for c in cameras],
         "calibration": hashlib.sha256(camera_bytes(cameras)).hexdigest()[:16],
         "actor": str(Path(actor_dir).resolve()),
+        # the folder's contents too: an actor fitted or built again there renders anew
+        "actor_files": actor_digest(actor_dir),
     }
     manifest = _prepare(out, Path(actor_dir), cameras, pose_set, settings, chunk_size, overwrite)
     n_chunks, chunk_size = manifest["n_chunks"], manifest["chunk_size"]

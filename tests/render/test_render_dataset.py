@@ -285,6 +285,24 @@ def test_other_settings_are_refused_unless_overwrite(reference, tmp_path):
     assert "remove it yourself" in proc.stderr and (other / "notes.txt").read_text() == "mine"
 
 
+def test_an_actor_built_again_in_the_same_folder_is_not_resumed_as_the_old_one(male, tmp_path):
+    """The actor folder's contents are part of the settings, not only its path: silhouettes
+    of the actor that was there before are not kept for the one there now."""
+    actor = tmp_path / "actor"
+    shutil.copytree(male, actor)
+    args = ["--actor", actor, "--cameras", RIG, "--motion", WALK, "--frames", "1:300:50", "--out", tmp_path / "ds"]
+    render(*args)
+    first = all_masks(ds.open_dataset(tmp_path / "ds"))
+    proc = run_cli("actor", "build", "--mesh", ASSETS / "actors" / "female.obj", "--asf", ASSETS / "cmu" / "02.asf",
+                   "--out", actor, "--overwrite", "--no-blend")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    proc = render(*args, expect=2)
+    assert "other settings" in proc.stderr and "actor_files" in proc.stderr
+    again = render(*args, "--overwrite")
+    assert "resuming" not in again.stdout
+    assert not np.array_equal(all_masks(ds.open_dataset(tmp_path / "ds")), first)
+
+
 def test_an_earlier_versions_dataset_resumes_but_is_never_replaced(reference, tmp_path):
     """A dataset without the marker (rendered by a version from before markers) is
     resumed, since that only adds what is missing, but --overwrite does not clear it."""
