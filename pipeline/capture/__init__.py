@@ -1,11 +1,13 @@
 """Capturing a take: footage and clean plates read, silhouettes segmented, the root
 located, the pose refined against the silhouettes frame by frame and through the take,
-smoothed, and written as AMC, BVH and a Blender file.
+smoothed, and written as AMC, BVH and a Blender file; and an actor fitted to the
+performer of a captured take.
 
 Takes a MODEL, a calibration and footage (or masks); gives the captured motion.
 """
 
+from .actor_fit import BodyShapeFit, fit_actor_to_take
 from .apply_model import predict_dataset
 from .take import capture
 
-__all__ = ["capture", "predict_dataset"]
+__all__ = ["BodyShapeFit", "capture", "fit_actor_to_take", "predict_dataset"]

@@ -1,5 +1,7 @@
-"""Verbs on actors: ``actor simulate-scan`` (mesh → laser scan) and ``actor reconstruct``
-(scan → watertight mesh by the RBF implicit surface of §4.2).
+"""Verbs on actors: ``actor simulate-scan`` (mesh → laser scan), ``actor reconstruct``
+(scan → watertight mesh by the RBF implicit surface of §4.2), ``actor build`` (mesh →
+rigged, skinned actor) and ``actor fit`` (actor + a captured take → the actor reshaped to
+the take's performer).
 
 Each sub-verb has a ``_register_<name>(actions)`` function; a new one is added to
 ``SUBVERBS`` below.
@@ -7,6 +9,7 @@ Each sub-verb has a ``_register_<name>(actions)`` function; a new one is added t
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 from ..core import PipelineError, check_output_file
@@ -232,15 +235,70 @@ def _build(args):
     return 0
 
 
-SUBVERBS = (_register_simulate_scan, _register_reconstruct, _register_build)
+# --------------------------------------------------------------------------- fit
+
+
+def _register_fit(actions):
+    p = actions.add_parser(
+        "fit",
+        help="actor + a captured take of the performer -> the actor reshaped to the performer",
+        description="Fit an actor's size (every length, skeleton and skin) and thickness (the "
+        "skin's distance from its bones) to the performer of a take that 'capture' wrote with "
+        "a model of that actor: the reshaped actor, posed by the take, explains the take's "
+        "masks best (pooled IoU over the frames and cameras). Record a few seconds of the "
+        "performer standing in a T-pose for it. Writes an actor folder like 'actor build', "
+        "its fit_report.json gaining 'proportions'.",
+    )
+    p.add_argument("actor", type=Path, help="actor folder (from 'actor build') the take's model was trained on")
+    p.add_argument("--take", type=Path, required=True, help="take folder written by 'capture'")
+    p.add_argument("--cameras", type=Path, required=True, help="the calibration the take was captured in")
+    p.add_argument("--out", type=Path, required=True, help="actor folder to write")
+    p.add_argument(
+        "--frames", type=int_at_least(1), default=8, help="frames of the take to fit on, spread over it (default 8)"
+    )
+    p.add_argument(
+        "--passes",
+        type=int_at_least(0),
+        default=2,
+        help="passes of refining the frames' poses on the reshaped actor, each followed by a "
+        "shape fit; 0: the shape alone on the captured poses (default 2)",
+    )
+    p.add_argument("--no-blend", action="store_true", help="skip actor.blend (no Blender needed)")
+    add_overwrite(p, "an actor folder that 'actor fit' made before (never a folder of anything else)")
+    p.set_defaults(func=_fit)
+
+
+def _fit(args):
+    # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
+    from ..capture import fit_actor_to_take
+
+    started = time.monotonic()
+    fit_actor_to_take(
+        args.actor,
+        args.take,
+        args.cameras,
+        args.out,
+        frames=args.frames,
+        passes=args.passes,
+        overwrite=args.overwrite,
+        blend=not args.no_blend,
+        progress=lambda message: print(message, flush=True),
+    )
+    print(f"actor -> {args.out} ({time.monotonic() - started:.1f} s)")
+    return 0
+
+
+SUBVERBS = (_register_simulate_scan, _register_reconstruct, _register_build, _register_fit)
 
 
 def register(subparsers):
     parser = subparsers.add_parser(
         "actor",
-        help="actor meshes: simulate a scan, reconstruct a mesh from a scan, build a rigged actor",
-        description="Actor meshes: simulate-scan (mesh -> laser scan point cloud) and "
-        "reconstruct (scan -> watertight RBF mesh).",
+        help="actor meshes: simulate a scan, reconstruct a mesh from a scan, build a rigged actor, "
+        "fit an actor to a performer",
+        description="Actor meshes: simulate-scan (mesh -> laser scan point cloud), "
+        "reconstruct (scan -> watertight RBF mesh), build (mesh -> rigged, skinned actor) and "
+        "fit (actor + a captured take -> the actor reshaped to the take's performer).",
     )
     actions = parser.add_subparsers(dest="actor_verb", metavar="SUBVERB")
     actions.required = True

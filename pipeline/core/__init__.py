@@ -15,6 +15,7 @@ from .fileio import atomic_directory, atomic_write, read_versioned_json, write_t
 from .outputs import (
     MARKER,
     VERB_ACTOR_BUILD,
+    VERB_ACTOR_FIT,
     VERB_CAPTURE,
     VERB_DEMO,
     VERB_RENDER,
@@ -48,6 +49,7 @@ __all__ = [
     "ASF_TO_WORLD",
     "MARKER",
     "VERB_ACTOR_BUILD",
+    "VERB_ACTOR_FIT",
     "VERB_CAPTURE",
     "VERB_DEMO",
     "VERB_RENDER",

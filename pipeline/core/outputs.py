@@ -29,6 +29,7 @@ MARKER_VERSION = 1
 
 # the verbs whose output is a folder, as their markers name them (also the add-on's jobs)
 VERB_ACTOR_BUILD = "actor build"
+VERB_ACTOR_FIT = "actor fit"
 VERB_TRAIN = "train"
 VERB_RENDER = "render"
 VERB_CAPTURE = "capture"

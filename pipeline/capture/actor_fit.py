@@ -1,0 +1,376 @@
+"""``actor fit``: an actor reshaped to the performer of a captured take.
+
+A user records a short take of the performer standing in a T-pose, captures it with a model
+of whatever actor they have (a bundled body, a scan of someone else), and fits that actor's
+part lengths and thicknesses to the take's masks (:class:`BodyShapeFit`, the factors of
+:class:`~pipeline.actor.proportions.BodyShape`). The new actor folder is then rendered and
+trained like any other, and the real takes are captured with it.
+
+The shape is fitted to outlines, both ways: each surface point that makes the posed
+actor's outline in a view (found by rendering it) should lie on the observed outline, and
+each observed outline pixel should have such a point near it. The refinement's own
+objective (every point inside the silhouette, every contour pixel near some point) suits a
+pose but not a shape: points inside a too-big body cost nothing, so it favours a body
+bigger than the performer's.
+
+The take folder says everything the fit needs: ``capture.amc`` on ``actor.asf``, the masks
+at the working size in ``masks/<camera>/``, and in ``quality.json`` each camera's working
+size and the part of its image that had real pixels (footage placed by registration leaves
+a border that no camera saw, which counts as neither silhouette nor background).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial import cKDTree
+
+from ..actor import FACTOR_RANGE, BodyShape, load_actor, posed_shape_basis, reshaped_actor, write_actor
+from ..cameras import load_calibration
+from ..core import (
+    ASF_TO_WORLD,
+    VERB_ACTOR_FIT,
+    FileFormatError,
+    PipelineError,
+    asf_to_world,
+    check_output_dir,
+    output_directory,
+)
+from ..motion import TRANSLATION_DOFS, Motion, read_amc, read_asf
+from ..render import RasterRenderer
+from .refine_frame import SilhouetteRefiner
+from .take_footage import take_footage
+
+DEFAULT_FRAMES = 8
+DEFAULT_PASSES = 2
+SHAPE_SIGMA = 1.0  # the prior's width on each factor: a part the views barely see stays near 1
+MAX_SHIFT_M = 0.3
+OUTLINE_POINTS = 6000  # surface points whose projections may make an outline
+OUTLINE_SAMPLES = 400  # observed outline pixels per view
+OUTLINE_TURNS = 3  # outline found again, then least squares, per shape step
+OUTLINE_SATURATION = 10.0  # in 1 % of the silhouette's height
+
+
+def _valid_box(entry: dict, size) -> tuple[int, int, int, int] | None:
+    """The window (x0, y0, x1, y1) of the working image that had real pixels, or None."""
+    box = entry.get("valid_region")
+    if not box:
+        return None
+    x0, y0, x1, y1 = (int(v) for v in box)
+    return max(0, x0), max(0, y0), min(size[0], x1), min(size[1], y1)
+
+
+class BodyShapeFit:
+    """Fits an actor's part lengths and thicknesses (:class:`~pipeline.actor.proportions.
+    BodyShape`) and the take's poses to segmented silhouettes, in turns.
+
+    Each pass refines every frame's pose on the actor as reshaped so far
+    (:class:`~pipeline.capture.refine_frame.SilhouetteRefiner`), then moves every factor
+    and one shift of the whole take at once, the joint angles held (:meth:`_shape_step`:
+    the posed actor's outline against the observed one, both ways). A pose fitted to the
+    wrong body bends to make up for it, and a body fitted to a wrong pose swells to cover
+    it; turns let each correct the other. ``passes=0``: the shape alone, on the poses given.
+
+    ``fit(actor, motion, cameras, masks)``: ``motion`` on the actor's skeleton, one row per
+    entry of ``masks[f][c]`` (camera ``c``'s mask at that camera's size, or None).
+    Fitted: ``shape_``, ``shift_`` (m, world, in the returned motion's roots already),
+    ``motion_`` (the refined poses), ``cost_`` (each least-squares solve of the shape: its
+    cost before and after).
+    """
+
+    def __init__(self, passes: int = DEFAULT_PASSES, sigma: float = SHAPE_SIGMA, refiner=None):
+        self.passes = passes
+        self.sigma = sigma
+        self.refiner = refiner
+
+    def fit(self, actor, motion, cameras, masks):
+        refiner = self.refiner if self.refiner is not None else SilhouetteRefiner(part_candidates=0)
+        refiner.fit(actor)
+        shape = BodyShape()
+        self.cost_ = []
+        self.shift_ = np.zeros(3)
+        per_camera = [[row[c] for row in masks] for c in range(len(cameras))]
+        for _ in range(max(self.passes, 1)):
+            if self.passes:
+                refiner.fit(reshaped_actor(actor, shape))
+                motion, _ = refiner.refine_motion(motion, cameras, per_camera)
+            shape, shift = self._shape_step(actor, motion, cameras, masks, shape)
+            motion = _shifted(motion, actor.skeleton, shift)
+            self.shift_ = self.shift_ + shift
+        self.shape_ = shape
+        self.motion_ = motion
+        return self
+
+    def _shape_step(self, actor, motion, cameras, masks, shape):
+        """The factors and the take's shift that fit the silhouettes' outlines best, the
+        poses held: a few turns of finding which surface points make the posed actor's
+        outline in each view (rendered), then least squares on their distance to the
+        observed outline and the observed outline's distance to them (both ways, so neither
+        a bigger nor a smaller body is favoured)."""
+        rows = np.arange(0, len(actor.rest_vertices), max(1, len(actor.rest_vertices) // OUTLINE_POINTS))
+        x0 = shape.vector()
+        n = len(x0)
+        n_views = sum(m is not None for row in masks for m in row)
+        lo, hi = FACTOR_RANGE
+        prior = np.sqrt(n_views) / self.sigma
+        base, basis = posed_shape_basis(actor, motion, shape, rows)
+        observed = [[None if m is None else _Outline(cam, m) for cam, m in zip(cameras, row)] for row in masks]
+        observed = [[o if o is not None and not o.empty else None for o in row] for row in observed]
+        renderer = RasterRenderer(cameras)
+        z = np.concatenate([x0, np.zeros(3)])
+        for _ in range(OUTLINE_TURNS):
+            reshaped = reshaped_actor(actor, BodyShape.from_vector(z[:n]))
+            shifted = _shifted(motion, actor.skeleton, z[n:])
+            rims = []
+            for f, vertices in enumerate(asf_to_world(reshaped.pose_vertices(shifted))):
+                rendered = renderer.render(vertices, actor.faces)
+                points = vertices[rows]
+                rims.append([None if o is None else o.rim_of(points, r) for o, r in zip(observed[f], rendered)])
+
+            def residuals(zz, rims=rims):
+                res, jac = [], []
+                for f, row in enumerate(observed):
+                    points = base[f] + np.tensordot(zz[:n] - x0, basis[:, f], axes=1) + zz[n:]
+                    derivatives = np.concatenate([basis[:, f], np.broadcast_to(np.eye(3)[:, None], (3, *points.shape))])
+                    for view, rim in zip(row, rims[f]):
+                        if view is not None and rim is not None and len(rim):
+                            r, j = view.residuals(points[rim], derivatives[:, rim])
+                            res.append(r)
+                            jac.append(j)
+                res.append(prior * (zz[:n] - 1.0))
+                jac.append(np.hstack([prior * np.eye(n), np.zeros((n, 3))]))
+                return np.concatenate(res), np.vstack(jac)
+
+            last = {}
+
+            def evaluated(zz, residuals=residuals, last=last):
+                # the solver asks for the residuals and the Jacobian at the same point in turn
+                if last.get("z") is None or not np.array_equal(last["z"], zz):
+                    last["z"], last["value"] = np.array(zz), residuals(zz)
+                return last["value"]
+
+            before = 0.5 * float(np.sum(evaluated(z)[0] ** 2))
+            result = least_squares(
+                lambda zz, evaluated=evaluated: evaluated(zz)[0],
+                z,
+                jac=lambda zz, evaluated=evaluated: evaluated(zz)[1],
+                bounds=(
+                    np.r_[np.full(n, lo), np.full(3, -MAX_SHIFT_M)],
+                    np.r_[np.full(n, hi), np.full(3, MAX_SHIFT_M)],
+                ),
+                max_nfev=15,
+                x_scale=np.r_[np.full(n, 0.05), np.full(3, 0.02)],
+            )
+            self.cost_.append((before, float(result.cost)))
+            z = result.x
+        return BodyShape.from_vector(z[:n]), z[n:]
+
+
+class _Outline:
+    """One view's observed silhouette outline: the distance to it everywhere (with its
+    gradient) and its pixels, in units of 1 % of the silhouette's height."""
+
+    def __init__(self, camera, mask):
+        mask = np.asarray(mask) > 0
+        self.camera = camera
+        self.empty = not mask.any()
+        if self.empty:
+            return
+        rows = np.nonzero(mask.any(axis=1))[0]
+        self.unit = max((rows[-1] - rows[0] + 1) / 100.0, 1e-6)
+        # the image border cuts a silhouette without making an outline there
+        edge = mask & ~cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=1).astype(bool)
+        ys, xs = np.nonzero(edge)
+        self.contour = np.stack([xs, ys], axis=1).astype(float)[:: max(1, len(xs) // OUTLINE_SAMPLES)]
+        dt = cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, 5).astype(np.float32) / self.unit
+        gy, gx = np.gradient(dt)
+        self.field = np.dstack([dt, gx, gy]).astype(np.float32)
+
+    def rim_of(self, points, rendered) -> np.ndarray:
+        """Indices of ``points`` (world) that project onto the outline of ``rendered``."""
+        if not np.any(rendered):
+            return np.zeros(0, int)
+        inside = rendered > 0
+        edge = inside & ~cv2.erode(inside.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=1).astype(bool)
+        near = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        px = np.round(self.camera.project(points)).astype(int)
+        h, w = near.shape
+        seen = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+        hit = np.zeros(len(points), bool)
+        hit[seen] = near[px[seen, 1], px[seen, 0]]
+        return np.flatnonzero(hit)
+
+    def residuals(self, points, derivatives):
+        """Residuals and Jacobian (R, n) of rim ``points`` (P, 3) whose derivatives are
+        (n, P, 3): each point's distance to the observed outline, and each observed outline
+        pixel's distance to the nearest point, both saturated."""
+        pix = self.camera.project(points)
+        eps = 1e-5
+        dproj = np.stack([(self.camera.project(points + eps * np.eye(3)[k]) - pix) / eps for k in range(3)], axis=2)
+        h, w = self.field.shape[:2]
+        look = cv2.remap(
+            self.field, pix[:, None, :].astype(np.float32), None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )[:, 0]
+        seen = (pix[:, 0] >= 0) & (pix[:, 0] <= w - 1) & (pix[:, 1] >= 0) & (pix[:, 1] <= h - 1)
+        value, slope = _saturated(look[:, 0].astype(float) * seen)
+        weight = 1.0 / np.sqrt(len(points))
+        grad = look[:, 1:].astype(float) * (seen * slope * weight)[:, None]
+        rows = [weight * value]
+        jacs = [np.einsum("pa,pak,npk->pn", grad, dproj, derivatives)]
+        distance, nearest = cKDTree(pix).query(self.contour, k=1)
+        direction = (pix[nearest] - self.contour) / np.maximum(distance, 1e-9)[:, None]
+        value, slope = _saturated(distance / self.unit)
+        weight = 1.0 / np.sqrt(len(self.contour))
+        rows.append(weight * value)
+        step = direction * (weight * slope / self.unit)[:, None]
+        jacs.append(np.einsum("pa,pak,npk->pn", step, dproj[nearest], derivatives[:, nearest]))
+        return np.concatenate(rows), np.vstack(jacs)
+
+
+def _saturated(distances, s: float = OUTLINE_SATURATION):
+    """s·tanh(d / s) and its slope: an outline pixel far from any point (a segmentation
+    blob, a limb posed elsewhere) stops pulling the body's proportions."""
+    t = np.tanh(distances / s)
+    return s * t, 1.0 - t * t
+
+
+def _shifted(motion, skeleton, shift):
+    """``motion`` with its root moved by ``shift`` (m, world)."""
+    dofs = skeleton.channel_layout()["root"]
+    delta = ASF_TO_WORLD.T @ np.asarray(shift, dtype=float) / skeleton.scale
+    channels = {k: v.copy() for k, v in motion.channels.items()}
+    for i, d in enumerate(dofs):
+        if d in TRANSLATION_DOFS:
+            channels["root"][:, i] += delta[TRANSLATION_DOFS.index(d)]
+    return Motion(motion.frame_ids.copy(), channels, motion.source)
+
+
+def _pooled_iou(actor, motion, cameras, masks) -> tuple[float, dict]:
+    inter = np.zeros(len(cameras))
+    union = np.zeros(len(cameras))
+    renderer = RasterRenderer(cameras)
+    for vertices, row in zip(asf_to_world(actor.pose_vertices(motion)), masks):
+        for c, (rendered, observed) in enumerate(zip(renderer.render(vertices, actor.faces), row)):
+            if observed is None:
+                continue
+            a, b = rendered > 0, observed > 0
+            inter[c] += np.count_nonzero(a & b)
+            union[c] += np.count_nonzero(a | b)
+    per_camera = {cam.name: round(float(i / u), 4) for cam, i, u in zip(cameras, inter, union) if u}
+    return float(inter.sum() / max(union.sum(), 1)), per_camera
+
+
+def fit_actor_to_take(
+    actor_dir,
+    take_dir,
+    calibration,
+    out_dir,
+    frames: int = DEFAULT_FRAMES,
+    passes: int = DEFAULT_PASSES,
+    overwrite=False,
+    blend=True,
+    progress=print,
+) -> dict:
+    """Write OUT_DIR: the actor of ``actor_dir`` with the part lengths and thicknesses that
+    best explain the masks of the take in ``take_dir`` (captured in ``calibration``'s
+    cameras), fitted on up to ``frames`` frames spread over the take in ``passes`` passes
+    with their poses (:class:`BodyShapeFit`). Returns the fit's record (also in
+    OUT_DIR/fit_report.json under ``proportions``)."""
+    started = time.monotonic()
+    check_output_dir(out_dir, VERB_ACTOR_FIT, overwrite)
+    take_dir = Path(take_dir)
+    actor = load_actor(actor_dir)
+    sources = take_footage(take_dir)
+    if not sources.masks:
+        raise PipelineError(f"{take_dir}: no masks/ folder with segmented frames; choose a take that capture wrote")
+    for name in ("actor.asf", "capture.amc"):
+        if not (take_dir / name).is_file():
+            raise PipelineError(f"{take_dir}: no {name}; choose a take that capture wrote")
+    skeleton = read_asf(take_dir / "actor.asf")
+    motion = read_amc(take_dir / "capture.amc", skeleton)
+    footage = json.loads((take_dir / "quality.json").read_text(encoding="utf-8")).get("footage", {}).get("cameras", {})
+    calibrated = {c.name: c for c in load_calibration(calibration)}
+    names = [n for n in sources.masks if n in calibrated]
+    missing = sorted(set(sources.masks) - set(calibrated))
+    if missing:
+        raise PipelineError(
+            f"{calibration}: no camera named {', '.join(missing)}, which the take {take_dir} has masks of"
+        )
+    if frames < 1:
+        raise PipelineError(f"--frames must be at least 1, got {frames}")
+
+    picked = np.unique(np.linspace(0, motion.n_frames - 1, min(frames, motion.n_frames)).round().astype(int))
+    masks, cameras, known = [], None, []
+    for row in picked:
+        frame = int(motion.frame_ids[row])
+        views = []
+        for name in names:
+            path = sources.masks[name].path.parent / f"{frame:06d}.png"
+            image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+            if path.is_file() and image is None:
+                raise FileFormatError(path, "cannot be read as an image")
+            views.append(image)
+        masks.append(views)
+    sizes = []
+    for c, name in enumerate(names):
+        shapes = {m[c].shape for m in masks if m[c] is not None}
+        if len(shapes) > 1:
+            raise FileFormatError(sources.masks[name].path.parent, f"masks of different sizes {sorted(shapes)}")
+        if not shapes:
+            raise PipelineError(f"{take_dir}: camera {name!r} has no mask in the frames picked for the fit")
+        h, w = shapes.pop()
+        sizes.append((w, h))
+        known.append(_valid_box(footage.get(name, {}), (w, h)))
+    cameras = []
+    for c, (name, size) in enumerate(zip(names, sizes)):
+        # beyond the pixels a camera saw is unknown: crop both to them, as capture does
+        camera, box = calibrated[name].resized(size), known[c]
+        if box is not None and tuple(box) != (0, 0, *size):
+            camera = camera.cropped(box)
+            for row in masks:
+                if row[c] is not None:
+                    row[c] = row[c][box[1] : box[3], box[0] : box[2]]
+        cameras.append(camera)
+    progress(
+        f"fitting the part lengths and thicknesses of {Path(actor_dir).name} to {len(picked)} frames of "
+        f"{take_dir.name} in {len(cameras)} cameras ({', '.join(names)}), {passes} passes"
+    )
+    motion = actor.motion_for(motion.select(picked), skeleton)
+    iou_before, per_camera_before = _pooled_iou(actor, motion, cameras, masks)
+    fit = BodyShapeFit(passes=passes).fit(actor, motion, cameras, masks)
+    fitted = reshaped_actor(actor, fit.shape_)
+    iou_after, per_camera_after = _pooled_iou(fitted, fit.motion_, cameras, masks)
+    record = {
+        "take": str(take_dir),
+        "frames": [int(f) for f in motion.frame_ids],
+        "cameras": names,
+        "passes": passes,
+        **fit.shape_.to_dict(),
+        "root_shift_m": [round(float(v), 4) for v in fit.shift_],
+        "iou_before": round(iou_before, 4),
+        "iou": round(iou_after, 4),
+        "iou_per_camera_before": per_camera_before,
+        "iou_per_camera": per_camera_after,
+        "cost_per_solve": [[round(a, 3), round(b, 3)] for a, b in fit.cost_],
+    }
+    progress(
+        "lengths "
+        + ", ".join(f"{k} {v:.3f}" for k, v in record["length"].items())
+        + "; thickness "
+        + ", ".join(f"{k} {v:.3f}" for k, v in record["thickness"].items())
+        + f"; pooled IoU, the take's poses refined on it: {iou_before:.3f} -> {iou_after:.3f}"
+    )
+    report = dict(actor.report)
+    report.pop("blend", None)
+    report["proportions"] = record | {"from_actor": str(actor_dir)}
+    with np.load(Path(actor_dir) / "weights.npz", allow_pickle=False) as data:
+        method = str(data["method"]) if "method" in data else "heat"
+    with output_directory(out_dir, VERB_ACTOR_FIT, overwrite) as tmp:
+        comments = [f"{actor_dir} reshaped to the performer of {take_dir}"]
+        write_actor(tmp, fitted, method, report, comments, blend, progress=progress, started=started)
+    return record
