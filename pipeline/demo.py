@@ -505,10 +505,12 @@ REAL = {
     # have the calibrated size, registering against these places them
     "reference": "real/pose2sim_demo/static",
     "cameras": ["cam01", "cam02", "cam03", "cam04"],
+    # the T-pose trial: captured with the scanned actor's model, it reshapes that actor to
+    # the participant (actor fit), whose model then captures the take
+    "static": "real/pose2sim_demo/static",
+    "static_passes": 1,
     "segmentation": ["--segmentation", "person"],
     "refine_passes": 3,
-    # the captures from three cameras, each judged in the fourth: one pass, no search
-    "held_out_passes": 1,
 }
 
 
@@ -517,14 +519,15 @@ def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
     rig, and judged without ground truth: the posed actor's silhouette against the segmented
     one in every camera, and four captures from three cameras judged in the fourth."""
     calib = ASSETS / real["calibration"]
-    actor_dir = out / "actor" / "scanned_actor"
+    scanned = out / "actor" / "scanned_actor"
     root = out / "real"
-    train = root / "datasets" / "train"
+    fitted = root / "actor"
     cams = real["cameras"]
     videos = [f"{c}={ASSETS / real['take'] / c}.mp4" for c in cams]
     references = [f"{c}={ASSETS / real['reference'] / c}.mp4" for c in cams]
+    static_videos = [f"{c}={ASSETS / real['static'] / c}.mp4" for c in cams]
 
-    def do_train_set():
+    def render_train_set(actor_dir, train):
         cli(
             "render", "--actor", actor_dir, "--cameras", calib, "--out", train, "--overwrite",
             "--motion", *[ASSETS / "cmu" / t for t in cfg["training_takes"]],
@@ -532,39 +535,73 @@ def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
             "--scale", cfg["train_scale"], "--workers", 2,
         )  # fmt: skip
 
-    def train_model(target, subset=None):
+    def train_model(train, target, subset=None):
         params = [a for k, v in cfg.get("method_params", {}).items() for a in (f"--{k}", v)]
         cli("train", train, "--out", target, "--overwrite", *params, *(["--cameras", *subset] if subset else []))
 
-    def capture(model, take, passes, search=True, blend=None):
+    def capture(model, take, passes, blend=None, footage=videos, reference=references):
         cli(
-            "capture", model, "--cameras", calib, "--videos", *videos, "--reference", *references,
+            "capture", model, "--cameras", calib, "--videos", *footage, "--reference", *reference,
             *real["segmentation"], "--out", take, "--overwrite", "--refine", "--refine-passes", passes,
-            *([] if search else ["--no-refine-search"]), *(["--blend", blend] if blend else []),
+            *(["--blend", blend] if blend else []),
         )  # fmt: skip
 
+    def do_scanned_model():
+        render_train_set(scanned, root / "datasets" / "scanned")
+        train_model(root / "datasets" / "scanned", root / "scanned_model")
+
+    def do_fit():
+        # the static take's cameras of another size are placed against the balancing take's
+        capture(
+            root / "scanned_model", root / "static_take", real["static_passes"], footage=static_videos, reference=videos
+        )
+        cli("actor", "fit", scanned, "--take", root / "static_take", "--cameras", calib, "--out", fitted, "--overwrite")
+
+    def do_train_set():
+        render_train_set(fitted, root / "datasets" / "train")
+
     def do_models():
-        train_model(root / "model")
+        train_model(root / "datasets" / "train", root / "model")
         for cam in cams:
-            train_model(root / f"model_without_{cam}", [c for c in cams if c != cam])
+            train_model(root / "datasets" / "train", root / f"model_without_{cam}", [c for c in cams if c != cam])
 
     def do_capture():
         capture(root / "model", root / "take", real["refine_passes"], blend=root / "scene.blend")
 
     def do_held_out():
+        # refined as the take was, from its masks: each camera's were segmented from its own
+        # footage alone (the person segmenter, no carve), so the camera left out still
+        # judges from outside, and the segmenter runs once rather than five times
         for cam in cams:
-            capture(root / f"model_without_{cam}", root / f"take_without_{cam}", real["held_out_passes"], False)
+            cli(
+                "capture", root / f"model_without_{cam}", "--cameras", calib, "--masks", root / "take" / "masks",
+                "--out", root / f"take_without_{cam}", "--overwrite", "--refine",
+                "--refine-passes", real["refine_passes"],
+            )  # fmt: skip
 
     def do_report():
         write_real_report(root, real)
 
     settings = {k: real[k] for k in ("calibration", "take", "segmentation")}
+    training = {k: cfg.get(k) for k in ("training_takes", "training_frames", "mix", "train_scale")}
     return [
         Step(
-            "render the training silhouettes in the real rig",
-            [train / "manifest.json"],
+            "train a model of the scanned actor in the real rig",
+            [root / "scanned_model" / "training.json"],
+            do_scanned_model,
+            training | settings | {"params": cfg.get("method_params", {})},
+        ),
+        Step(
+            "fit the actor to the participant's T-pose trial",
+            [fitted / "fit_report.json"],
+            do_fit,
+            {"static": real["static"], "passes": real["static_passes"]},
+        ),
+        Step(
+            "render the fitted actor's training silhouettes in the real rig",
+            [root / "datasets" / "train" / "manifest.json"],
             do_train_set,
-            {k: cfg.get(k) for k in ("training_takes", "training_frames", "mix", "train_scale")} | settings,
+            training | settings,
         ),
         Step(
             "train the real rig's model, and one without each camera",
@@ -582,7 +619,7 @@ def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
             "capture it from three cameras, each judged in the fourth",
             [root / f"take_without_{c}" / "quality.json" for c in cams],
             do_held_out,
-            {"passes": real["held_out_passes"]},
+            {"passes": real["refine_passes"], "from": "the take's masks"},
         ),
         Step("write the real take's report", [root / "report.html"], do_report, {"v": 1}),
     ]
@@ -622,6 +659,8 @@ def write_real_report(root: Path, real: dict = REAL) -> dict:
             shutil.copy2(pick, figures / f"without_{cam}_{pick.name}")
             held_shown.append(f"figures/without_{cam}_{pick.name}")
     footage = quality.get("footage", {}).get("cameras", {})
+    fit_report = root / "actor" / "fit_report.json"
+    fit = json.loads(fit_report.read_text()).get("proportions", {}) if fit_report.is_file() else {}
     decisions = "; ".join(f"{c}: {footage[c].get('decision')}" for c in real["cameras"] if c in footage)
     write_html(
         root / "report.html",
@@ -631,10 +670,18 @@ def write_real_report(root: Path, real: dict = REAL) -> dict:
                 "Setup",
                 "The Pose2Sim demo participant balancing on one leg, filmed by four real cameras calibrated by "
                 "Qualisys (calib/pose2sim_Calib.qca.txt), in a cluttered lab with a bystander and no clean plate. "
-                "The model is the demo's scanned actor (not the participant: there is no scan of them) trained in "
-                f"this rig. Footage sizes: {decisions}. There is no ground truth: each camera is judged by the IoU "
+                "The participant has no scan: the demo's scanned actor (another body) is fitted to their T-pose "
+                "trial (actor fit: part lengths and thicknesses) and trained in this rig. "
+                f"Footage sizes: {decisions}. There is no ground truth: each camera is judged by the IoU "
                 "of the posed actor's silhouette with the segmented one, and the held-out column by captures from "
                 "the other three cameras.",
+                [],
+            ),
+            (
+                "The actor fitted to the participant",
+                f"Factors against the scanned actor: {json.dumps(fit.get('length'))} (lengths), "
+                f"{json.dumps(fit.get('thickness'))} (thicknesses). IoU of the T-pose trial, its poses refined on "
+                f"the actor: {fit.get('iou_before')} before, {fit.get('iou')} after.",
                 [],
             ),
             ("The capture over the footage", "Outline (yellow) and skeleton (red) of the posed actor.", shown),
@@ -647,7 +694,7 @@ def write_real_report(root: Path, real: dict = REAL) -> dict:
         ],
         {"IoU per camera": rows},
     )
-    result = {"iou": iou, "held_out_iou": held, "mean_held_out_iou": mean_held}
+    result = {"iou": iou, "held_out_iou": held, "mean_held_out_iou": mean_held, "actor_fit": fit}
     dump_json(root / "iou.json", result)
     print(error_table(rows), flush=True)
     return result
