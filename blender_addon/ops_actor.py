@@ -8,6 +8,9 @@ children there, so a crash cannot take the user's Blender down). It runs as Capt
 (``child_jobs``): its stages in the status bar, Esc stops it and its Blender children, and
 the actor folder is written only when complete. The new armature, its skinned mesh and the
 bind action are then appended from ACTOR_DIR/actor.blend into the scene.
+
+"Fit Actor to Take" runs ``actor fit`` the same way on the selected actor's armature (its
+``actor_dir``) and a take captured with a model of it, and adds the fitted actor.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from ._core import expected_errors, pipeline_module
@@ -214,6 +217,112 @@ class MOCAP_OT_build_actor(PipelineJobOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
+def fit_command(python, actor_dir, take, calibration, out, passes=2, overwrite=False) -> list[str]:
+    cmd = [python, "-m", "pipeline", "actor", "fit", str(actor_dir), "--take", str(take), "--cameras", str(calibration)]
+    cmd += ["--out", str(out), "--passes", str(int(passes))]
+    if overwrite:
+        cmd.append("--overwrite")
+    return cmd
+
+
+class MOCAP_OT_fit_actor(PipelineJobOperator, bpy.types.Operator):
+    """Reshape the selected actor to the performer of a take captured with it (a T-pose) and add the fitted actor"""
+
+    bl_idname = "mocap.fit_actor"
+    bl_label = "Fit Actor to Take"
+    bl_options = {"REGISTER", "UNDO"}
+    job_label = "Fit Actor"
+
+    take_dir: StringProperty(
+        name="Take Folder",
+        subtype="DIR_PATH",
+        description="A take that Capture wrote with a model of this actor, e.g. the performer standing in a T-pose",
+    )
+    calibration: StringProperty(
+        name="Calibration", subtype="FILE_PATH", description="The calibration the take was captured in"
+    )
+    directory: StringProperty(
+        name="Fitted Actor Folder", subtype="DIR_PATH", description="ACTOR_DIR to write: a new or empty folder"
+    )
+    passes: IntProperty(
+        name="Passes",
+        default=2,
+        min=0,
+        max=10,
+        description="Passes of refining the take's poses on the reshaped actor, each followed by a shape fit",
+    )
+    overwrite: BoolProperty(
+        name="Overwrite",
+        default=False,
+        description="Replace an actor that Fit Actor made in this folder before (never a folder of anything else)",
+    )
+    hide_source: BoolProperty(name="Hide Source", default=True, description="Hide the actor it was fitted from")
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return obj is not None and obj.type == "ARMATURE" and bool(obj.get("actor_dir"))
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        errors = pipeline_module("core.errors")
+        outputs = pipeline_module("core.outputs")
+        from .ops_capture import pipeline_python
+
+        if not (self.take_dir and self.calibration and self.directory):
+            self.report({"ERROR"}, "set the take folder, the calibration and the fitted actor folder")
+            return {"CANCELLED"}
+        out = Path(bpy.path.abspath(self.directory)).resolve()
+        if out.name == "":
+            self.report({"ERROR"}, "the fitted actor folder needs a name")
+            return {"CANCELLED"}
+        try:  # the CLI checks again; this refuses before a child is started
+            outputs.check_output_dir(
+                out, outputs.VERB_ACTOR_FIT, self.overwrite, "Fitted Actor Folder", "tick Overwrite"
+            )
+        except errors.PipelineError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self._source = context.active_object.name
+        self._out = out
+        command = fit_command(
+            pipeline_python(context),
+            bpy.path.abspath(context.active_object["actor_dir"]),
+            bpy.path.abspath(self.take_dir),
+            bpy.path.abspath(self.calibration),
+            out,
+            self.passes,
+            self.overwrite,
+        )
+        return self.run_job(context, command)
+
+    def job_finished(self, context, job):
+        out = self._out
+        if job.returncode != 0:
+            self.report({"ERROR"}, f"Fit Actor failed: {job.error_message()}")
+            return {"CANCELLED"}
+        for line in job.lines:
+            if line.startswith("lengths "):
+                self.report({"INFO"}, line)
+        rig, meshes = append_actor(context, out / "actor.blend")
+        if rig is None:
+            self.report({"ERROR"}, f"{out / 'actor.blend'} holds no armature")
+            return {"CANCELLED"}
+        rig["actor_dir"] = str(out)
+        source = bpy.data.objects.get(self._source)
+        if self.hide_source and source is not None:
+            for obj in (source, *source.children):
+                obj.hide_set(True)
+        for other in context.view_layer.objects.selected:
+            other.select_set(False)
+        rig.select_set(True)
+        context.view_layer.objects.active = rig
+        self.report({"INFO"}, f"Fitted actor {rig.name} added from {out}")
+        return {"FINISHED"}
+
+
 class IMPORT_MESH_OT_point_cloud(bpy.types.Operator, ImportHelper):
     """Import a point cloud (PLY, XYZ) as a vertex-only mesh object"""
 
@@ -259,7 +368,7 @@ def menu_import(self, context):
     self.layout.operator(IMPORT_MESH_OT_point_cloud.bl_idname, text="Point Cloud (.ply/.xyz)")
 
 
-classes = (MOCAP_OT_build_actor, IMPORT_MESH_OT_point_cloud)
+classes = (MOCAP_OT_build_actor, MOCAP_OT_fit_actor, IMPORT_MESH_OT_point_cloud)
 
 
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)

@@ -16,6 +16,7 @@ PANEL_OPERATORS = [
     ("mocap.use_calibrated_camera", "Use Calibrated Camera", "VIEW_CAMERA"),
     ("import_mesh.point_cloud", "Import Point Cloud", "POINTCLOUD_DATA"),
     ("mocap.build_actor", "Build Actor", "ARMATURE_DATA"),
+    ("mocap.fit_actor", "Fit Actor to Take", "MOD_ARMATURE"),
 ]
 
 

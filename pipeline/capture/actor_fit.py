@@ -88,20 +88,24 @@ class BodyShapeFit:
         self.sigma = sigma
         self.refiner = refiner
 
-    def fit(self, actor, motion, cameras, masks):
+    def fit(self, actor, motion, cameras, masks, progress=None):
+        """``progress(message)``, if given, hears of each pass."""
         refiner = self.refiner if self.refiner is not None else SilhouetteRefiner(part_candidates=0)
         refiner.fit(actor)
         shape = BodyShape()
         self.cost_ = []
         self.shift_ = np.zeros(3)
         per_camera = [[row[c] for row in masks] for c in range(len(cameras))]
-        for _ in range(max(self.passes, 1)):
+        passes = max(self.passes, 1)
+        for number in range(1, passes + 1):
             if self.passes:
                 refiner.fit(reshaped_actor(actor, shape))
                 motion, _ = refiner.refine_motion(motion, cameras, per_camera)
             shape, shift = self._shape_step(actor, motion, cameras, masks, shape)
             motion = _shifted(motion, actor.skeleton, shift)
             self.shift_ = self.shift_ + shift
+            if progress is not None:
+                progress(f"pass {number}/{passes}: outline cost {self.cost_[-1][1]:.2f}")
         self.shape_ = shape
         self.motion_ = motion
         return self
@@ -342,7 +346,7 @@ def fit_actor_to_take(
     )
     motion = actor.motion_for(motion.select(picked), skeleton)
     iou_before, per_camera_before = _pooled_iou(actor, motion, cameras, masks)
-    fit = BodyShapeFit(passes=passes).fit(actor, motion, cameras, masks)
+    fit = BodyShapeFit(passes=passes).fit(actor, motion, cameras, masks, progress=progress)
     fitted = reshaped_actor(actor, fit.shape_)
     iou_after, per_camera_after = _pooled_iou(fitted, fit.motion_, cameras, masks)
     record = {

@@ -10,7 +10,7 @@ import shutil
 import cv2
 import numpy as np
 import pytest
-from support import ASSETS, assert_refused, run_cli
+from support import ASSETS, assert_refused, run_bpy, run_cli
 
 from pipeline.actor.build import load_actor
 from pipeline.actor.proportions import BodyShape, reshaped_actor
@@ -118,3 +118,28 @@ def test_a_folder_without_masks_or_a_calibration_without_its_cameras_is_refused(
     proc = run_cli("actor", "fit", trained / "actor", "--take", take, "--cameras", CALIB, "--out", mine)
     assert_refused(proc, "not made by 'actor fit'")
     assert (mine / "notes.txt").read_text() == "keep"
+
+
+def test_fit_actor_in_blender_adds_the_fitted_actor_and_hides_the_one_it_came_from(trained, take, tmp_path):
+    """The panel's Fit Actor to Take in real bpy (background mode: the operator waits)."""
+    out = tmp_path / "fitted"
+    result = run_bpy(
+        f"""
+import blender_addon
+from blender_addon.ops_actor import append_actor
+blender_addon.register()
+bpy.ops.wm.read_factory_settings(use_empty=True)
+rig, meshes = append_actor(bpy.context, {str(trained / "actor" / "actor.blend")!r})
+rig["actor_dir"] = {str(trained / "actor")!r}
+bpy.context.view_layer.objects.active = rig
+r = bpy.ops.mocap.fit_actor(take_dir={str(take)!r}, calibration={str(CALIB)!r}, directory={str(out)!r}, passes=1)
+new = bpy.context.active_object
+emit({{"result": list(r), "type": new.type, "dir": new.get("actor_dir"), "old_hidden": rig.hide_get(),
+      "armatures": len([o for o in bpy.data.objects if o.type == 'ARMATURE'])}})
+""",
+        timeout=900,
+    )
+    assert result["result"] == ["FINISHED"] and result["type"] == "ARMATURE"
+    assert result["dir"] == str(out) and result["old_hidden"] and result["armatures"] == 2
+    assert (out / "actor.blend").is_file()
+    assert json.loads((out / "fit_report.json").read_text())["proportions"]["passes"] == 1
