@@ -88,6 +88,24 @@ def append_actor(context, blend_path):
     return rig, [o for o in objects if o.type == "MESH"]
 
 
+def add_built_actor(operator, context, out, hide=()):
+    """Append ACTOR_DIR ``out``'s actor.blend, mark its armature with the folder, hide the
+    objects ``hide`` and make the armature the active, only selected object; the armature,
+    or None (said through ``operator.report``) when the .blend holds none."""
+    rig, meshes = append_actor(context, out / "actor.blend")
+    if rig is None:
+        operator.report({"ERROR"}, f"{out / 'actor.blend'} holds no armature")
+        return None, meshes
+    rig["actor_dir"] = str(out)
+    for obj in hide:
+        obj.hide_set(True)
+    for other in context.view_layer.objects.selected:
+        other.select_set(False)
+    rig.select_set(True)
+    context.view_layer.objects.active = rig
+    return rig, meshes
+
+
 class MOCAP_OT_build_actor(PipelineJobOperator, bpy.types.Operator):
     """Fit the template skeleton inside the selected mesh or point cloud, skin it, and add the rigged actor"""
 
@@ -197,18 +215,10 @@ class MOCAP_OT_build_actor(PipelineJobOperator, bpy.types.Operator):
             if line.startswith(("actor:", "joints:", "bind pose:", "weights:")):
                 level = "WARNING" if "fallback" in line else "INFO"
                 self.report({level}, line)
-        rig, meshes = append_actor(context, out / "actor.blend")
-        if rig is None:
-            self.report({"ERROR"}, f"{out / 'actor.blend'} holds no armature")
-            return {"CANCELLED"}
-        rig["actor_dir"] = str(out)
         source = bpy.data.objects.get(self._source)
-        if self.hide_source and source is not None:
-            source.hide_set(True)
-        for other in context.view_layer.objects.selected:
-            other.select_set(False)
-        rig.select_set(True)
-        context.view_layer.objects.active = rig
+        rig, meshes = add_built_actor(self, context, out, [source] if self.hide_source and source is not None else [])
+        if rig is None:
+            return {"CANCELLED"}
         context.scene.frame_set(1)
         self.report(
             {"INFO"},
@@ -306,19 +316,11 @@ class MOCAP_OT_fit_actor(PipelineJobOperator, bpy.types.Operator):
         for line in job.lines:
             if line.startswith("lengths "):
                 self.report({"INFO"}, line)
-        rig, meshes = append_actor(context, out / "actor.blend")
-        if rig is None:
-            self.report({"ERROR"}, f"{out / 'actor.blend'} holds no armature")
-            return {"CANCELLED"}
-        rig["actor_dir"] = str(out)
         source = bpy.data.objects.get(self._source)
-        if self.hide_source and source is not None:
-            for obj in (source, *source.children):
-                obj.hide_set(True)
-        for other in context.view_layer.objects.selected:
-            other.select_set(False)
-        rig.select_set(True)
-        context.view_layer.objects.active = rig
+        hide = [source, *source.children] if self.hide_source and source is not None else []
+        rig, _ = add_built_actor(self, context, out, hide)
+        if rig is None:
+            return {"CANCELLED"}
         self.report({"INFO"}, f"Fitted actor {rig.name} added from {out}")
         return {"FINISHED"}
 

@@ -43,7 +43,7 @@ from ..core import (
 )
 from ..motion import TRANSLATION_DOFS, Motion, read_amc, read_asf
 from ..render import RasterRenderer
-from .refine_frame import SilhouetteRefiner
+from .refine_frame import SilhouetteRefiner, silhouette_unit
 from .take_footage import take_footage
 
 DEFAULT_FRAMES = 8
@@ -185,8 +185,7 @@ class _Outline:
         self.empty = not mask.any()
         if self.empty:
             return
-        rows = np.nonzero(mask.any(axis=1))[0]
-        self.unit = max((rows[-1] - rows[0] + 1) / 100.0, 1e-6)
+        self.unit = silhouette_unit(mask)
         # the image border cuts a silhouette without making an outline there
         edge = mask & ~cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=1).astype(bool)
         ys, xs = np.nonzero(edge)

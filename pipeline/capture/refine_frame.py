@@ -73,6 +73,13 @@ from .posed_skin import PosedSkin
 from .root_tracking import RootTracker, world_to_asf_root
 
 
+def silhouette_unit(mask) -> float:
+    """1 % of the height of a silhouette (a boolean mask with at least one pixel), in
+    pixels: distances in these units do not depend on the image's resolution."""
+    rows = np.nonzero(np.asarray(mask).any(axis=1))[0]
+    return max((rows[-1] - rows[0] + 1) / 100.0, 1e-6)
+
+
 class _View:
     """One camera's observed silhouette prepared for the objective."""
 
@@ -87,8 +94,7 @@ class _View:
         self.empty = not mask.any()
         if self.empty:
             return
-        rows = np.nonzero(mask.any(axis=1))[0]
-        self.unit = max((rows[-1] - rows[0] + 1) / 100.0, 1e-6)
+        self.unit = silhouette_unit(mask)
         outside = (~mask).astype(np.uint8)
         self.dt = cv2.distanceTransform(outside, cv2.DIST_L2, 5).astype(float) / self.unit
         # beyond the image border is unknown, not background: a silhouette cut by the border
