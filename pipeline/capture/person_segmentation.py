@@ -29,6 +29,7 @@ import os
 import sys
 import threading
 import warnings
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -55,6 +56,12 @@ def _pose_solution():
     return pose
 
 
+def _landmark_model(pose, name: str):
+    """Where the wheel keeps BlazePose's ``name`` model (lite, full, heavy)."""
+    package = Path(pose.__file__).resolve().parents[2]  # mediapipe/python/solutions/pose.py
+    return package / "modules" / "pose_landmark" / f"pose_landmark_{name}.tflite"
+
+
 @contextlib.contextmanager
 def _native_stderr_silenced():
     """File descriptor 2 sent to /dev/null: the graph's start-up notes come from C++ before
@@ -76,8 +83,9 @@ class PersonSegmenter:
     Parameters
     ----------
     threshold : person probability above which a pixel is the person. Default 0.5.
-    model_complexity : BlazePose's model, 0 (lite) or 1 (full); both ship in the wheel (2,
-        heavy, would be downloaded, so it is refused). Default 1.
+    model_complexity : BlazePose's model, 0 (lite), 1 (full) or 2 (heavy); only a model
+        whose file the wheel ships is used, since MediaPipe downloads the others at run
+        time (0.10.14 ships the full model only). Default 1.
     min_size : the shorter side the image is enlarged to before segmenting, in pixels: the
         detector misses small people. Default 480.
     cleanup : a :class:`BackgroundSegmenter` whose ``clean`` and ``flags`` the masks go
@@ -98,9 +106,17 @@ class PersonSegmenter:
         trackers = self.__dict__.setdefault("trackers_", {})
         if camera in trackers:
             return trackers[camera].process(rgb)
-        if self.model_complexity not in (0, 1):
-            raise PipelineError(f"model_complexity must be 0 or 1 (in the wheel), not {self.model_complexity}")
+        names = {0: "lite", 1: "full", 2: "heavy"}
+        if self.model_complexity not in names:
+            raise PipelineError(f"model_complexity must be 0, 1 or 2, not {self.model_complexity}")
         pose = _pose_solution()
+        model = _landmark_model(pose, names[self.model_complexity])
+        if not model.is_file():
+            raise PipelineError(
+                f"model_complexity {self.model_complexity} ({names[self.model_complexity]}) needs {model}, which "
+                f"this mediapipe wheel does not ship; MediaPipe would download it, which the pipeline never lets "
+                f"it do: use the full model (1)"
+            )
         with _MAKING, _native_stderr_silenced():
             trackers[camera] = pose.Pose(
                 static_image_mode=False,

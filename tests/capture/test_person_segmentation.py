@@ -1,6 +1,9 @@
 """The learned person segmenter on the bundled real footage: four calibrated cameras in a
 cluttered lab, no clean plate, a bystander standing in two views."""
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 from support import ASSETS
@@ -57,7 +60,17 @@ def test_the_bystander_is_left_out(real_masks):
 
 
 def test_a_model_that_would_be_downloaded_is_refused():
+    """mediapipe 0.10.14's wheel ships the full pose model only: asking for the lite or the
+    heavy one is refused, naming the missing file, and nothing is fetched."""
+    wheel = Path(importlib.util.find_spec("mediapipe").origin).parent / "modules" / "pose_landmark"
+    assert (wheel / "pose_landmark_full.tflite").is_file()
+    for complexity, name in ((0, "lite"), (2, "heavy")):
+        model = wheel / f"pose_landmark_{name}.tflite"
+        assert not model.exists()
+        with pytest.raises(PipelineError, match=f"pose_landmark_{name}.tflite"):
+            PersonSegmenter(model_complexity=complexity).segment("cam", np.zeros((64, 48, 3), np.uint8))
+        assert not model.exists()
     with pytest.raises(PipelineError, match="model_complexity"):
-        PersonSegmenter(model_complexity=2).segment("cam", np.zeros((64, 48, 3), np.uint8))
+        PersonSegmenter(model_complexity=3).segment("cam", np.zeros((64, 48, 3), np.uint8))
     with pytest.raises(PipelineError, match="colour"):
         PersonSegmenter().segment("cam", np.zeros((64, 48), np.uint8))
