@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cameras import Camera, camera_to_dict
+from ..cameras import Camera, camera_change, camera_to_dict
 from ..core import (
     MARKER,
     VERB_TRAIN,
@@ -121,6 +121,14 @@ def _check_compatible(datasets: list[Dataset]) -> None:
             )
         if other.image_sizes != first.image_sizes:
             raise PipelineError(f"{other.path}: image sizes differ from {first.path}'s")
+        # the same names in another rig: the model would record the first rig and mix the two
+        for mine, theirs in zip(first.cameras(), other.cameras()):
+            words = camera_change(mine, theirs).beyond()
+            if words:
+                raise PipelineError(
+                    f"{other.path}: camera {theirs.name!r} {', '.join(words)} from {first.path}'s; "
+                    "datasets rendered in different calibrations do not make one model"
+                )
         if set(other.skeleton.bones) != set(first.skeleton.bones):
             raise PipelineError(f"{other.path}: its actor's bones differ from {first.path}'s")
 

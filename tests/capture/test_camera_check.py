@@ -106,3 +106,17 @@ def test_a_model_from_before_cameras_were_recorded_loads_and_captures(trained, t
     info["format_version"] = 3
     (old / "training.json").write_text(json.dumps(info) + "\n")
     assert_refused(_capture(old, CALIB, masks, tmp_path / "take3"), "training.json", "versions 1 to 2")
+
+
+def test_datasets_rendered_in_different_calibrations_are_not_trained_together(trained, tmp_path):
+    """The same camera names in a rig where one camera stands 10 cm elsewhere: one model
+    of both would record the first rig only, so training refuses, naming the camera."""
+    calib, name = _calibration_with(tmp_path / "moved.toml", 2, shift=(0.1, 0.0, 0.0))
+    args = ["--actor", trained / "actor", "--frames", "1:300:60", "--motion", ASSETS / "cmu" / "02_01.amc"]
+    _ok(run_cli("render", *args, "--cameras", calib, "--out", tmp_path / "moved", "--scale", "0.0625"))
+    proc = run_cli("train", trained / "train", tmp_path / "moved", "--out", tmp_path / "model", "--k-lle", "12")
+    assert_refused(proc, name, "moved 10.0 cm", "different calibrations")
+    assert not (tmp_path / "model").exists()
+    # the same rig rendered again trains with the first
+    _ok(run_cli("render", *args, "--cameras", CALIB, "--out", tmp_path / "same", "--scale", "0.0625"))
+    _ok(run_cli("train", trained / "train", tmp_path / "same", "--out", tmp_path / "model", "--k-lle", "12"))
