@@ -32,18 +32,12 @@ from scipy.spatial import cKDTree
 
 from ..actor import FACTOR_RANGE, BodyShape, load_actor, posed_shape_basis, reshaped_actor, write_actor
 from ..cameras import load_calibration
-from ..core import (
-    ASF_TO_WORLD,
-    VERB_ACTOR_FIT,
-    FileFormatError,
-    PipelineError,
-    asf_to_world,
-    check_output_dir,
-    output_directory,
-)
+from ..core import VERB_ACTOR_FIT, FileFormatError, PipelineError, asf_to_world, check_output_dir, output_directory
 from ..motion import TRANSLATION_DOFS, Motion, read_amc, read_asf
 from ..render import RasterRenderer
-from .refine_frame import SilhouetteRefiner, silhouette_unit
+from .refine_frame import SilhouetteRefiner, projection_jacobian, saturate, silhouette_edge, silhouette_unit
+from .root_tracking import world_to_asf_root
+from .silhouette_check import judge_capture
 from .take_footage import take_footage
 
 DEFAULT_FRAMES = 8
@@ -53,7 +47,9 @@ MAX_SHIFT_M = 0.3
 OUTLINE_POINTS = 6000  # surface points whose projections may make an outline
 OUTLINE_SAMPLES = 400  # observed outline pixels per view
 OUTLINE_TURNS = 3  # outline found again, then least squares, per shape step
-OUTLINE_SATURATION = 10.0  # in 1 % of the silhouette's height
+# in 1 % of the silhouette's height: an outline pixel farther from any point (a segmentation
+# blob, a limb posed elsewhere) stops pulling the body's proportions
+OUTLINE_SATURATION = 10.0
 
 
 def _valid_box(entry: dict, size) -> tuple[int, int, int, int] | None:
@@ -91,7 +87,6 @@ class BodyShapeFit:
     def fit(self, actor, motion, cameras, masks, progress=None):
         """``progress(message)``, if given, hears of each pass."""
         refiner = self.refiner if self.refiner is not None else SilhouetteRefiner(part_candidates=0)
-        refiner.fit(actor)
         shape = BodyShape()
         self.cost_ = []
         self.shift_ = np.zeros(3)
@@ -123,8 +118,8 @@ class BodyShapeFit:
         lo, hi = FACTOR_RANGE
         prior = np.sqrt(n_views) / self.sigma
         base, basis = posed_shape_basis(actor, motion, shape, rows)
-        observed = [[None if m is None else _Outline(cam, m) for cam, m in zip(cameras, row)] for row in masks]
-        observed = [[o if o is not None and not o.empty else None for o in row] for row in observed]
+        outlines = ([_Outline(cam, m) if m is not None else None for cam, m in zip(cameras, row)] for row in masks)
+        observed = [[o if o is not None and not o.empty else None for o in row] for row in outlines]
         renderer = RasterRenderer(cameras)
         z = np.concatenate([x0, np.zeros(3)])
         for _ in range(OUTLINE_TURNS):
@@ -187,7 +182,7 @@ class _Outline:
             return
         self.unit = silhouette_unit(mask)
         # the image border cuts a silhouette without making an outline there
-        edge = mask & ~cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=1).astype(bool)
+        edge = silhouette_edge(mask)
         ys, xs = np.nonzero(edge)
         self.contour = np.stack([xs, ys], axis=1).astype(float)[:: max(1, len(xs) // OUTLINE_SAMPLES)]
         dt = cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, 5).astype(np.float32) / self.unit
@@ -198,9 +193,7 @@ class _Outline:
         """Indices of ``points`` (world) that project onto the outline of ``rendered``."""
         if not np.any(rendered):
             return np.zeros(0, int)
-        inside = rendered > 0
-        edge = inside & ~cv2.erode(inside.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=1).astype(bool)
-        near = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        near = cv2.dilate(silhouette_edge(rendered > 0).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         px = np.round(self.camera.project(points)).astype(int)
         h, w = near.shape
         seen = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
@@ -213,21 +206,20 @@ class _Outline:
         (n, P, 3): each point's distance to the observed outline, and each observed outline
         pixel's distance to the nearest point, both saturated."""
         pix = self.camera.project(points)
-        eps = 1e-5
-        dproj = np.stack([(self.camera.project(points + eps * np.eye(3)[k]) - pix) / eps for k in range(3)], axis=2)
+        dproj = projection_jacobian(self.camera, points, pix)
         h, w = self.field.shape[:2]
         look = cv2.remap(
             self.field, pix[:, None, :].astype(np.float32), None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         )[:, 0]
         seen = (pix[:, 0] >= 0) & (pix[:, 0] <= w - 1) & (pix[:, 1] >= 0) & (pix[:, 1] <= h - 1)
-        value, slope = _saturated(look[:, 0].astype(float) * seen)
+        value, slope = saturate(look[:, 0].astype(float) * seen, OUTLINE_SATURATION)
         weight = 1.0 / np.sqrt(len(points))
         grad = look[:, 1:].astype(float) * (seen * slope * weight)[:, None]
         rows = [weight * value]
         jacs = [np.einsum("pa,pak,npk->pn", grad, dproj, derivatives)]
         distance, nearest = cKDTree(pix).query(self.contour, k=1)
         direction = (pix[nearest] - self.contour) / np.maximum(distance, 1e-9)[:, None]
-        value, slope = _saturated(distance / self.unit)
+        value, slope = saturate(distance / self.unit, OUTLINE_SATURATION)
         weight = 1.0 / np.sqrt(len(self.contour))
         rows.append(weight * value)
         step = direction * (weight * slope / self.unit)[:, None]
@@ -235,17 +227,10 @@ class _Outline:
         return np.concatenate(rows), np.vstack(jacs)
 
 
-def _saturated(distances, s: float = OUTLINE_SATURATION):
-    """s·tanh(d / s) and its slope: an outline pixel far from any point (a segmentation
-    blob, a limb posed elsewhere) stops pulling the body's proportions."""
-    t = np.tanh(distances / s)
-    return s * t, 1.0 - t * t
-
-
 def _shifted(motion, skeleton, shift):
     """``motion`` with its root moved by ``shift`` (m, world)."""
     dofs = skeleton.channel_layout()["root"]
-    delta = ASF_TO_WORLD.T @ np.asarray(shift, dtype=float) / skeleton.scale
+    delta = world_to_asf_root(shift, skeleton.scale)
     channels = {k: v.copy() for k, v in motion.channels.items()}
     for i, d in enumerate(dofs):
         if d in TRANSLATION_DOFS:
@@ -254,18 +239,16 @@ def _shifted(motion, skeleton, shift):
 
 
 def _pooled_iou(actor, motion, cameras, masks) -> tuple[float, dict]:
-    inter = np.zeros(len(cameras))
-    union = np.zeros(len(cameras))
-    renderer = RasterRenderer(cameras)
-    for vertices, row in zip(asf_to_world(actor.pose_vertices(motion)), masks):
-        for c, (rendered, observed) in enumerate(zip(renderer.render(vertices, actor.faces), row)):
-            if observed is None:
-                continue
-            a, b = rendered > 0, observed > 0
-            inter[c] += np.count_nonzero(a & b)
-            union[c] += np.count_nonzero(a | b)
-    per_camera = {cam.name: round(float(i / u), 4) for cam, i, u in zip(cameras, inter, union) if u}
-    return float(inter.sum() / max(union.sum(), 1)), per_camera
+    """IoU of ``actor`` posed by ``motion`` (on its skeleton) against ``masks[f][c]``, pooled
+    over the frames and cameras, and per camera (:func:`judge_capture`)."""
+    row_of = {int(f): i for i, f in enumerate(motion.frame_ids)}
+    column_of = {cam.name: c for c, cam in enumerate(cameras)}
+    agreement = judge_capture(
+        actor, actor.skeleton, motion, cameras, lambda frame, name: masks[row_of[frame]][column_of[name]]
+    )
+    summary = agreement.summary()
+    per_camera = {n: round(v, 4) for n, v in summary.items() if n != "overall" and v is not None}
+    return summary["overall"] or 0.0, per_camera
 
 
 def fit_actor_to_take(

@@ -80,6 +80,19 @@ def silhouette_unit(mask) -> float:
     return max((rows[-1] - rows[0] + 1) / 100.0, 1e-6)
 
 
+def silhouette_edge(mask) -> np.ndarray:
+    """The outline pixels of a boolean silhouette: beyond the image border is unknown, not
+    background, so where the border cuts the silhouette there is no outline."""
+    mask = np.asarray(mask, dtype=bool)
+    return mask & ~cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=1).astype(bool)
+
+
+def projection_jacobian(camera, points, pixels, eps: float = 1e-5) -> np.ndarray:
+    """(P, 2, 3) derivatives of ``camera``'s projection of world ``points`` (P, 3), whose
+    projections are ``pixels``, by one-sided differences per axis."""
+    return np.stack([(camera.project(points + eps * np.eye(3)[k]) - pixels) / eps for k in range(3)], axis=2)
+
+
 class _View:
     """One camera's observed silhouette prepared for the objective."""
 
@@ -99,8 +112,7 @@ class _View:
         self.dt = cv2.distanceTransform(outside, cv2.DIST_L2, 5).astype(float) / self.unit
         # beyond the image border is unknown, not background: a silhouette cut by the border
         # has no contour there, so the coverage term does not pull limbs to the border
-        eroded = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=1)
-        ys, xs = np.nonzero(mask & ~eroded.astype(bool))
+        ys, xs = np.nonzero(silhouette_edge(mask))
         step = max(1, len(xs) // max(n_contour, 1))
         self.contour = np.stack([xs[::step], ys[::step]], axis=1).astype(float)
 
@@ -436,19 +448,16 @@ class SilhouetteRefiner:
         for view in views:
             pix = view.camera.project(points)
             if derivatives is not None:
-                eps = 1e-5
-                dproj = np.stack(
-                    [(view.camera.project(points + eps * np.eye(3)[k]) - pix) / eps for k in range(3)], axis=2
-                )  # (P, 2, 3)
+                dproj = projection_jacobian(view.camera, points, pix)  # (P, 2, 3)
             value, grad = view.inside(pix)
-            value, slope = _saturate(value, s)
+            value, slope = saturate(value, s)
             res.append(value / np.sqrt(p))
             if derivatives is not None:
                 row = np.sum((grad * (slope / np.sqrt(p))[:, None])[:, :, None] * dproj, axis=1)
                 jac.append(np.sum(derivatives * row[None], axis=2).T)
             dist, idx, direction = view.coverage(pix)
             c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
-            dist, slope = _saturate(dist, s)
+            dist, slope = saturate(dist, s)
             res.append(c * dist)
             if derivatives is not None:
                 row = np.sum((direction * (c * slope / view.unit)[:, None])[:, :, None] * dproj[idx], axis=1)
@@ -475,12 +484,12 @@ class SilhouetteRefiner:
             xc = points @ cam.R.T + cam.t
             pix = cam.project_camera_points(xc)
             value, grad = view.inside_field(pix)
-            value, inside_slope = _saturate(value, s)
+            value, inside_slope = saturate(value, s)
             res[at : at + p] = value / np.sqrt(p)
             at += p
             dist, idx, direction = view.coverage(pix)
             c = np.sqrt(self.coverage_weight / max(len(view.contour), 1))
-            dist, cover_slope = _saturate(dist, s)
+            dist, cover_slope = saturate(dist, s)
             res[at : at + len(idx)] = c * dist
             at += len(idx)
             seen.append((cam, xc, grad, inside_slope, idx, direction, c * cover_slope / view.unit))
@@ -562,13 +571,13 @@ class SilhouetteRefiner:
             cost = np.zeros(len(xs))
             for view in views:
                 pix = view.camera.project(pts.reshape(-1, 3))
-                inside = _saturate(view.inside(pix, gradient=False), s)[0].reshape(len(xs), -1)
+                inside = saturate(view.inside(pix, gradient=False), s)[0].reshape(len(xs), -1)
                 cost += np.sum(inside**2, axis=1) / p
                 rest = _rest_coverage(view, fixed)
                 c = self.coverage_weight / max(len(view.contour), 1)
                 for k, limb in enumerate(pix.reshape(len(xs), -1, 2)):
                     d = np.minimum(rest, _nearest(limb, view.contour)[0]) / view.unit
-                    cost[k] += c * np.sum(_saturate(d, s)[0] ** 2)
+                    cost[k] += c * np.sum(saturate(d, s)[0] ** 2)
             x = xs[int(np.argmin(cost))]
         return x
 
@@ -614,24 +623,24 @@ class SilhouetteRefiner:
         cover_points = pts[:, ::_SEARCH_POINT_STEP]
         for view in views:
             value = view.inside_field(view.camera.project(inside_points.reshape(-1, 3)))[0]
-            coarse += np.sum(_saturate(value, s)[0].reshape(k, -1) ** 2, axis=1) * _SEARCH_INSIDE_STEP / p
+            coarse += np.sum(saturate(value, s)[0].reshape(k, -1) ** 2, axis=1) * _SEARCH_INSIDE_STEP / p
             rest = _rest_coverage(view, fixed)
             rests.append(rest)
             contour = view.contour[::_SEARCH_CONTOUR_STEP]
             limb = view.camera.project(cover_points.reshape(-1, 3))
             nearest = np.sqrt(cdist(contour, limb, "sqeuclidean").reshape(len(contour), k, -1).min(axis=2)).T
             d = np.minimum(rest[::_SEARCH_CONTOUR_STEP][None], nearest) / view.unit
-            coarse += self.coverage_weight / max(len(contour), 1) * np.sum(_saturate(d, s)[0] ** 2, axis=1)
+            coarse += self.coverage_weight / max(len(contour), 1) * np.sum(saturate(d, s)[0] ** 2, axis=1)
         keep = np.union1d(np.argsort(coarse)[:_SEARCH_KEEP], [0])
         cost = np.zeros(len(keep))
         for view, rest in zip(views, rests):
             pix = view.camera.project(pts[keep].reshape(-1, 3)).reshape(len(keep), -1, 2)
-            value = _saturate(view.inside_field(pix.reshape(-1, 2))[0], s)[0].reshape(len(keep), -1)
+            value = saturate(view.inside_field(pix.reshape(-1, 2))[0], s)[0].reshape(len(keep), -1)
             cost += np.sum(value**2, axis=1) / p
             c = self.coverage_weight / max(len(view.contour), 1)
             for i in range(len(keep)):
                 d = np.minimum(rest, _nearest(pix[i], view.contour)[0]) / view.unit
-                cost[i] += c * np.sum(_saturate(d, s)[0] ** 2)
+                cost[i] += c * np.sum(saturate(d, s)[0] ** 2)
         return xs[keep[int(np.argmin(cost))]]
 
     def _race(self, base, x_starts, views, offset, sigma, z_lo, z_hi):
@@ -919,7 +928,7 @@ def _nearest(points, queries):
     return cKDTree(points, balanced_tree=False, compact_nodes=False).query(queries, k=1)
 
 
-def _saturate(distances, s):
+def saturate(distances, s):
     """s·tanh(d / s) and its slope: distances beyond ~s (segmentation blobs, shadows, holes)
     stop pulling; s = 0 leaves them as they are."""
     if not s:
