@@ -515,9 +515,10 @@ REAL = {
 
 
 def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
-    """The real take captured with a model of the demo's scanned actor trained in the real
-    rig, and judged without ground truth: the posed actor's silhouette against the segmented
-    one in every camera, and four captures from three cameras judged in the fourth."""
+    """The real take captured with a model of the demo's scanned actor fitted to the
+    participant's T-pose trial (``actor fit``) and trained in the real rig, and judged
+    without ground truth: the posed actor's silhouette against the segmented one in every
+    camera, and four captures from three cameras judged in the fourth."""
     calib = ASSETS / real["calibration"]
     scanned = out / "actor" / "scanned_actor"
     root = out / "real"
@@ -687,7 +688,7 @@ def write_real_report(root: Path, real: dict = REAL) -> dict:
             ("The capture over the footage", "Outline (yellow) and skeleton (red) of the posed actor.", shown),
             (
                 "Captured without one camera",
-                "Each strip: the capture from three cameras, drawn in all four.",
+                "Each strip: the capture from three cameras, drawn in all four over the take's masks.",
                 held_shown,
             ),
             ("Capture quality", json.dumps(quality["summary"]), []),
