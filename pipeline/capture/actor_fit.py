@@ -266,7 +266,7 @@ def fit_actor_to_take(
     best explain the masks of the take in ``take_dir`` (captured in ``calibration``'s
     cameras), fitted on up to ``frames`` frames spread over the take in ``passes`` passes
     with their poses (:class:`BodyShapeFit`). Returns the fit's record (also in
-    OUT_DIR/fit_report.json under ``proportions``)."""
+    OUT_DIR/fit_report.json under ``proportions``) and the ``seconds`` it took."""
     started = time.monotonic()
     check_output_dir(out_dir, VERB_ACTOR_FIT, overwrite)
     take_dir = Path(take_dir)
@@ -359,4 +359,4 @@ def fit_actor_to_take(
     with output_directory(out_dir, VERB_ACTOR_FIT, overwrite) as tmp:
         comments = [f"{actor_dir} reshaped to the performer of {take_dir}"]
         write_actor(tmp, fitted, method, report, comments, blend, progress=progress, started=started)
-    return record
+    return record | {"seconds": report["seconds"]}

@@ -9,7 +9,6 @@ Each sub-verb has a ``_register_<name>(actions)`` function; a new one is added t
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 from ..core import PipelineError, check_output_file
@@ -242,12 +241,13 @@ def _register_fit(actions):
     p = actions.add_parser(
         "fit",
         help="actor + a captured take of the performer -> the actor reshaped to the performer",
-        description="Fit an actor's size (every length, skeleton and skin) and thickness (the "
-        "skin's distance from its bones) to the performer of a take that 'capture' wrote with "
-        "a model of that actor: the reshaped actor, posed by the take, explains the take's "
-        "masks best (pooled IoU over the frames and cameras). Record a few seconds of the "
-        "performer standing in a T-pose for it. Writes an actor folder like 'actor build', "
-        "its fit_report.json gaining 'proportions'.",
+        description="Reshape an actor to the performer of a take that 'capture' wrote with a "
+        "model of that actor: the lengths of its legs, arms, spine, neck, shoulders and hips "
+        "(bones and skin) and the thickness of its legs, arms, trunk and head (the skin's "
+        "distance from its bones), fitted to the outlines of the take's masks in every camera, "
+        "in turns with refining the take's poses on the reshaped actor. Record a few seconds of "
+        "the performer standing in a T-pose for it. Writes an actor folder like 'actor build', "
+        "its fit_report.json gaining 'proportions' (the factors, the take's IoU before and after).",
     )
     p.add_argument("actor", type=Path, help="actor folder (from 'actor build') the take's model was trained on")
     p.add_argument("--take", type=Path, required=True, help="take folder written by 'capture'")
@@ -272,8 +272,7 @@ def _fit(args):
     # deferred: a verb loads its stage only when it runs, so `--help` and the other verbs start fast
     from ..capture import fit_actor_to_take
 
-    started = time.monotonic()
-    fit_actor_to_take(
+    record = fit_actor_to_take(
         args.actor,
         args.take,
         args.cameras,
@@ -284,7 +283,7 @@ def _fit(args):
         blend=not args.no_blend,
         progress=lambda message: print(message, flush=True),
     )
-    print(f"actor -> {args.out} ({time.monotonic() - started:.1f} s)")
+    print(f"actor -> {args.out} ({record['seconds']:.1f} s)")
     return 0
 
 
