@@ -88,6 +88,24 @@ def append_actor(context, blend_path):
     return rig, [o for o in objects if o.type == "MESH"]
 
 
+def checked_actor_folder(operator, directory, verb: str, label: str):
+    """The folder ``directory`` (a Blender path) as an absolute Path, if ``verb`` (one of
+    ``pipeline.core.outputs``' verbs) may write its actor there; otherwise None, said through
+    ``operator.report`` in the panel's words (``label``, *Overwrite*)."""
+    errors = pipeline_module("core.errors")
+    outputs = pipeline_module("core.outputs")
+    out = Path(bpy.path.abspath(directory)).resolve()
+    if out.name == "":
+        operator.report({"ERROR"}, f"the {label.lower()} needs a name")
+        return None
+    try:
+        outputs.check_output_dir(out, verb, operator.overwrite, label, "tick Overwrite")
+    except errors.PipelineError as exc:
+        operator.report({"ERROR"}, str(exc))
+        return None
+    return out
+
+
 def add_built_actor(operator, context, out, hide=()):
     """Append ACTOR_DIR ``out``'s actor.blend, mark its armature with the folder, hide the
     objects ``hide`` and make the armature the active, only selected object; the armature,
@@ -162,14 +180,9 @@ class MOCAP_OT_build_actor(PipelineJobOperator, bpy.types.Operator):
             self.report({"ERROR"}, "set the actor folder")
             return {"CANCELLED"}
         asf = bpy.path.abspath(self.asf_path) if self.asf_path else str(default_template_asf())
-        out = Path(bpy.path.abspath(self.directory)).resolve()
-        if out.name == "":
-            self.report({"ERROR"}, "the actor folder needs a name")
-            return {"CANCELLED"}
-        try:  # the CLI checks again; this refuses before the geometry is even written out
-            outputs.check_output_dir(out, outputs.VERB_ACTOR_BUILD, self.overwrite, "Actor Folder", "tick Overwrite")
-        except errors.PipelineError as exc:
-            self.report({"ERROR"}, str(exc))
+        # the CLI checks again; this refuses before the geometry is even written out
+        out = checked_actor_folder(self, self.directory, outputs.VERB_ACTOR_BUILD, "Actor Folder")
+        if out is None:
             return {"CANCELLED"}
         vertices, faces = object_geometry(obj)
         is_scan = len(faces) == 0
@@ -277,23 +290,15 @@ class MOCAP_OT_fit_actor(PipelineJobOperator, bpy.types.Operator):
         return context.window_manager.invoke_props_dialog(self)
 
     def execute(self, context):
-        errors = pipeline_module("core.errors")
         outputs = pipeline_module("core.outputs")
         from .ops_capture import pipeline_python
 
         if not (self.take_dir and self.calibration and self.directory):
             self.report({"ERROR"}, "set the take folder, the calibration and the fitted actor folder")
             return {"CANCELLED"}
-        out = Path(bpy.path.abspath(self.directory)).resolve()
-        if out.name == "":
-            self.report({"ERROR"}, "the fitted actor folder needs a name")
-            return {"CANCELLED"}
-        try:  # the CLI checks again; this refuses before a child is started
-            outputs.check_output_dir(
-                out, outputs.VERB_ACTOR_FIT, self.overwrite, "Fitted Actor Folder", "tick Overwrite"
-            )
-        except errors.PipelineError as exc:
-            self.report({"ERROR"}, str(exc))
+        # the CLI checks again; this refuses before a child is started
+        out = checked_actor_folder(self, self.directory, outputs.VERB_ACTOR_FIT, "Fitted Actor Folder")
+        if out is None:
             return {"CANCELLED"}
         self._source = context.active_object.name
         self._out = out
