@@ -38,7 +38,7 @@ from ..render import RasterRenderer
 from .refine_frame import SilhouetteRefiner, projection_jacobian, saturate, silhouette_edge, silhouette_unit
 from .root_tracking import world_to_asf_root
 from .silhouette_check import judge_capture
-from .take_footage import take_footage
+from .take_footage import mask_path, take_footage
 
 DEFAULT_FRAMES = 8
 DEFAULT_PASSES = 2
@@ -296,7 +296,7 @@ def fit_actor_to_take(
         frame = int(motion.frame_ids[row])
         views = []
         for name in names:
-            path = sources.masks[name].path.parent / f"{frame:06d}.png"
+            path = mask_path(take_dir / "masks", name, frame)
             image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
             if path.is_file() and image is None:
                 raise FileFormatError(path, "cannot be read as an image")

@@ -39,6 +39,7 @@ from .person_segmentation import PersonSegmenter
 from .root_tracking import RootTracker, world_to_asf_root
 from .segmentation import BackgroundSegmenter, silhouette_stream
 from .silhouette_check import SilhouetteAgreement, judge_capture, overlay_view, pick_frames
+from .take_footage import mask_path
 from .temporal_smoothing import confidence_from_quality, smooth_rotations, smooth_translations
 
 OVERLAY_FRAMES = 4  # frames of the take drawn with the posed model over every camera (TAKE_DIR/overlays)
@@ -336,7 +337,7 @@ def capture(
             row = [masks.get(n) for n in names]
             for n, m in masks.items():
                 if m is not None:
-                    cv2.imwrite(str(mask_dir / n / f"{frame:06d}.png"), m)
+                    cv2.imwrite(str(mask_path(mask_dir, n, frame)), m)
             frames.append(int(frame))
             masks_work.append(row)
             if len(frames) >= batch:
@@ -472,7 +473,7 @@ def _judge(model, motion, cameras, mask_dir, shown, regions) -> tuple[Silhouette
     kept = {}
 
     def observed(frame, name):
-        path = mask_dir / name / f"{frame:06d}.png"
+        path = mask_path(mask_dir, name, frame)
         return _window(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), regions[name]) if path.is_file() else None
 
     with Progress(motion.n_frames, label="judge", unit="frames") as progress:

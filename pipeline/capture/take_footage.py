@@ -19,6 +19,12 @@ from ..core import FileFormatError, PipelineError
 from .footage import IMAGE_SUFFIXES, frame_number_of
 
 
+def mask_path(masks_dir, camera: str, frame: int) -> Path:
+    """Where a take keeps ``camera``'s mask of take frame ``frame``:
+    ``TAKE_DIR/masks/<camera>/<frame>.png``, the number in six digits."""
+    return Path(masks_dir) / camera / f"{int(frame):06d}.png"
+
+
 @dataclass(frozen=True)
 class TakeSource:
     """One camera's frames to show: a video or the first file of an image sequence."""
