@@ -20,7 +20,11 @@ Methods:
   ``_norefine``: without the GrabCut refinement (the cleaned difference);
 - ``plate+hull``: then cut to the multi-view visual hull (pipeline.capture.visual_hull);
 - ``take_median``: no plate, per-pixel median over frames spread across the take (+ the
-  same refinement; the same suffixes as ``plate``); ``take_median+hull``: then the hull;
+  same refinement; the same suffixes as ``plate``); ``take_consensus``: the colour most of
+  those frames agree on instead (pipeline.capture.background_consensus, the default);
+  ``+hull``: then the hull (pipeline.capture.visual_hull, the default: tolerance 1, a
+  voxel one view disagrees with kept only where two others corroborate it),
+  ``+hullvotes``: the tolerance alone, ``+hull0``: a strict hull (every view must agree);
 - ``mediapipe_pose`` / ``mediapipe_selfie``: the learned segmenters of mediapipe 0.10.14
   (only when it is installed), on the full frame; ``+hull`` likewise.
 
@@ -83,7 +87,7 @@ def segment_all(segmenter, take):
     return [[segmenter.segment(c, f)[0] for f in take["frames"][c]] for c in range(C)]
 
 
-def take_median(take, **options):
+def learned_background(take, **options):
     C = len(take["cameras"])
     n = len(take["frames"][0])
     seg = BackgroundSegmenter(**options)
@@ -112,8 +116,8 @@ def mediapipe_masks(take, kind):
     return out
 
 
-def with_hull(take, masks):
-    hull = VisualHull(take["cameras"])
+def with_hull(take, masks, **options):
+    hull = VisualHull(take["cameras"], **options)
     C = len(take["cameras"])
     out = [[] for _ in range(C)]
     failed = np.zeros((C, len(masks[0])), bool)
@@ -147,8 +151,10 @@ def run(method, take):
     elif base.startswith("plate"):
         seg = BackgroundSegmenter(**variant_options(method, base.split("_")[1:]))
         masks = segment_all(seg.fit_plates(dict(enumerate(take["plates"]))), take)
-    elif base.startswith("take_median"):
-        masks = segment_all(take_median(take, **variant_options(method, base.split("_")[2:])), take)
+    elif base.startswith(("take_median", "take_consensus")):
+        options = variant_options(method, base.split("_")[2:])
+        learned = learned_background(take, method=base.split("_")[1], **options)
+        masks = segment_all(learned, take)
     elif base.startswith("mediapipe_"):
         masks = mediapipe_masks(take, base.split("_")[1])
         if masks is None:
@@ -156,9 +162,11 @@ def run(method, take):
     else:
         raise SystemExit(f"unknown method {method}")
     failed = None
-    if method.endswith("+hull"):
+    hull = method.partition("+")[2]
+    if hull:
         # the segmenters index cameras by position; the hull by name
-        masks, failed = with_hull(take, masks)
+        options = {"hull": {}, "hull0": {"tolerance": 0}, "hullvotes": {"corroborate": False}}[hull]
+        masks, failed = with_hull(take, masks, **options)
     return masks, failed
 
 

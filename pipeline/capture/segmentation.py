@@ -1,9 +1,12 @@
 """Silhouettes from colour footage: background subtraction and mask cleanup.
 
 The background of each camera comes from a clean plate (an image of the empty scene) or
-is learned from the first frames of the take: a per-pixel median (with a per-pixel noise
-level from the median absolute deviation; the person must move or be absent while it
-learns), or OpenCV's MOG2 mixture warmed up on the same frames.
+is learned from frames of the take: by default the colour most of those frames agree on at
+each pixel (:mod:`pipeline.capture.background_consensus`: the background wherever it is
+the most frequent colour, even where the performer covers the pixel in most frames), a
+per-pixel median (the background only where it is seen in most frames), each with a
+per-pixel noise level from the median absolute deviation, or OpenCV's MOG2 mixture warmed
+up on the same frames. Either way the person must move while it learns.
 
 A pixel is foreground when it differs from the background by more than ``threshold``
 times the noise level. Before comparing, a global gain per colour channel (the median
@@ -43,9 +46,10 @@ import cv2
 import numpy as np
 
 from ..core import PipelineError
+from .background_consensus import consensus_background
 from .visual_hull import VisualHull
 
-METHODS = ("median", "mog2")
+METHODS = ("median", "consensus", "mog2")
 REFINEMENTS = (None, "grabcut")
 
 _CHI2_3_MEDIAN = 2.366  # median of a χ² variable with 3 degrees of freedom
@@ -143,7 +147,7 @@ class BackgroundSegmenter:
 
     def __init__(
         self,
-        method: str = "median",
+        method: str = "consensus",
         threshold: float = 5.0,
         shadow_suppression: bool = True,
         shadow_darkest: float = 0.35,
@@ -245,6 +249,13 @@ class BackgroundSegmenter:
             raise PipelineError("no readable frame to learn the background from")
         self.backgrounds_ = {}
         for cam, images in samples.items():
+            if self.method == "consensus":
+                noise = float(np.median([image_noise(im) for im in images[:: max(1, len(images) // 5)]]))
+                median, spread = consensus_background(images, max(noise, self.noise_floor), self.edge_shake)
+                if spread is not None:
+                    spread = np.maximum(spread, self.noise_floor)
+                self.backgrounds_[cam] = _CameraBackground(median, spread)
+                continue
             stack = np.stack(images)
             median = np.median(stack, axis=0).astype(np.float32)
             if len(images) >= 3:

@@ -6,10 +6,18 @@ it inside its mask, and at least all cameras but ``tolerance`` see it inside (ca
 mask is missing abstain). With ``tolerance=1`` a part the
 segmentation missed in one view survives (the other views agree on it), and anything only
 one camera sees — a bystander, a flicker, a background object that differs from the plate —
-has no support and is carved away. Each view's mask is then cut to the projection of the
-hull (slightly dilated), which keeps its own boundary, and a view whose mask disagrees with
-the hull for most of its area is reported as failed so the capture can go on from the
-other views.
+has no support and is carved away. Votes alone leave one gap: where the cones of two other
+views of the performer cross beside him, a bystander that one view sees there is voted in
+(by those two, the fourth disagreeing or not seeing the place). So a voxel that not every
+view has inside must also be corroborated (``corroborate``): every view that has it inside
+(two at least) must have it outside what the hull every view agrees on explains of its
+mask. A part one view missed or cannot see is unexplained in all the others; the crossing
+cones hold the performer in those two views, which the agreed hull explains.
+
+Each view's mask is then cut to the projection of the hull (slightly dilated), which keeps
+its own boundary, and a view whose mask disagrees with the hull for most of its area (and
+does not cover where the hull puts the person) is reported as failed so the capture can go
+on from the other views.
 
 The voxel grid covers ``bounds`` (world metres, z up); by default a box around the point
 nearest to all optical axes, 5 m square and 2.3 m high from the floor (z = 0). Each voxel
@@ -51,12 +59,21 @@ def default_bounds(cameras, half_width: float = 2.5, height: float = 2.3) -> np.
 class VisualHull:
     """Voxel carving over fixed cameras; masks per camera name (uint8/bool, or None)."""
 
-    def __init__(self, cameras, voxel: float = 0.03, bounds=None, tolerance: int = 1, max_voxels: int = 4_000_000):
+    def __init__(
+        self,
+        cameras,
+        voxel: float = 0.03,
+        bounds=None,
+        tolerance: int = 1,
+        max_voxels: int = 4_000_000,
+        corroborate: bool = True,
+    ):
         if len(cameras) < 2:
             raise PipelineError("a visual hull needs at least two calibrated cameras")
         self.cameras = list(cameras)
         self.names = [c.name for c in self.cameras]
         self.tolerance = int(tolerance)
+        self.corroborate = bool(corroborate)
         bounds = default_bounds(self.cameras) if bounds is None else np.asarray(bounds, float)
         span = bounds[1] - bounds[0]
         count = np.prod(np.ceil(span / voxel))
@@ -104,8 +121,33 @@ class VisualHull:
         # Out of a camera's view is no vote either way, but at least all cameras with a
         # mask but ``tolerance`` must see the voxel inside: otherwise a voxel only two
         # narrow views share would need only one of them.
-        needed = max(2, int(sum(masks.get(n) is not None for n in self.names)) - self.tolerance)
-        return (voters - against >= needed) & (against <= self.tolerance)
+        with_mask = int(sum(masks.get(n) is not None for n in self.names))
+        needed = max(2, with_mask - self.tolerance)
+        occupied = (voters - against >= needed) & (against <= self.tolerance)
+        agreed = occupied & (against == 0) & (voters >= with_mask)
+        if not self.corroborate or not (occupied & ~agreed).any():
+            return occupied
+        # A voxel that not every view has inside (one disagrees, or cannot see it) is kept
+        # only where every view that has it inside has it where the agreed hull does not
+        # explain its mask: a part one view missed or cannot see is such a part in all the
+        # others, while a bystander one view sees meets the other views' cones where they
+        # hold the performer (explained), or a halo of theirs.
+        unexplained = np.zeros(len(self.points), np.int16)
+        for c, (name, flat) in enumerate(zip(self.names, self.index)):
+            mask = masks.get(name)
+            if mask is None:
+                continue
+            mask = np.asarray(mask) > 0
+            rest = (mask & (self._grown(self.project(agreed, name), c) == 0)).reshape(-1)
+            looked = flat >= 0
+            hit = np.zeros(len(flat), bool)
+            hit[looked] = rest[flat[looked]]
+            unexplained += hit
+        return agreed | (occupied & (unexplained == voters - against))
+
+    def _grown(self, projection, c: int, margin: float = 1.0):
+        size = max(3, int(math.ceil(margin * self.footprint[c])) * 2 + 1)
+        return cv2.dilate(projection, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
 
     def project(self, occupied: np.ndarray, camera: str) -> np.ndarray:
         """uint8 0/255 mask of the occupied voxels as ``camera`` sees them."""
@@ -125,8 +167,10 @@ class VisualHull:
 
         ``margin`` (in voxel footprints) dilates the projection so the view keeps its own
         boundary. A view is failed when less than ``fail_below`` of its mask's area
-        (none if the mask is empty) is supported by the hull where the hull projects; a failed
-        view gets the hull's projection instead, which is fatter than the true silhouette
+        (none if the mask is empty) is supported by the hull where the hull projects and its
+        mask covers less than ``fail_below`` of that projection (a view whose mask holds a
+        bystander besides the performer is cut, not failed); a failed view gets
+        the hull's projection instead, which is fatter than the true silhouette
         (the other views' cones) but puts the person in the right place.
         Returns ``({camera: mask or None}, {camera: detail})``.
         """
@@ -138,15 +182,20 @@ class VisualHull:
                 out[name] = None
                 continue
             hull = self.project(occupied, name)
-            size = max(3, int(math.ceil(margin * self.footprint[c])) * 2 + 1)
-            grown = cv2.dilate(hull, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
+            grown = self._grown(hull, c, margin)
             mask = (np.asarray(mask) > 0).astype(np.uint8) * 255
             kept = mask & grown
             area = np.count_nonzero(mask)
             hull_area = np.count_nonzero(hull)
             support = np.count_nonzero(kept) / area if area else 0.0
-            if hull_area and support < fail_below:
-                failed[name] = f"{100 * support:.0f}% of the silhouette agrees with the other views"
+            # a bystander only this view sees can outweigh the performer in its mask; the
+            # view has not failed as long as it covers where the others put the performer
+            covered = np.count_nonzero(mask & hull) / hull_area if hull_area else 0.0
+            if hull_area and support < fail_below and covered < fail_below:
+                failed[name] = (
+                    f"{100 * support:.0f}% of the silhouette agrees with the other views, "
+                    f"which it covers {100 * covered:.0f}% of"
+                )
                 out[name] = hull
             else:
                 out[name] = kept

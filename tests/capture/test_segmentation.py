@@ -195,6 +195,51 @@ def test_background_learned_from_moving_person(scene, method):
     assert flags == []
 
 
+def test_a_background_seen_in_fewer_than_half_the_frames_is_learned_by_consensus(scene):
+    """A performer who stays on one spot in most of the frames, the limbs and clothes over
+    each pixel changing: the median keeps a ghost of him, the consensus the background."""
+    bg, _ = scene
+    rng = np.random.default_rng(7)
+    frames = []
+    for i in range(15):
+        here = i % 5 != 0 and i % 5 != 3  # on the spot in 9 of 15 frames
+        mask = person_mask(300 if here else 60 + 90 * (i % 5), 100, arm_up=i % 2 == 0)
+        img = render_frame(bg, mask, seed=10 + i).astype(np.float32)
+        # each frame's clothes are another colour, as folds, limbs and turns are
+        img[mask] = np.clip(img[mask] * rng.uniform(0.4, 1.6, 3), 0, 255)
+        frames.append((i, {"cam": img.astype(np.uint8)}))
+    truth = person_mask(300, 100)
+    frame = render_frame(bg, truth, seed=40)
+    got = {}
+    for method in ("median", "consensus"):
+        seg = BackgroundSegmenter(method=method).fit_frames(iter(frames), n_frames=15)
+        got[method] = iou(seg.segment("cam", frame)[0], truth)
+        error = np.abs(seg.backgrounds_["cam"].image - bg)[truth].mean()
+        got[method + " error"] = float(error)
+    assert got["consensus"] >= 0.95, got
+    assert got["median"] < got["consensus"] - 0.05, got
+    assert got["consensus error"] < 3.0 < got["median error"], got
+
+
+def test_the_consensus_equals_the_median_where_the_background_is_the_majority():
+    from pipeline.capture.background_consensus import consensus_background
+
+    rng = np.random.default_rng(3)
+    bg = background_image(4)[:120, :160]
+    images = [np.clip(bg + rng.normal(0, 3, bg.shape), 0, 255).astype(np.uint8) for _ in range(9)]
+    images[2][20:60, 30:50] = (200, 30, 30)  # a passer-by in two of nine frames
+    images[6][40:80, 40:70] = (30, 200, 30)
+    background, noise = consensus_background(images, noise=3.0)
+    median = np.median(np.stack(images), axis=0)
+    # only a rank apart where a noise outlier falls outside the group
+    assert np.abs(background - median).mean() < 0.3 and np.abs(background - median).max() < 10.0
+    assert np.abs(background - bg).mean() < 1.5
+    assert 1.0 < float(np.median(noise)) < 4.5
+    # fewer than three frames: the plain median, and no noise from so few
+    background, noise = consensus_background(images[:2], noise=3.0)
+    assert noise is None and np.allclose(background, np.median(np.stack(images[:2]), axis=0))
+
+
 def test_cleanup_components_and_holes():
     seg = BackgroundSegmenter(open_size=0, close_size=0, hole_fraction=0.05)
     fg = np.zeros((200, 200), bool)
@@ -307,6 +352,35 @@ def test_visual_hull_drops_a_one_view_bystander_and_flags_a_failed_view():
     # Without the tolerance the lost view empties every other view too.
     strict = VisualHull(cams, voxel=0.03, tolerance=0)
     assert not strict.carve(lost).any()
+
+
+def test_a_bystander_where_two_other_views_cones_cross_is_dropped_and_a_part_one_view_missed_is_kept():
+    """A second person beside the performer in one view only, where two other views' cones
+    of the performer cross (a phantom the fourth view cannot see, so cannot refute): the
+    votes alone keep her, corroboration drops her; legs one view lost stay in the others."""
+    from pipeline.capture.visual_hull import VisualHull
+
+    cams, truth = _rig_views()
+    first = cams[0].name
+    person = truth[first] > 0
+    xs = np.nonzero(person)[1]
+    bystander = np.roll(person, int(1.6 * np.ptp(xs)), axis=1) & ~person
+    seen = {n: m.copy() for n, m in truth.items()}
+    seen[first][bystander] = 255
+    votes = VisualHull(cams, voxel=0.03, corroborate=False).consistent(seen)[0]
+    assert (votes[first][bystander] > 0).mean() > 0.5  # the case this is about
+    cut, failed = VisualHull(cams, voxel=0.03).consistent(seen)
+    assert failed == {}
+    assert (cut[first][bystander] > 0).mean() < 0.02
+    for name in truth:
+        assert iou(cut[name], truth[name]) >= 0.95, name
+    lost = {n: m.copy() for n, m in truth.items()}
+    rows = np.nonzero(truth[cams[1].name].any(axis=1))[0]
+    lost[cams[1].name][int(rows[0] + 0.6 * np.ptp(rows)) :] = 0
+    cut, failed = VisualHull(cams, voxel=0.03).consistent(lost)
+    assert failed == {}
+    for name in (cams[0].name, cams[2].name, cams[3].name):
+        assert iou(cut[name], truth[name]) >= 0.95, name
 
 
 def test_grabcut_refinement_beats_the_plain_difference_on_colour_close_clothes(scene):
