@@ -67,6 +67,15 @@ TAKES = {
         "frames": "7:307:10",
         "actor": "male",
     },
+    # A third held-out set, fixed before the GrabCut guide's difference weight was measured
+    # on it (cat: browns and greys; text and page: grey paper with dark strokes;
+    # microaneurysms: a dark grey fundus).
+    "E": {
+        "backgrounds": ["cat", "text", "microaneurysms", "page"],
+        "motion": "02_01.amc",
+        "frames": "9:309:10",
+        "actor": "male",
+    },
 }
 
 

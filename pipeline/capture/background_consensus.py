@@ -12,7 +12,8 @@ freedom): the sample with the most others near it, and the median of those other
 the median again wherever the background is seen in most frames, and it recovers the
 background wherever it is the most frequent colour, not just the majority one.
 
-Memory stays bounded: the samples are compared a band of rows at a time.
+Most pixels need no search: where half the frames agree with the median, it is the
+background. Memory stays bounded: the samples are compared a band of rows at a time.
 """
 
 from __future__ import annotations
@@ -65,18 +66,24 @@ def consensus_background(
     # A background seen in a good share of the frames is seen in a good share of any
     # evenly spread subset of them: those are the candidates for the centre of its group.
     candidates = np.unique(np.linspace(0, n - 1, min(n, max_candidates)).round().astype(int))
-    rows = max(1, int(_BAND_BYTES // (4 * n * len(candidates) * width)))
+    rows = max(1, int(_BAND_BYTES // (4 * 3 * n * width)))
     for r0 in range(0, height, rows):
         r1 = min(height, r0 + rows)
         x = stack[:, r0:r1].astype(np.float32)
         band_limit = limit[r0:r1]
-        support = np.empty((len(candidates), r1 - r0, width), np.int32)
-        for k, i in enumerate(candidates):
-            d2 = np.square(x - x[i]).sum(axis=-1)
-            support[k] = np.count_nonzero(d2 < band_limit, axis=0)
-        best = candidates[np.argmax(support, axis=0)]
-        centre = np.take_along_axis(x, best[None, ..., None], axis=0)[0]
+        centre = median[r0:r1].copy()
         agree = np.square(x - centre).sum(axis=-1) < band_limit
+        # where half the frames agree with the median it is the background (most pixels:
+        # the performer covers a small part of the image); the rest look for the group
+        hard = 2 * np.count_nonzero(agree, axis=0) < n
+        if hard.any():
+            hx, hard_limit = x[:, hard], band_limit[hard]
+            support = np.empty((len(candidates), hx.shape[1]), np.int32)
+            for k, i in enumerate(candidates):
+                support[k] = np.count_nonzero(np.square(hx - hx[i]).sum(axis=-1) < hard_limit, axis=0)
+            best = candidates[np.argmax(support, axis=0)]
+            centre[hard] = hx[best, np.arange(hx.shape[1])]
+            agree[:, hard] = np.square(hx - centre[hard]).sum(axis=-1) < hard_limit
         agree = np.repeat(agree[..., None], 3, axis=-1)
         med = _masked_median(x, agree)
         background[r0:r1] = med
