@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 from support import ASSETS, WALK_BACKGROUND_BGR, render_colour_walk, run_bpy, run_cli
 
+from pipeline.capture.take_footage import mask_path
 from pipeline.render.dataset import open_dataset
 
 CALIB = ASSETS / "calib" / "pose2sim_Calib_scene.toml"
@@ -191,6 +192,54 @@ def test_capture_from_colour_videos_and_learned_background(trained, tmp_path):
     assert all(not any(c["silhouette"] for c in f["cameras"].values()) for f in empty_plate_frames)
     seen = [f for f in quality["frames"][5:] if all(c["silhouette"] for c in f["cameras"].values())]
     assert len(seen) >= 0.9 * data.n_frames
+
+
+def test_capture_carves_out_a_bystander_that_one_camera_sees(trained, tmp_path):
+    """A second person walks beside the performer in one camera only: the background
+    subtraction keeps her, --carve drops her there and leaves that view unflagged."""
+    EMPTY = 5
+    data = render_colour_walk(trained / "actor", CALIB, tmp_path / "rgb", "100:220:4")
+    cams = data.camera_names
+    by_cam = cams[1]
+    videos, bystander = [], {}
+    for cam in cams:
+        frames = data.rgb(cam).copy()
+        if cam == by_cam:
+            masks = data.masks(cam) > 0
+            shift = frames.shape[2] // 3
+            for i in range(len(frames)):
+                j = len(frames) - 1 - i  # she walks the other way
+                put = np.roll(masks[j], shift, axis=1) & ~masks[i]
+                put[:, :shift] = False  # no wrapping round the image
+                frames[i][put] = np.roll(data.rgb(cam)[j], shift, axis=1)[put]
+                bystander[i] = put
+        path = tmp_path / f"{cam}.avi"
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25, (frames.shape[2], frames.shape[1]))
+        for _ in range(EMPTY):  # the empty scene before the two walk in
+            writer.write(np.full_like(frames[0], WALK_BACKGROUND_BGR))
+        for image in frames:
+            writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        writer.release()
+        videos.append(f"{cam}={path}")
+    assert np.mean([b.sum() for b in bystander.values()]) > 0.5 * (data.masks(by_cam) > 0).sum(axis=(1, 2)).mean()
+    args = ["capture", trained / "model", "--cameras", CALIB, "--videos", *videos, "--background-frames", str(EMPTY)]
+    _ok(run_cli(*args, "--carve", "--out", tmp_path / "take"))
+    _ok(run_cli(*args, "--out", tmp_path / "uncarved"))
+
+    def bystander_kept(take):
+        kept = []
+        for i, put in bystander.items():
+            mask = cv2.imread(str(mask_path(take / "masks", by_cam, i + EMPTY)), cv2.IMREAD_GRAYSCALE)
+            mask = cv2.resize(mask, (put.shape[1], put.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
+            kept.append((mask & put).sum() / max(1, put.sum()))
+        return float(np.mean(kept))
+
+    assert bystander_kept(tmp_path / "uncarved") > 0.8  # the subtraction alone keeps her
+    assert bystander_kept(tmp_path / "take") < 0.1
+    quality = json.loads((tmp_path / "take" / "quality.json").read_text())
+    failed = [f for f in quality["frames"][EMPTY:] if "segmentation_failed" in f["cameras"][by_cam].get("flags", [])]
+    assert len(failed) <= 0.1 * len(bystander)
+    assert quality["summary"]["iou"][by_cam] > 0.5
 
 
 def test_capture_handles_an_all_white_mask_and_refuses_a_wrong_aspect(trained, tmp_path):
