@@ -64,15 +64,22 @@ def capture_command(
     segmentation="BACKGROUND",
     overwrite=False,
     background_frames=0,
+    carve=False,
 ) -> list[str]:
     """The pipeline's capture command line for the dialog's settings. Colour footage needs a
-    background: the clean plates folder, or (``background_frames`` N > 0) the first N frames
-    learnt as background; a person segmenter needs neither."""
+    background: the clean plates folder, (``background_frames`` N > 0) the first N frames
+    learnt as background, or (segmentation "TAKE") one learnt from the whole take; a person
+    segmenter needs none. ``carve`` cuts every view to what the cameras agree on."""
     errors = pipeline_module("core.errors")
-    if background and background_frames > 0 and segmentation != "PERSON":
+    if background and background_frames > 0 and segmentation == "BACKGROUND":
         raise errors.PipelineError(
             "give either a Clean Plates folder or Background Frames (the background learnt "
             "from the first frames), not both"
+        )
+    if segmentation == "TAKE" and (background or background_frames > 0):
+        raise errors.PipelineError(
+            "Segmentation 'Learn from the Take' needs no Clean Plates folder and no Background "
+            "Frames: clear them, or choose 'Clean Plates'"
         )
     cmd = [python, "-m", "pipeline", "capture", model, "--cameras", cameras]
     source = Path(input_path)
@@ -86,10 +93,14 @@ def capture_command(
         cmd += ["--frames" if input_kind == "FRAMES" else "--masks", str(source)]
     if segmentation == "PERSON" and input_kind != "MASKS":
         cmd += ["--segmentation", "person"]
+    elif segmentation == "TAKE" and input_kind != "MASKS":
+        cmd.append("--background-take")
     elif background:
         cmd += ["--background", background]
     elif background_frames > 0 and input_kind != "MASKS":
         cmd += ["--background-frames", str(int(background_frames))]
+    if carve and input_kind != "MASKS":
+        cmd.append("--carve")
     cmd += ["--out", out, "--smooth", str(smooth)]
     if overwrite:
         cmd.append("--overwrite")
@@ -241,8 +252,20 @@ class MOCAP_OT_capture(PipelineJobOperator, bpy.types.Operator):
         items=[
             ("BACKGROUND", "Clean Plates", "Subtract the clean plates (the folder below)"),
             ("PERSON", "Find the Person", "A learned person segmenter: no plate needed (real footage)"),
+            (
+                "TAKE",
+                "Learn from the Take",
+                "The background learnt from frames spread over the whole take: no plate "
+                "needed, but the performer must move about",
+            ),
         ],
         default="BACKGROUND",
+    )
+    carve: BoolProperty(
+        name="Drop Bystanders",
+        default=False,
+        description="Cut every view to what the cameras agree on (a visual hull): a person or "
+        "an object only one camera sees is dropped",
     )
     out: StringProperty(name="Take Folder", subtype="DIR_PATH", description="TAKE_DIR to write: a new or empty folder")
     overwrite: BoolProperty(
@@ -305,6 +328,7 @@ class MOCAP_OT_capture(PipelineJobOperator, bpy.types.Operator):
             segmentation=self.segmentation,
             overwrite=self.overwrite,
             background_frames=self.background_frames,
+            carve=self.carve,
         )
 
     def _check_out(self):

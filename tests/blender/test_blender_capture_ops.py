@@ -147,6 +147,33 @@ emit({{"messages": messages, "actions": len(bpy.data.actions),
     assert result["actions"] == 0 and result["armatures"] == 2  # nothing keyed, nothing added
 
 
+def test_capture_dialog_offers_the_background_from_the_take_and_dropping_bystanders(tmp_path):
+    result = run_bpy(f"""
+import blender_addon
+from blender_addon import ops_capture
+blender_addon.register()
+rna = bpy.ops.mocap.capture.get_rna_type().properties
+take = ops_capture.capture_command("py", "M", "C.toml", "FRAMES", {str(tmp_path)!r}, "T", segmentation="TAKE",
+                                   carve=True)
+masks = ops_capture.capture_command("py", "M", "C.toml", "MASKS", {str(tmp_path)!r}, "T", segmentation="TAKE",
+                                    carve=True)
+try:
+    ops_capture.capture_command("py", "M", "C.toml", "FRAMES", {str(tmp_path)!r}, "T", background="P",
+                                segmentation="TAKE")
+    both = "accepted"
+except Exception as exc:
+    both = str(exc)
+emit({{"items": [i.identifier for i in rna["segmentation"].enum_items], "carve": rna["carve"].default,
+      "take": take, "masks": masks, "both": both}})
+""")
+    assert "TAKE" in result["items"] and result["carve"] is False
+    assert "--background-take" in result["take"] and "--carve" in result["take"]
+    assert "--background" not in result["take"] and "--background-frames" not in result["take"]
+    # ready-made masks need no background and are not carved
+    assert "--background-take" not in result["masks"] and "--carve" not in result["masks"]
+    assert "Learn from the Take" in result["both"] and "Clean Plates" in result["both"]
+
+
 def test_capture_dialog_offers_learning_the_background_from_the_first_frames(tmp_path):
     result = run_bpy(f"""
 import blender_addon
