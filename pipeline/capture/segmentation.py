@@ -45,7 +45,7 @@ from concurrent.futures import ThreadPoolExecutor
 import cv2
 import numpy as np
 
-from ..core import PipelineError
+from ..core import PipelineError, Progress
 from .background_consensus import consensus_background
 from .visual_hull import VisualHull
 
@@ -275,8 +275,16 @@ class BackgroundSegmenter:
         if numbers:
             step = max(1, math.ceil(len(numbers) / self.max_samples))
             wanted = set(numbers[::step])
-            frames = ((f, images) for f, images in footage if f in wanted)
-            return self.fit_frames(frames, len(wanted))
+            # the whole take is decoded once before the capture starts: say how far it is
+            with Progress(numbers.index(max(wanted)) + 1, label="learning the background", unit="frames") as progress:
+
+                def frames():
+                    for f, images in footage:
+                        progress.update()
+                        if f in wanted:
+                            yield f, images
+
+                return self.fit_frames(frames(), len(wanted))
         # Unknown length (a video without a frame count): keep every frame, thinning the
         # kept ones by half whenever there are twice too many.
         kept: list = []

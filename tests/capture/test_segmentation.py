@@ -401,7 +401,7 @@ def test_grabcut_refinement_beats_the_plain_difference_on_colour_close_clothes(s
     assert a >= 0.95 and a > b + 0.01, (a, b)
 
 
-def test_background_from_the_whole_take_and_multi_view_stream(tmp_path):
+def test_background_from_the_whole_take_and_multi_view_stream(tmp_path, capsys):
     from pipeline.capture.footage import open_image_folders
     from pipeline.capture.segmentation import silhouette_stream
 
@@ -418,6 +418,7 @@ def test_background_from_the_whole_take_and_multi_view_stream(tmp_path):
             cv2.imwrite(str(tmp_path / c.name / f"{f:03d}.png"), img)
     footage = open_image_folders(cams, tmp_path)
     out = dict(silhouette_stream(footage, whole_take=True))
+    assert "learning the background 6/6 frames" in capsys.readouterr().err  # the decoding says how far it is
     m = np.roll(truth[cams[0].name], 0, axis=1)
     assert iou(out[3][cams[0].name], m) >= 0.9
     # The shifted person is not consistent across views: the hull flags or cuts it, but
