@@ -23,7 +23,8 @@ Methods:
   same refinement; the same suffixes as ``plate``); ``take_consensus``: the colour most of
   those frames agree on instead (pipeline.capture.background_consensus, the default);
   ``+hull``: then the hull (pipeline.capture.visual_hull, the default: tolerance 1, a
-  voxel one view disagrees with kept only where two others corroborate it),
+  voxel not every view has inside kept only where every view that has it inside needs it
+  to explain its mask),
   ``+hullvotes``: the tolerance alone, ``+hull0``: a strict hull (every view must agree);
 - ``mediapipe_pose`` / ``mediapipe_selfie``: the learned segmenters of mediapipe 0.10.14
   (only when it is installed), on the full frame; ``+hull`` likewise.

@@ -114,16 +114,15 @@ class VisualHull:
             if mask is None:
                 continue
             looked = flat >= 0
-            inside = np.zeros(len(flat), bool)
-            inside[looked] = np.asarray(mask).reshape(-1)[flat[looked]] > 0
             voters += looked
-            against += looked & ~inside
+            against += looked & ~self._lookup(flat, mask)
         # Out of a camera's view is no vote either way, but at least all cameras with a
         # mask but ``tolerance`` must see the voxel inside: otherwise a voxel only two
         # narrow views share would need only one of them.
         with_mask = int(sum(masks.get(n) is not None for n in self.names))
         needed = max(2, with_mask - self.tolerance)
-        occupied = (voters - against >= needed) & (against <= self.tolerance)
+        inside = voters - against
+        occupied = (inside >= needed) & (against <= self.tolerance)
         agreed = occupied & (against == 0) & (voters >= with_mask)
         if not self.corroborate or not (occupied & ~agreed).any():
             return occupied
@@ -137,13 +136,17 @@ class VisualHull:
             mask = masks.get(name)
             if mask is None:
                 continue
-            mask = np.asarray(mask) > 0
-            rest = (mask & (self._grown(self.project(agreed, name), c) == 0)).reshape(-1)
-            looked = flat >= 0
-            hit = np.zeros(len(flat), bool)
-            hit[looked] = rest[flat[looked]]
-            unexplained += hit
-        return agreed | (occupied & (unexplained == voters - against))
+            rest = (np.asarray(mask) > 0) & (self._grown(self.project(agreed, name), c) == 0)
+            unexplained += self._lookup(flat, rest)
+        return agreed | (occupied & (unexplained == inside))
+
+    @staticmethod
+    def _lookup(flat, image) -> np.ndarray:
+        """Per voxel: whether ``image`` is nonzero where it projects (False out of view)."""
+        looked = flat >= 0
+        out = np.zeros(len(flat), bool)
+        out[looked] = np.asarray(image).reshape(-1)[flat[looked]] > 0
+        return out
 
     def _grown(self, projection, c: int, margin: float = 1.0):
         size = max(3, int(math.ceil(margin * self.footprint[c])) * 2 + 1)
