@@ -240,9 +240,13 @@ class MOCAP_OT_build_actor(PipelineJobOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-def fit_command(python, actor_dir, take, calibration, out, passes=2, overwrite=False) -> list[str]:
+def fit_command(
+    python, actor_dir, take, calibration, out, passes=2, overwrite=False, refine_cameras=False
+) -> list[str]:
     cmd = [python, "-m", "pipeline", "actor", "fit", str(actor_dir), "--take", str(take), "--cameras", str(calibration)]
     cmd += ["--out", str(out), "--passes", str(int(passes))]
+    if refine_cameras:
+        cmd.append("--refine-cameras")
     if overwrite:
         cmd.append("--overwrite")
     return cmd
@@ -273,6 +277,12 @@ class MOCAP_OT_fit_actor(PipelineJobOperator, bpy.types.Operator):
         min=0,
         max=10,
         description="Passes of refining the take's poses on the reshaped actor, each followed by a shape fit",
+    )
+    refine_cameras: BoolProperty(
+        name="Correct Cameras",
+        default=False,
+        description="Also correct each camera's pose a little with the shape and write the corrected calibration "
+        "as calibration.toml in the fitted actor's folder: render, train and capture in it",
     )
     overwrite: BoolProperty(
         name="Overwrite",
@@ -310,6 +320,7 @@ class MOCAP_OT_fit_actor(PipelineJobOperator, bpy.types.Operator):
             out,
             self.passes,
             self.overwrite,
+            self.refine_cameras,
         )
         return self.run_job(context, command)
 
@@ -319,7 +330,7 @@ class MOCAP_OT_fit_actor(PipelineJobOperator, bpy.types.Operator):
             self.report({"ERROR"}, f"Fit Actor failed: {job.error_message()}")
             return {"CANCELLED"}
         for line in job.lines:
-            if line.startswith("lengths "):
+            if line.startswith(("lengths ", "cameras corrected")):
                 self.report({"INFO"}, line)
         source = bpy.data.objects.get(self._source)
         hide = [source, *source.children] if self.hide_source and source is not None else []

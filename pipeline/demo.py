@@ -523,14 +523,17 @@ def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
     scanned = out / "actor" / "scanned_actor"
     root = out / "real"
     fitted = root / "actor"
+    # the rig's calibration as the actor fit corrected it on the T-pose trial: every step
+    # after the fit renders, trains and captures in it
+    fitted_calib = fitted / "calibration.toml"
     cams = real["cameras"]
     videos = [f"{c}={ASSETS / real['take'] / c}.mp4" for c in cams]
     references = [f"{c}={ASSETS / real['reference'] / c}.mp4" for c in cams]
     static_videos = [f"{c}={ASSETS / real['static'] / c}.mp4" for c in cams]
 
-    def render_train_set(actor_dir, train):
+    def render_train_set(actor_dir, train, cameras=calib):
         cli(
-            "render", "--actor", actor_dir, "--cameras", calib, "--out", train, "--overwrite",
+            "render", "--actor", actor_dir, "--cameras", cameras, "--out", train, "--overwrite",
             "--motion", *[ASSETS / "cmu" / t for t in cfg["training_takes"]],
             "--frames", cfg["training_frames"], *(["--mix", cfg["mix"]] if cfg.get("mix") else []),
             "--scale", cfg["train_scale"], "--workers", 2,
@@ -540,9 +543,9 @@ def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
         params = [a for k, v in cfg.get("method_params", {}).items() for a in (f"--{k}", v)]
         cli("train", train, "--out", target, "--overwrite", *params, *(["--cameras", *subset] if subset else []))
 
-    def capture(model, take, passes, blend=None, footage=videos, reference=references):
+    def capture(model, take, passes, blend=None, footage=videos, reference=references, cameras=fitted_calib):
         cli(
-            "capture", model, "--cameras", calib, "--videos", *footage, "--reference", *reference,
+            "capture", model, "--cameras", cameras, "--videos", *footage, "--reference", *reference,
             *real["segmentation"], "--out", take, "--overwrite", "--refine", "--refine-passes", passes,
             *(["--blend", blend] if blend else []),
         )  # fmt: skip
@@ -554,12 +557,20 @@ def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
     def do_fit():
         # the static take's cameras of another size are placed against the balancing take's
         capture(
-            root / "scanned_model", root / "static_take", real["static_passes"], footage=static_videos, reference=videos
+            root / "scanned_model",
+            root / "static_take",
+            real["static_passes"],
+            footage=static_videos,
+            reference=videos,
+            cameras=calib,
         )
-        cli("actor", "fit", scanned, "--take", root / "static_take", "--cameras", calib, "--out", fitted, "--overwrite")
+        cli(
+            "actor", "fit", scanned, "--take", root / "static_take", "--cameras", calib, "--out", fitted,
+            "--overwrite", "--refine-cameras",
+        )  # fmt: skip
 
     def do_train_set():
-        render_train_set(fitted, root / "datasets" / "train")
+        render_train_set(fitted, root / "datasets" / "train", fitted_calib)
 
     def do_models():
         train_model(root / "datasets" / "train", root / "model")
@@ -575,7 +586,7 @@ def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
         # judges from outside, and the segmenter runs once rather than five times
         for cam in cams:
             cli(
-                "capture", root / f"model_without_{cam}", "--cameras", calib, "--masks", root / "take" / "masks",
+                "capture", root / f"model_without_{cam}", "--cameras", fitted_calib, "--masks", root / "take" / "masks",
                 "--out", root / f"take_without_{cam}", "--overwrite", "--refine",
                 "--refine-passes", real["refine_passes"],
             )  # fmt: skip
@@ -594,9 +605,9 @@ def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
         ),
         Step(
             "fit the actor to the participant's T-pose trial",
-            [fitted / "fit_report.json"],
+            [fitted / "fit_report.json", fitted_calib],
             do_fit,
-            {"static": real["static"], "passes": real["static_passes"]},
+            {"static": real["static"], "passes": real["static_passes"], "cameras": "refined"},
         ),
         Step(
             "render the fitted actor's training silhouettes in the real rig",
@@ -672,7 +683,9 @@ def write_real_report(root: Path, real: dict = REAL) -> dict:
                 "The Pose2Sim demo participant balancing on one leg, filmed by four real cameras calibrated by "
                 "Qualisys (calib/pose2sim_Calib.qca.txt), in a cluttered lab with a bystander and no clean plate. "
                 "The participant has no scan: the demo's scanned actor (another body) is fitted to their T-pose "
-                "trial (actor fit: part lengths and thicknesses) and trained in this rig. "
+                "trial (actor fit: part lengths and thicknesses, and each camera's pose corrected a little with "
+                "them: actor/calibration.toml, in which everything after the fit is rendered, trained and "
+                "captured) and trained in this rig. "
                 f"Footage sizes: {decisions}. There is no ground truth: each camera is judged by the IoU "
                 "of the posed actor's silhouette with the segmented one, and the held-out column by captures from "
                 "the other three cameras.",
@@ -682,7 +695,11 @@ def write_real_report(root: Path, real: dict = REAL) -> dict:
                 "The actor fitted to the participant",
                 f"Factors against the scanned actor: {json.dumps(fit.get('length'))} (lengths), "
                 f"{json.dumps(fit.get('thickness'))} (thicknesses). IoU of the T-pose trial, its poses refined on "
-                f"the actor: {fit.get('iou_before')} before, {fit.get('iou')} after.",
+                f"the actor: {fit.get('iou_before')} before, {fit.get('iou')} after. Camera corrections: "
+                + "; ".join(
+                    f"{c}: {v['turn_deg']} deg, {v['move_mm']} mm" for c, v in fit.get("camera_corrections", {}).items()
+                )
+                + ".",
                 [],
             ),
             ("The capture over the footage", "Outline (yellow) and skeleton (red) of the posed actor.", shown),

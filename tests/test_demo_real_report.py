@@ -23,6 +23,7 @@ def test_the_report_holds_each_cameras_iou_used_and_left_out(tmp_path):
         _take(tmp_path / f"take_without_{cam}", {**dict.fromkeys(cams, 0.9), cam: 0.5 + 0.1 * i, "overall": 0.8})
     (tmp_path / "actor").mkdir()
     fit = {"length": {"neck": 1.18}, "thickness": {"legs": 1.13}, "iou_before": 0.69, "iou": 0.75}
+    fit["camera_corrections"] = {"cam02": {"turn_deg": 0.123, "move_mm": 9.5}}
     (tmp_path / "actor" / "fit_report.json").write_text(json.dumps({"proportions": fit}))
     result = write_real_report(tmp_path)
     assert result["actor_fit"] == fit
@@ -31,7 +32,7 @@ def test_the_report_holds_each_cameras_iou_used_and_left_out(tmp_path):
     assert json.loads((tmp_path / "iou.json").read_text())["iou"]["overall"] == 0.75
     page = (tmp_path / "report.html").read_text()
     assert "without_cam03_000010.jpg" in page and "take_000010.jpg" in page
-    assert "1.18" in page and "0.69 before" in page
+    assert "1.18" in page and "0.69 before" in page and "cam02: 0.123 deg, 9.5 mm" in page
     assert (tmp_path / "figures" / "take_000010.jpg").is_file()
 
 
@@ -44,3 +45,5 @@ def test_the_real_steps_leave_each_camera_out_once(tmp_path):
     fit = next(i for i, n in enumerate(names) if "fit the actor" in n)
     assert fit < next(i for i, n in enumerate(names) if "fitted actor's training" in n)
     assert steps[fit].outputs[0].parent == tmp_path / "real" / "actor"
+    # and the rig as the fit corrected it is what the later steps work in
+    assert tmp_path / "real" / "actor" / "calibration.toml" in steps[fit].outputs

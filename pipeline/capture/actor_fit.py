@@ -32,6 +32,7 @@ from scipy.spatial import cKDTree
 
 from ..actor import FACTOR_RANGE, BodyShape, load_actor, posed_shape_basis, reshaped_actor, write_actor
 from ..cameras import load_calibration
+from ..cameras.calibration import save_calibration
 from ..core import VERB_ACTOR_FIT, FileFormatError, PipelineError, asf_to_world, check_output_dir, output_directory
 from ..motion import TRANSLATION_DOFS, Motion, read_amc, read_asf
 from ..render import RasterRenderer
@@ -40,6 +41,7 @@ from .root_tracking import world_to_asf_root
 from .silhouette_check import judge_capture
 from .take_footage import mask_path, take_footage
 
+CALIBRATION_FILE = "calibration.toml"  # the rig's calibration as corrected on the take
 DEFAULT_FRAMES = 8
 DEFAULT_PASSES = 2
 SHAPE_SIGMA = 1.0  # the prior's width on each factor: a part the views barely see stays near 1
@@ -50,6 +52,28 @@ OUTLINE_TURNS = 3  # outline found again, then least squares, per shape step
 # in 1 % of the silhouette's height: an outline pixel farther from any point (a segmentation
 # blob, a limb posed elsewhere) stops pulling the body's proportions
 OUTLINE_SATURATION = 10.0
+# the priors' widths on a camera's correction (a turn, rad, and a move, m, in its own frame):
+# two calibrations of one rig differ by about this much, and at the working scale a turn of
+# 0.01 rad moves the image by some 4 pixels
+CAMERA_TURN_SIGMA = 0.01
+CAMERA_MOVE_SIGMA = 0.05
+MAX_CAMERA_TURN = 0.05
+MAX_CAMERA_MOVE = 0.2
+CAMERA_STEP = np.r_[np.full(3, 0.003), np.full(3, 0.01)]  # the solver's scale of a correction
+
+
+def corrected_camera(camera, correction):
+    """``camera`` turned by ``correction[:3]`` (a rotation vector, rad) and moved by
+    ``correction[3:]`` (m), both in its own frame: a point it saw at x it sees at R x + d."""
+    turn = cv2.Rodrigues(np.asarray(correction[:3], float).reshape(3, 1))[0]
+    return camera.replace(R=turn @ camera.R, t=turn @ camera.t + np.asarray(correction[3:], float))
+
+
+def camera_correction(before, after) -> np.ndarray:
+    """The correction (rotation vector, rad; move, m) that :func:`corrected_camera` applies to
+    ``before`` to give ``after``."""
+    turn = after.R @ before.R.T
+    return np.r_[cv2.Rodrigues(turn)[0].ravel(), after.t - turn @ before.t]
 
 
 def _valid_box(entry: dict, size) -> tuple[int, int, int, int] | None:
@@ -72,17 +96,23 @@ class BodyShapeFit:
     wrong body bends to make up for it, and a body fitted to a wrong pose swells to cover
     it; turns let each correct the other. ``passes=0``: the shape alone, on the poses given.
 
+    ``cameras=True`` also corrects each camera's pose a little in the shape step (a turn
+    and a move in its own frame, each with a prior: :data:`CAMERA_TURN_SIGMA`,
+    :data:`CAMERA_MOVE_SIGMA`): at the working scale a calibration a pixel or two off in one
+    view costs as much as a wrong body, and the shape would bend to make up for it.
+
     ``fit(actor, motion, cameras, masks)``: ``motion`` on the actor's skeleton, one row per
     entry of ``masks[f][c]`` (camera ``c``'s mask at that camera's size, or None).
     Fitted: ``shape_``, ``shift_`` (m, world, in the returned motion's roots already),
-    ``motion_`` (the refined poses), ``cost_`` (each least-squares solve of the shape: its
-    cost before and after).
+    ``motion_`` (the refined poses), ``cameras_`` (the cameras as corrected, or as given),
+    ``cost_`` (each least-squares solve of the shape: its cost before and after).
     """
 
-    def __init__(self, passes: int = DEFAULT_PASSES, sigma: float = SHAPE_SIGMA, refiner=None):
+    def __init__(self, passes: int = DEFAULT_PASSES, sigma: float = SHAPE_SIGMA, refiner=None, cameras=False):
         self.passes = passes
         self.sigma = sigma
         self.refiner = refiner
+        self.cameras = cameras
 
     def fit(self, actor, motion, cameras, masks, progress=None):
         """``progress(message)``, if given, hears of each pass."""
@@ -90,59 +120,93 @@ class BodyShapeFit:
         shape = BodyShape()
         self.cost_ = []
         self.shift_ = np.zeros(3)
+        cameras = list(cameras)
         per_camera = [[row[c] for row in masks] for c in range(len(cameras))]
         passes = max(self.passes, 1)
         for number in range(1, passes + 1):
             if self.passes:
                 refiner.fit(reshaped_actor(actor, shape))
                 motion, _ = refiner.refine_motion(motion, cameras, per_camera)
-            shape, shift = self._shape_step(actor, motion, cameras, masks, shape)
+            shape, shift, cameras = self._shape_step(actor, motion, cameras, masks, shape)
             motion = _shifted(motion, actor.skeleton, shift)
             self.shift_ = self.shift_ + shift
             if progress is not None:
                 progress(f"pass {number}/{passes}: outline cost {self.cost_[-1][1]:.2f}")
         self.shape_ = shape
         self.motion_ = motion
+        self.cameras_ = cameras
         return self
 
     def _shape_step(self, actor, motion, cameras, masks, shape):
-        """The factors and the take's shift that fit the silhouettes' outlines best, the
-        poses held: a few turns of finding which surface points make the posed actor's
-        outline in each view (rendered), then least squares on their distance to the
-        observed outline and the observed outline's distance to them (both ways, so neither
-        a bigger nor a smaller body is favoured)."""
+        """The factors, the take's shift (and the cameras' corrections) that fit the
+        silhouettes' outlines best, the poses held: a few turns of finding which surface
+        points make the posed actor's outline in each view (rendered), then least squares on
+        their distance to the observed outline and the observed outline's distance to them
+        (both ways, so neither a bigger nor a smaller body is favoured)."""
         rows = np.arange(0, len(actor.rest_vertices), max(1, len(actor.rest_vertices) // OUTLINE_POINTS))
         x0 = shape.vector()
         n = len(x0)
+        n_cams = len(cameras) if self.cameras else 0
         n_views = sum(m is not None for row in masks for m in row)
         lo, hi = FACTOR_RANGE
         prior = np.sqrt(n_views) / self.sigma
+        # each camera's correction is held to its prior as firmly as the shape is, per view
+        views_of = [max(1, sum(row[c] is not None for row in masks)) for c in range(n_cams)]
+        camera_prior = np.concatenate(
+            [np.sqrt(v) / np.r_[np.full(3, CAMERA_TURN_SIGMA), np.full(3, CAMERA_MOVE_SIGMA)] for v in views_of]
+            or [np.zeros(0)]
+        )
         base, basis = posed_shape_basis(actor, motion, shape, rows)
-        outlines = ([_Outline(cam, m) if m is not None else None for cam, m in zip(cameras, row)] for row in masks)
-        observed = [[o if o is not None and not o.empty else None for o in row] for row in outlines]
-        renderer = RasterRenderer(cameras)
-        z = np.concatenate([x0, np.zeros(3)])
+        observed = [[_Outline(m) if m is not None else None for m in row] for row in masks]
+        observed = [[o if o is not None and not o.empty else None for o in row] for row in observed]
+        z = np.zeros(n + 3 + 6 * n_cams)
+        z[:n] = x0
+
+        def cameras_at(zz):
+            if not n_cams:
+                return cameras
+            return [corrected_camera(cam, zz[n + 3 + 6 * c : n + 9 + 6 * c]) for c, cam in enumerate(cameras)]
+
         for _ in range(OUTLINE_TURNS):
             reshaped = reshaped_actor(actor, BodyShape.from_vector(z[:n]))
-            shifted = _shifted(motion, actor.skeleton, z[n:])
+            shifted = _shifted(motion, actor.skeleton, z[n : n + 3])
+            turn_cameras = cameras_at(z)
+            renderer = RasterRenderer(turn_cameras)
             rims = []
             for f, vertices in enumerate(asf_to_world(reshaped.pose_vertices(shifted))):
                 rendered = renderer.render(vertices, actor.faces)
                 points = vertices[rows]
-                rims.append([None if o is None else o.rim_of(points, r) for o, r in zip(observed[f], rendered)])
+                rims.append(
+                    [
+                        None if o is None else o.rim_of(cam, points, r)
+                        for o, cam, r in zip(observed[f], turn_cameras, rendered)
+                    ]
+                )
 
             def residuals(zz, rims=rims):
                 res, jac = [], []
+                views = cameras_at(zz)
                 for f, row in enumerate(observed):
-                    points = base[f] + np.tensordot(zz[:n] - x0, basis[:, f], axes=1) + zz[n:]
+                    points = base[f] + np.tensordot(zz[:n] - x0, basis[:, f], axes=1) + zz[n : n + 3]
                     derivatives = np.concatenate([basis[:, f], np.broadcast_to(np.eye(3)[:, None], (3, *points.shape))])
-                    for view, rim in zip(row, rims[f]):
-                        if view is not None and rim is not None and len(rim):
-                            r, j = view.residuals(points[rim], derivatives[:, rim])
-                            res.append(r)
-                            jac.append(j)
+                    for c, (view, rim) in enumerate(zip(row, rims[f])):
+                        if view is None or rim is None or not len(rim):
+                            continue
+                        d = derivatives[:, rim]
+                        if n_cams:
+                            d = np.concatenate([d, _camera_derivatives(views[c], points[rim])])
+                        r, j = view.residuals(views[c], points[rim], d)
+                        full = np.zeros((len(r), len(zz)))
+                        full[:, : n + 3] = j[:, : n + 3]
+                        if n_cams:
+                            full[:, n + 3 + 6 * c : n + 9 + 6 * c] = j[:, n + 3 :]
+                        res.append(r)
+                        jac.append(full)
                 res.append(prior * (zz[:n] - 1.0))
-                jac.append(np.hstack([prior * np.eye(n), np.zeros((n, 3))]))
+                jac.append(np.hstack([prior * np.eye(n), np.zeros((n, len(zz) - n))]))
+                if n_cams:
+                    res.append(camera_prior * zz[n + 3 :])
+                    jac.append(np.hstack([np.zeros((6 * n_cams, n + 3)), np.diag(camera_prior)]))
                 return np.concatenate(res), np.vstack(jac)
 
             last = {}
@@ -153,30 +217,40 @@ class BodyShapeFit:
                     last["z"], last["value"] = np.array(zz), residuals(zz)
                 return last["value"]
 
+            camera_bound = np.tile(np.r_[np.full(3, MAX_CAMERA_TURN), np.full(3, MAX_CAMERA_MOVE)], n_cams)
             before = 0.5 * float(np.sum(evaluated(z)[0] ** 2))
             result = least_squares(
                 lambda zz, evaluated=evaluated: evaluated(zz)[0],
                 z,
                 jac=lambda zz, evaluated=evaluated: evaluated(zz)[1],
                 bounds=(
-                    np.r_[np.full(n, lo), np.full(3, -MAX_SHIFT_M)],
-                    np.r_[np.full(n, hi), np.full(3, MAX_SHIFT_M)],
+                    np.r_[np.full(n, lo), np.full(3, -MAX_SHIFT_M), -camera_bound],
+                    np.r_[np.full(n, hi), np.full(3, MAX_SHIFT_M), camera_bound],
                 ),
                 max_nfev=15,
-                x_scale=np.r_[np.full(n, 0.05), np.full(3, 0.02)],
+                x_scale=np.r_[np.full(n, 0.05), np.full(3, 0.02), np.tile(CAMERA_STEP, n_cams)],
             )
             self.cost_.append((before, float(result.cost)))
             z = result.x
-        return BodyShape.from_vector(z[:n]), z[n:]
+        return BodyShape.from_vector(z[:n]), z[n : n + 3], cameras_at(z)
+
+
+def _camera_derivatives(camera, points) -> np.ndarray:
+    """(6, P, 3): for each parameter of :func:`corrected_camera`'s correction, the world
+    displacement of ``points`` that moves their image as that parameter does."""
+    in_camera = points @ camera.R.T + camera.t
+    axes = np.eye(3)
+    turn = np.stack([np.cross(axes[k], in_camera) for k in range(3)])
+    move = np.broadcast_to(axes[:, None, :], (3, *points.shape))
+    return np.concatenate([turn, move]) @ camera.R
 
 
 class _Outline:
     """One view's observed silhouette outline: the distance to it everywhere (with its
     gradient) and its pixels, in units of 1 % of the silhouette's height."""
 
-    def __init__(self, camera, mask):
+    def __init__(self, mask):
         mask = np.asarray(mask) > 0
-        self.camera = camera
         self.empty = not mask.any()
         if self.empty:
             return
@@ -189,24 +263,25 @@ class _Outline:
         gy, gx = np.gradient(dt)
         self.field = np.dstack([dt, gx, gy]).astype(np.float32)
 
-    def rim_of(self, points, rendered) -> np.ndarray:
-        """Indices of ``points`` (world) that project onto the outline of ``rendered``."""
+    def rim_of(self, camera, points, rendered) -> np.ndarray:
+        """Indices of ``points`` (world) that ``camera`` projects onto the outline of
+        ``rendered``."""
         if not np.any(rendered):
             return np.zeros(0, int)
         near = cv2.dilate(silhouette_edge(rendered > 0).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        px = np.round(self.camera.project(points)).astype(int)
+        px = np.round(camera.project(points)).astype(int)
         h, w = near.shape
         seen = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
         hit = np.zeros(len(points), bool)
         hit[seen] = near[px[seen, 1], px[seen, 0]]
         return np.flatnonzero(hit)
 
-    def residuals(self, points, derivatives):
-        """Residuals and Jacobian (R, n) of rim ``points`` (P, 3) whose derivatives are
-        (n, P, 3): each point's distance to the observed outline, and each observed outline
+    def residuals(self, camera, points, derivatives):
+        """Residuals and Jacobian (R, n) of rim ``points`` (P, 3) seen by ``camera``, whose
+        derivatives are (n, P, 3): each point's distance to the observed outline, and each observed outline
         pixel's distance to the nearest point, both saturated."""
-        pix = self.camera.project(points)
-        dproj = projection_jacobian(self.camera, points, pix)
+        pix = camera.project(points)
+        dproj = projection_jacobian(camera, points, pix)
         h, w = self.field.shape[:2]
         look = cv2.remap(
             self.field, pix[:, None, :].astype(np.float32), None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
@@ -260,13 +335,18 @@ def fit_actor_to_take(
     passes: int = DEFAULT_PASSES,
     overwrite=False,
     blend=True,
+    refine_cameras=False,
     progress=print,
 ) -> dict:
     """Write OUT_DIR: the actor of ``actor_dir`` with the part lengths and thicknesses that
     best explain the masks of the take in ``take_dir`` (captured in ``calibration``'s
     cameras), fitted on up to ``frames`` frames spread over the take in ``passes`` passes
     with their poses (:class:`BodyShapeFit`). Returns the fit's record (also in
-    OUT_DIR/fit_report.json under ``proportions``) and the ``seconds`` it took."""
+    OUT_DIR/fit_report.json under ``proportions``) and the ``seconds`` it took.
+
+    ``refine_cameras``: the cameras' poses are corrected with the shape, and the whole
+    calibration, so corrected, is written as OUT_DIR/:data:`CALIBRATION_FILE` (Pose2Sim
+    TOML; a camera the take has no masks of is written as it was)."""
     started = time.monotonic()
     check_output_dir(out_dir, VERB_ACTOR_FIT, overwrite)
     take_dir = Path(take_dir)
@@ -328,9 +408,10 @@ def fit_actor_to_take(
     )
     motion = actor.motion_for(motion.select(picked), skeleton)
     iou_before, per_camera_before = _pooled_iou(actor, motion, cameras, masks)
-    fit = BodyShapeFit(passes=passes).fit(actor, motion, cameras, masks, progress=progress)
+    fit = BodyShapeFit(passes=passes, cameras=refine_cameras).fit(actor, motion, cameras, masks, progress=progress)
     fitted = reshaped_actor(actor, fit.shape_)
-    iou_after, per_camera_after = _pooled_iou(fitted, fit.motion_, cameras, masks)
+    iou_after, per_camera_after = _pooled_iou(fitted, fit.motion_, fit.cameras_, masks)
+    corrections = {name: camera_correction(a, b) for name, a, b in zip(names, cameras, fit.cameras_)}
     record = {
         "take": str(take_dir),
         "frames": [int(f) for f in motion.frame_ids],
@@ -344,6 +425,17 @@ def fit_actor_to_take(
         "iou_per_camera": per_camera_after,
         "cost_per_solve": [[round(a, 3), round(b, 3)] for a, b in fit.cost_],
     }
+    if refine_cameras:
+        record["calibration"] = CALIBRATION_FILE
+        record["camera_corrections"] = {
+            name: {
+                "turn_deg": round(float(np.degrees(np.linalg.norm(c[:3]))), 3),
+                "move_mm": round(float(1000 * np.linalg.norm(c[3:])), 1),
+                "rotation_vector": [round(float(v), 6) for v in c[:3]],
+                "move_m": [round(float(v), 5) for v in c[3:]],
+            }
+            for name, c in corrections.items()
+        }
     progress(
         "lengths "
         + ", ".join(f"{k} {v:.3f}" for k, v in record["length"].items())
@@ -359,4 +451,13 @@ def fit_actor_to_take(
     with output_directory(out_dir, VERB_ACTOR_FIT, overwrite) as tmp:
         comments = [f"{actor_dir} reshaped to the performer of {take_dir}"]
         write_actor(tmp, fitted, method, report, comments, blend, progress=progress, started=started)
+        if refine_cameras:
+            rig = [
+                corrected_camera(c, corrections[c.name]) if c.name in corrections else c for c in calibrated.values()
+            ]
+            save_calibration(Path(tmp) / CALIBRATION_FILE, rig, "toml")
+            moved = ", ".join(
+                f"{n} {v['turn_deg']:.2f} deg {v['move_mm']:.0f} mm" for n, v in record["camera_corrections"].items()
+            )
+            progress(f"cameras corrected: {moved} -> {Path(out_dir) / CALIBRATION_FILE}")
     return record | {"seconds": report["seconds"]}

@@ -263,6 +263,12 @@ def _register_fit(actions):
         help="passes of refining the frames' poses on the reshaped actor, each followed by a "
         "shape fit; 0: the shape alone on the captured poses (default 2)",
     )
+    p.add_argument(
+        "--refine-cameras",
+        action="store_true",
+        help="also correct each camera's pose a little (a turn and a move, with a prior) with the shape, and "
+        "write the corrected calibration as OUT/calibration.toml: render, train and capture in it",
+    )
     p.add_argument("--no-blend", action="store_true", help="skip actor.blend (no Blender needed)")
     add_overwrite(p, "an actor folder that 'actor fit' made before (never a folder of anything else)")
     p.set_defaults(func=_fit)
@@ -281,6 +287,7 @@ def _fit(args):
         passes=args.passes,
         overwrite=args.overwrite,
         blend=not args.no_blend,
+        refine_cameras=args.refine_cameras,
         progress=lambda message: print(message, flush=True),
     )
     print(f"actor -> {args.out} ({record['seconds']:.1f} s)")

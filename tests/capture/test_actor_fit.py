@@ -15,7 +15,7 @@ from support import ASSETS, assert_refused, run_bpy, run_cli
 from pipeline.actor.build import load_actor
 from pipeline.actor.proportions import BodyShape, reshaped_actor
 from pipeline.cameras import load_calibration
-from pipeline.capture.actor_fit import BodyShapeFit
+from pipeline.capture.actor_fit import BodyShapeFit, camera_correction, corrected_camera
 from pipeline.core import asf_to_world
 from pipeline.motion.acclaim import load_motion
 from pipeline.render import RasterRenderer
@@ -60,6 +60,37 @@ def test_given_the_poses_the_shape_fit_finds_the_performers_build(filmed):
     assert fit.cost_[-1][1] < 0.3 * fit.cost_[0][0]
 
 
+def _image_errors(actor, fit, rig, performer_vertices) -> list[float]:
+    """Per camera, the mean distance (px) between where the fitted body's first frame is seen
+    by the fitted cameras and where the performer's is seen by the true ones (``rig``): the
+    cameras and the body may move together without changing an image, so only this is fixed."""
+    seen = asf_to_world(reshaped_actor(actor, fit.shape_).pose_vertices(fit.motion_.select([0])))[0]
+    return [
+        float(np.linalg.norm(found.project(seen) - true.project(performer_vertices), axis=1).mean())
+        for found, true in zip(fit.cameras_, rig)
+    ]
+
+
+def test_a_camera_whose_calibration_is_a_little_off_is_corrected_with_the_shape(filmed):
+    actor, walk, cameras, masks = filmed
+    turn_and_move = [0.004, -0.006, 0.002, 0.03, -0.02, 0.01]
+    off = corrected_camera(cameras[1], turn_and_move)
+    np.testing.assert_allclose(camera_correction(cameras[1], off), turn_and_move, atol=1e-9)
+    given = [cameras[0], off, *cameras[2:]]
+    performer = asf_to_world(reshaped_actor(actor, TRUTH).pose_vertices(walk.select([0])))[0]
+
+    held = BodyShapeFit(passes=0).fit(actor, walk, given, masks)
+    assert all(a is b for a, b in zip(held.cameras_, given))
+    before = _image_errors(actor, held, cameras, performer)
+    assert before[1] > 2.0, before
+
+    fit = BodyShapeFit(passes=0, cameras=True).fit(actor, walk, given, masks)
+    after = _image_errors(actor, fit, cameras, performer)
+    assert after[1] < 0.4 * before[1], (before, after)
+    assert max(after) < 1.2, (before, after)
+    assert abs(fit.shape_.to_dict()["length"]["legs"] - 1.08) < 0.03
+
+
 @pytest.fixture(scope="module")
 def take(trained, filmed, tmp_path_factory):
     """The performer's masks captured with the actor's model."""
@@ -82,9 +113,12 @@ def take(trained, filmed, tmp_path_factory):
 def test_the_fitted_actor_moves_towards_the_performer_and_explains_the_masks_better(trained, take, tmp_path):
     out = tmp_path / "fitted"
     proc = _ok(
-        run_cli("actor", "fit", trained / "actor", "--take", take, "--cameras", CALIB, "--out", out, "--no-blend")
-    )
-    assert "pooled IoU" in proc.stdout
+        run_cli(
+            "actor", "fit", trained / "actor", "--take", take, "--cameras", CALIB, "--out", out, "--no-blend",
+            "--refine-cameras",
+        )
+    )  # fmt: skip
+    assert "pooled IoU" in proc.stdout and "cameras corrected" in proc.stdout
     record = json.loads((out / "fit_report.json").read_text())["proportions"]
     assert record["iou"] > record["iou_before"] + 0.03, record
     length, thickness = record["length"], record["thickness"]
@@ -96,6 +130,14 @@ def test_the_fitted_actor_moves_towards_the_performer_and_explains_the_masks_bet
     fitted = load_actor(out)
     assert fitted.vertices.shape == load_actor(trained / "actor").vertices.shape
     assert (out / "actor.asf").is_file() and not (out / "actor.blend").exists()
+    # the rig, corrected: every camera of the calibration, none moved far (it was right)
+    corrected = {c.name: c for c in load_calibration(out / record["calibration"])}
+    given = {c.name: c for c in load_calibration(CALIB)}
+    assert set(corrected) == set(given) == set(record["camera_corrections"])
+    for name, cam in corrected.items():
+        assert np.linalg.norm(cam.centre - given[name].centre) < 0.05, name
+        assert record["camera_corrections"][name]["turn_deg"] < 0.5, record["camera_corrections"]
+        np.testing.assert_allclose(cam.K, given[name].K)
 
 
 def test_a_folder_without_masks_or_a_calibration_without_its_cameras_is_refused(trained, take, tmp_path):
@@ -132,14 +174,20 @@ bpy.ops.wm.read_factory_settings(use_empty=True)
 rig, meshes = append_actor(bpy.context, {str(trained / "actor" / "actor.blend")!r})
 rig["actor_dir"] = {str(trained / "actor")!r}
 bpy.context.view_layer.objects.active = rig
-r = bpy.ops.mocap.fit_actor(take_dir={str(take)!r}, calibration={str(CALIB)!r}, directory={str(out)!r}, passes=1)
+r = bpy.ops.mocap.fit_actor(take_dir={str(take)!r}, calibration={str(CALIB)!r}, directory={str(out)!r}, passes=1,
+                            refine_cameras=True)
 new = bpy.context.active_object
+from blender_addon.ops_actor import fit_command
 emit({{"result": list(r), "type": new.type, "dir": new.get("actor_dir"), "old_hidden": rig.hide_get(),
-      "armatures": len([o for o in bpy.data.objects if o.type == 'ARMATURE'])}})
+      "armatures": len([o for o in bpy.data.objects if o.type == 'ARMATURE']),
+      "plain": fit_command("py", "A", "T", "C.toml", "O")}})
 """,
         timeout=900,
     )
     assert result["result"] == ["FINISHED"] and result["type"] == "ARMATURE"
     assert result["dir"] == str(out) and result["old_hidden"] and result["armatures"] == 2
     assert (out / "actor.blend").is_file()
-    assert json.loads((out / "fit_report.json").read_text())["proportions"]["passes"] == 1
+    record = json.loads((out / "fit_report.json").read_text())["proportions"]
+    assert record["passes"] == 1 and set(record["camera_corrections"]) == {c.name for c in load_calibration(CALIB)}
+    assert (out / "calibration.toml").is_file()
+    assert "--refine-cameras" not in result["plain"]
