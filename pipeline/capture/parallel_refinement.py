@@ -12,6 +12,13 @@ the one before.) The segments are balanced: an even number of them (one for a sh
 the first, without a warm-up, keeping ``overlap`` frames more, so that two workers have the
 same number of frames to refine.
 
+Where two neighbouring segments answer the shared frames differently (:data:`SEAM_DEG`: one
+took a body facing the other way, say), each is refined again carrying the other's answer
+into it (the later one from its warm-up, the earlier one backwards from its end), and the
+pair of tracks that agree and fit their silhouettes best (the refiner's costs summed over
+both segments' frames) is kept, the two as they were included. It is decided as soon as
+both segments are refined, so a segment's silhouettes are kept no longer than until then.
+
 The workers are forked (Linux), so the fitted refiner, the model and the cameras are
 inherited, not sent; only a segment's estimates and silhouettes go through the pipe. Each
 worker computes with one thread. They report each finished pass to the parent, which keeps
@@ -37,6 +44,12 @@ from ..core import PipelineError, die_with_parent, one_opencv_thread
 from .refine_take import refine_sequence
 
 OVERLAP = 8  # frames of warm-up before each segment but the first
+# Two tracks that answer the frames they share (a segment's warm-up) this differently, in
+# degrees between their poses (the mean over the bones, the median over the frames), took
+# different branches: a body seen from behind fits its silhouettes about as well as one
+# seen from the front, and a segment that starts afresh may take the other.
+SEAM_DEG = 15.0
+SIDES = ("later", "earlier")  # a seam's two re-refinements: each segment carried from the other
 _POLL_SECONDS = 0.2
 
 # What the workers inherit when they fork: set just before the pool starts, cleared after.
@@ -114,7 +127,7 @@ def _refine_segment(task):
     shared = _SHARED
     shared["reports"].put((segment, os.getpid()))  # begun, by this process
     with threadpool_limits(1):
-        rotations, world, _ = refine_sequence(
+        rotations, world, infos = refine_sequence(
             shared["refiner"],
             shared["model"],
             rotations,
@@ -125,7 +138,24 @@ def _refine_segment(task):
             progress=_PassReport(shared["reports"], segment),
             start_rotations=starts,
         )
-    return segment, rotations, world
+    return segment, rotations, world, np.array([i["cost_after"] for i in infos], dtype=float)
+
+
+def _reversed_task(task):
+    """``task`` with its frames in the other order: refined from its end, its first pass
+    runs backwards."""
+    segment, rotations, world, windows, starts = task
+    return segment, rotations[::-1], world[::-1], list(windows[::-1]), None if starts is None else starts[::-1]
+
+
+def pose_disagreement(a, b) -> float:
+    """Degrees between two tracks' answers (F, B, 3, 3) to the same frames, the root first
+    as in a model's bones: per frame the root's angle or the bones' mean angle, whichever is
+    larger (a body facing the other way may differ in its root alone), the median over the
+    frames."""
+    cos = (np.einsum("fbij,fbij->fb", a, b) - 1.0) / 2.0
+    angles = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return float(np.median(np.maximum(angles[:, 0], angles.mean(axis=1))))
 
 
 class ParallelRefinement:
@@ -161,6 +191,12 @@ class ParallelRefinement:
         self.cut = 0  # where the next segment starts
         self.pending = {}  # segment → (its first kept frame, its first refined frame, its end, the async result)
         self.refined = {}  # segment → (first kept frame, refined rotations, refined world)
+        # segment → (its task, its first refined frame, its refined rotations, world and costs
+        # from that frame): kept until its seams with both neighbours are settled
+        self.tracks = {}
+        self.seam = 0  # the next seam to settle: between this segment and the next
+        self.seam_jobs = {}  # seam → [the two re-refinements' async results]
+        self.seams = []  # each seam whose tracks disagreed: where, by how much, which pair was kept
         self.passes_done, self.credited, self.kept, self.worker = {}, {}, {}, {}  # per segment
         self.segments = 0
         _SHARED.clear()
@@ -217,7 +253,7 @@ class ParallelRefinement:
         """Every frame given, refined: (N, B, 3, 3) rotations and (N, 3) world roots."""
         while self.cut < len(self.rotations):
             self._submit(min(self._next_end(), len(self.rotations)))
-        while self.pending:
+        while self.pending or self.seam_jobs or self.seam < self.segments - 1:
             self._drain(block=True)
         rotations = np.array(self.rotations, dtype=float)
         world = np.array(self.world, dtype=float).reshape(-1, 3)
@@ -251,6 +287,7 @@ class ParallelRefinement:
         else:
             result = self.pool.apply_async(_refine_segment, (task,))
         self.pending[self.segments] = (start, begin, end, result)
+        self.tracks[self.segments] = [task, begin, None, None, None]
         self.segments += 1
         self.cut = end
         for f in range(begin, max(begin, end - self.overlap)):
@@ -265,10 +302,12 @@ class ParallelRefinement:
             finished = [s for s, (*_, result) in self.pending.items() if result.ready()]
             for segment in finished:
                 start, begin, end, result = self.pending.pop(segment)
-                _, rotations, world = result.get()  # a worker's error is raised here
+                _, rotations, world, costs = result.get()  # a worker's error is raised here
                 self.refined[segment] = (start, rotations[start - begin :], world[start - begin :])
+                self.tracks[segment][2:] = [rotations, world, costs]
                 self._credit(segment, finished=True)
-            if finished or not block or not self.pending:
+            settled = self._settle_seams()
+            if finished or settled or not block or not (self.pending or self.seam_jobs):
                 return
             try:
                 # waiting on the reports wakes as soon as a pass ends
@@ -276,8 +315,93 @@ class ParallelRefinement:
             except queue.Empty:
                 self._check_workers()
 
-    def _report(self, segment: int, pid: int) -> None:
+    def _settle_seams(self) -> bool:
+        """Settle the seams whose two segments are refined, in order (see the module's
+        docstring); whether one was settled."""
+        settled = False
+        while self.seam + 1 < self.segments:
+            k = self.seam
+            first, second = self.tracks.get(k), self.tracks.get(k + 1)
+            if first[2] is None or second[2] is None:
+                return settled
+            shared = range(second[1], second[1] + min(self.overlap, self.refined[k + 1][0] - second[1]))
+            if k not in self.seam_jobs:
+                at = slice(shared.start - first[1], shared.stop - first[1])
+                apart = pose_disagreement(first[2][at], second[2][: len(shared)]) if len(shared) else 0.0
+                if apart <= SEAM_DEG:
+                    self._seam_done(k)
+                    settled = True
+                    continue
+                self.seams.append({"frame": int(self.refined[k + 1][0]), "disagreement_deg": round(apart, 1)})
+                self.seam_jobs[k] = self._carry_across(k, shared)
+            jobs = self.seam_jobs[k]
+            if not all(job.ready() for job in jobs):
+                return settled
+            self._choose_across(k, shared, [job.get() for job in jobs])
+            del self.seam_jobs[k]
+            self._seam_done(k)
+            settled = True
+        return settled
+
+    def _carry_across(self, k: int, shared: range) -> list:
+        """Refine segment ``k + 1`` again from segment ``k``'s answers to their shared frames,
+        and segment ``k`` backwards from segment ``k + 1``'s."""
+        first, second = self.tracks[k], self.tracks[k + 1]
+        later = list(second[0])
+        later[1], later[2] = later[1].copy(), later[2].copy()
+        at = slice(shared.start - first[1], shared.stop - first[1])
+        later[1][: len(shared)], later[2][: len(shared)] = first[2][at], first[3][at]
+        earlier = list(first[0])
+        earlier[1], earlier[2] = earlier[1].copy(), earlier[2].copy()
+        earlier[1][at], earlier[2][at] = second[2][: len(shared)], second[3][: len(shared)]
+        jobs = []
+        for name, task in zip([("seam", k, side) for side in SIDES], (later, _reversed_task(earlier))):
+            task = (name, *task[1:])
+            if self.pool is None:
+                jobs.append(_Refined(_refine_segment(task)))
+            else:
+                jobs.append(self.pool.apply_async(_refine_segment, (task,)))
+        return jobs
+
+    def _choose_across(self, k: int, shared: range, results) -> None:
+        """Keep, of segments ``k`` and ``k + 1`` as they were and each carried from the
+        other, the pair whose summed costs over their kept frames are least."""
+        first, second = self.tracks[k], self.tracks[k + 1]
+        (_, later_rot, later_world, later_cost), (_, back_rot, back_world, back_cost) = results
+        back_rot, back_world, back_cost = back_rot[::-1], back_world[::-1], back_cost[::-1]
+        kept_first = slice(self.refined[k][0] - first[1], None)
+        start_second = self.refined[k + 1][0] - second[1]
+
+        def total(first_cost, second_cost):
+            return float(np.nansum(first_cost[kept_first]) + np.nansum(second_cost[start_second:]))
+
+        choices = [
+            (total(first[4], second[4]), None),
+            (total(first[4], later_cost), "later"),
+            (total(back_cost, second[4]), "earlier"),
+        ]
+        best = min(choices, key=lambda c: c[0])[1]
+        self.seams[-1].update(
+            kept=best or "both as refined", costs={n or "both as refined": round(c, 3) for c, n in choices}
+        )
+        if best == "later":
+            second[2:] = [later_rot, later_world, later_cost]
+            self.refined[k + 1] = (self.refined[k + 1][0], later_rot[start_second:], later_world[start_second:])
+        elif best == "earlier":
+            first[2:] = [back_rot, back_world, back_cost]
+            start = self.refined[k][0]
+            self.refined[k] = (start, back_rot[start - first[1] :], back_world[start - first[1] :])
+
+    def _seam_done(self, k: int) -> None:
+        # segment k's seams are both settled now: its silhouettes are needed no more
+        self.tracks[k][0] = None
+        self.seam = k + 1
+
+    def _report(self, segment, pid: int) -> None:
         """A worker's report: ``segment`` begun by process ``pid``, or a pass of it done."""
+        if not isinstance(segment, int):
+            self.worker.setdefault(segment, pid)  # a seam's re-refinement: not on the progress line
+            return
         if segment not in self.worker:
             self.worker[segment] = pid
         else:
@@ -285,7 +409,9 @@ class ParallelRefinement:
 
     def _check_workers(self) -> None:
         """Raise if a segment's worker died before finishing it (a pool would wait forever)."""
-        for segment, (*_, result) in self.pending.items():
+        jobs = [(s, result) for s, (*_, result) in self.pending.items()]
+        jobs += [(("seam", k, side), job) for k, pair in self.seam_jobs.items() for side, job in zip(SIDES, pair)]
+        for segment, result in jobs:
             pid = self.worker.get(segment)
             if pid is None or result.ready() or _running(pid):
                 continue

@@ -348,6 +348,7 @@ def capture(
         if parallel is not None:
             refined, refined_world = parallel.finish()
             results["rotations"], results["world"] = [refined], list(refined_world)
+            seams = parallel.seams
             parallel.close()
         progress.close()
         timing["frames_s"] = time.perf_counter() - loop_started
@@ -408,6 +409,9 @@ def capture(
         report["timing"] = {k: round(v, 4) for k, v in timing.items()}
         report["footage"] = footage_record
         report["camera_check"] = camera_check
+        if parallel is not None:
+            # where the refinement's segments met on different tracks, and which was kept
+            report["refinement_seams"] = seams
         (tmp / "quality.json").write_text(json.dumps(report, indent=1) + "\n")
     if blend:
         run_blender_job(

@@ -2,6 +2,7 @@
 one-process refinement, one progress line, and Ctrl-C or SIGTERM ends every worker and
 leaves no take behind."""
 
+import json
 import os
 import signal
 import subprocess
@@ -58,6 +59,8 @@ def test_the_take_is_the_same_from_one_worker_as_from_two(trained, tmp_path, mon
     args = dict(masks_dir=tmp_path / "masks", smooth=0, fps=20, refine=True, refine_passes=1, workers=1)
     capture(trained / "model", CALIB, tmp_path / "1", **args)
     assert refined == [16, 8 + OVERLAP]  # in this process, segment by segment
+    # the two segments agree on the frames they share: no seam to repair, and none recorded
+    assert json.loads((tmp_path / "1" / "quality.json").read_text())["refinement_seams"] == []
     runs = {}
     for workers in ("1", "2"):
         command = ["--masks", tmp_path / "masks", "--out", tmp_path / f"cli{workers}", "--smooth", "0", "--fps", "20"]

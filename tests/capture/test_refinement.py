@@ -711,3 +711,26 @@ def test_a_start_posed_otherwise_is_placed_at_the_silhouettes(actor):
         errors[place] = evaluate_motions(actor.skeleton, down, refined)["bone_axis_deg"]
     assert errors[True] < 6.0 and info["start"] == 1, errors
     assert errors[False] > 3 * errors[True], errors
+
+
+def test_a_segment_that_starts_facing_the_wrong_way_is_carried_round_from_the_one_before(actor, tmp_path):
+    """A performer standing still, the take refined in two segments. The estimates face the
+    other way from frame 3 on: the first segment's track carries its right heading through
+    them, but the second starts afresh (its warm-up, frames 4 and 5, included) and keeps the
+    wrong one. Where the two answer their shared frames differently, the second is refined
+    again from the first's answers; it fits better, so it is kept, and the seam is recorded."""
+    from pipeline.capture.parallel_refinement import ParallelRefinement, segment_ends
+
+    n = 10
+    assert segment_ends(n, 4, 2) == [6, 10]
+    estimates = ["right"] * 3 + ["half"] * (n - 3)
+    refiner, model, rotations, world, cameras, rows, errors = _turning_scene(actor, tmp_path, [0.0] * n, estimates)
+    refiner.heading_window = 0  # the reversed-heading track would turn a whole segment round itself
+    with ParallelRefinement(refiner, model, cameras, 1, 1, total=n, longest=4, overlap=2) as parallel:
+        parallel.add(rotations, world, rows)
+        out, _ = parallel.finish()
+        seams = parallel.seams
+    assert max(errors(out)) < 6.0, errors(out)
+    assert len(seams) == 1 and seams[0]["frame"] == 6 and seams[0]["disagreement_deg"] > 90, seams
+    assert seams[0]["kept"] == "later", seams
+    assert seams[0]["costs"]["later"] < seams[0]["costs"]["both as refined"], seams
