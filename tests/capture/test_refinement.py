@@ -734,3 +734,22 @@ def test_a_segment_that_starts_facing_the_wrong_way_is_carried_round_from_the_on
     assert len(seams) == 1 and seams[0]["frame"] == 6 and seams[0]["disagreement_deg"] > 90, seams
     assert seams[0]["kept"] == "later", seams
     assert seams[0]["costs"]["later"] < seams[0]["costs"]["both as refined"], seams
+
+
+def test_a_segment_that_ends_facing_the_wrong_way_is_carried_round_from_the_one_after(actor, tmp_path):
+    """The estimates face the other way up to frame 5 and the right way after. The second
+    segment's backward pass carries the right heading back through its warm-up (frames 4
+    and 5); the first segment has nothing right to carry. Refined again backwards from the
+    second's answers, the first fits better and is kept."""
+    from pipeline.capture.parallel_refinement import ParallelRefinement
+
+    n = 10
+    estimates = ["half"] * 6 + ["right"] * (n - 6)
+    refiner, model, rotations, world, cameras, rows, errors = _turning_scene(actor, tmp_path, [0.0] * n, estimates)
+    refiner.heading_window = 0
+    with ParallelRefinement(refiner, model, cameras, 2, 1, total=n, longest=4, overlap=2) as parallel:
+        parallel.add(rotations, world, rows)
+        out, _ = parallel.finish()
+        seams = parallel.seams
+    assert max(errors(out)) < 6.0, errors(out)
+    assert len(seams) == 1 and seams[0]["kept"] == "earlier", seams
