@@ -5,7 +5,7 @@ camera has not moved since a model was trained.
 Takes calibration files; gives :class:`Camera` objects in the calibration world.
 """
 
-from .calibration import camera_to_dict, load_calibration, write_json
+from .calibration import camera_to_dict, load_calibration, save_calibration, write_json
 from .camera import Camera, blender_camera_parameters, blender_matrix_world, radial_validity_limit
 from .compare import TOLERANCES_TEXT, CameraChange, camera_change, check_unmoved
 
@@ -20,5 +20,6 @@ __all__ = [
     "check_unmoved",
     "load_calibration",
     "radial_validity_limit",
+    "save_calibration",
     "write_json",
 ]

@@ -31,8 +31,7 @@ from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
 from ..actor import FACTOR_RANGE, BodyShape, load_actor, posed_shape_basis, reshaped_actor, write_actor
-from ..cameras import load_calibration
-from ..cameras.calibration import save_calibration
+from ..cameras import load_calibration, save_calibration
 from ..core import VERB_ACTOR_FIT, FileFormatError, PipelineError, asf_to_world, check_output_dir, output_directory
 from ..motion import TRANSLATION_DOFS, Motion, read_amc, read_asf
 from ..render import RasterRenderer
