@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from .cameras import load_calibration
-from .capture import predict_dataset
+from .capture import CALIBRATION_FILE, predict_dataset
 from .cli import main
 from .core import VERB_DEMO, check_resumable_dir, run_blender_job, write_text_atomic
 from .learn import open_model, oracle_poses, partwise_nearest
@@ -525,7 +525,7 @@ def real_steps(out: Path, cfg: dict = DEMO, real: dict = REAL) -> list[Step]:
     fitted = root / "actor"
     # the rig's calibration as the actor fit corrected it on the T-pose trial: every step
     # after the fit renders, trains and captures in it
-    fitted_calib = fitted / "calibration.toml"
+    fitted_calib = fitted / CALIBRATION_FILE
     cams = real["cameras"]
     videos = [f"{c}={ASSETS / real['take'] / c}.mp4" for c in cams]
     references = [f"{c}={ASSETS / real['reference'] / c}.mp4" for c in cams]

@@ -6,8 +6,8 @@ performer of a captured take.
 Takes a MODEL, a calibration and footage (or masks); gives the captured motion.
 """
 
-from .actor_fit import BodyShapeFit, fit_actor_to_take
+from .actor_fit import CALIBRATION_FILE, BodyShapeFit, fit_actor_to_take
 from .apply_model import predict_dataset
 from .take import capture
 
-__all__ = ["BodyShapeFit", "capture", "fit_actor_to_take", "predict_dataset"]
+__all__ = ["CALIBRATION_FILE", "BodyShapeFit", "capture", "fit_actor_to_take", "predict_dataset"]

@@ -58,6 +58,8 @@ CAMERA_TURN_SIGMA = 0.01
 CAMERA_MOVE_SIGMA = 0.05
 MAX_CAMERA_TURN = 0.05
 MAX_CAMERA_MOVE = 0.2
+CAMERA_SIGMA = np.r_[np.full(3, CAMERA_TURN_SIGMA), np.full(3, CAMERA_MOVE_SIGMA)]
+CAMERA_BOUND = np.r_[np.full(3, MAX_CAMERA_TURN), np.full(3, MAX_CAMERA_MOVE)]
 CAMERA_STEP = np.r_[np.full(3, 0.003), np.full(3, 0.01)]  # the solver's scale of a correction
 
 
@@ -151,10 +153,8 @@ class BodyShapeFit:
         prior = np.sqrt(n_views) / self.sigma
         # each camera's correction is held to its prior as firmly as the shape is, per view
         views_of = [max(1, sum(row[c] is not None for row in masks)) for c in range(n_cams)]
-        camera_prior = np.concatenate(
-            [np.sqrt(v) / np.r_[np.full(3, CAMERA_TURN_SIGMA), np.full(3, CAMERA_MOVE_SIGMA)] for v in views_of]
-            or [np.zeros(0)]
-        )
+        camera_prior = np.repeat(np.sqrt(views_of), 6) / np.tile(CAMERA_SIGMA, n_cams)
+        camera_bound = np.tile(CAMERA_BOUND, n_cams)
         base, basis = posed_shape_basis(actor, motion, shape, rows)
         observed = [[_Outline(m) if m is not None else None for m in row] for row in masks]
         observed = [[o if o is not None and not o.empty else None for o in row] for row in observed]
@@ -195,12 +195,14 @@ class BodyShapeFit:
                         if n_cams:
                             d = np.concatenate([d, _camera_derivatives(views[c], points[rim])])
                         r, j = view.residuals(views[c], points[rim], d)
-                        full = np.zeros((len(r), len(zz)))
-                        full[:, : n + 3] = j[:, : n + 3]
                         if n_cams:
+                            # this view's correction columns, where its camera's are
+                            full = np.zeros((len(r), len(zz)))
+                            full[:, : n + 3] = j[:, : n + 3]
                             full[:, n + 3 + 6 * c : n + 9 + 6 * c] = j[:, n + 3 :]
+                            j = full
                         res.append(r)
-                        jac.append(full)
+                        jac.append(j)
                 res.append(prior * (zz[:n] - 1.0))
                 jac.append(np.hstack([prior * np.eye(n), np.zeros((n, len(zz) - n))]))
                 if n_cams:
@@ -216,7 +218,6 @@ class BodyShapeFit:
                     last["z"], last["value"] = np.array(zz), residuals(zz)
                 return last["value"]
 
-            camera_bound = np.tile(np.r_[np.full(3, MAX_CAMERA_TURN), np.full(3, MAX_CAMERA_MOVE)], n_cams)
             before = 0.5 * float(np.sum(evaluated(z)[0] ** 2))
             result = least_squares(
                 lambda zz, evaluated=evaluated: evaluated(zz)[0],
@@ -277,8 +278,8 @@ class _Outline:
 
     def residuals(self, camera, points, derivatives):
         """Residuals and Jacobian (R, n) of rim ``points`` (P, 3) seen by ``camera``, whose
-        derivatives are (n, P, 3): each point's distance to the observed outline, and each observed outline
-        pixel's distance to the nearest point, both saturated."""
+        derivatives are (n, P, 3): each point's distance to the observed outline, and each
+        observed outline pixel's distance to the nearest point, both saturated."""
         pix = camera.project(points)
         dproj = projection_jacobian(camera, points, pix)
         h, w = self.field.shape[:2]
@@ -410,7 +411,6 @@ def fit_actor_to_take(
     fit = BodyShapeFit(passes=passes, cameras=refine_cameras).fit(actor, motion, cameras, masks, progress=progress)
     fitted = reshaped_actor(actor, fit.shape_)
     iou_after, per_camera_after = _pooled_iou(fitted, fit.motion_, fit.cameras_, masks)
-    corrections = {name: camera_correction(a, b) for name, a, b in zip(names, cameras, fit.cameras_)}
     record = {
         "take": str(take_dir),
         "frames": [int(f) for f in motion.frame_ids],
@@ -425,6 +425,7 @@ def fit_actor_to_take(
         "cost_per_solve": [[round(a, 3), round(b, 3)] for a, b in fit.cost_],
     }
     if refine_cameras:
+        corrections = {name: camera_correction(a, b) for name, a, b in zip(names, cameras, fit.cameras_)}
         record["calibration"] = CALIBRATION_FILE
         record["camera_corrections"] = {
             name: {

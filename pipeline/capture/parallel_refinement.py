@@ -36,6 +36,7 @@ import os
 import queue
 import signal
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -45,9 +46,9 @@ from .refine_take import refine_sequence
 
 OVERLAP = 8  # frames of warm-up before each segment but the first
 # Two tracks that answer the frames they share (a segment's warm-up) this differently, in
-# degrees between their poses (the mean over the bones, the median over the frames), took
-# different branches: a body seen from behind fits its silhouettes about as well as one
-# seen from the front, and a segment that starts afresh may take the other.
+# degrees between their poses (:func:`pose_disagreement`), took different branches: a body
+# seen from behind fits its silhouettes about as well as one seen from the front, and a
+# segment that starts afresh may take the other.
 SEAM_DEG = 15.0
 SIDES = ("later", "earlier")  # a seam's two re-refinements: each segment carried from the other
 _POLL_SECONDS = 0.2
@@ -158,6 +159,25 @@ def pose_disagreement(a, b) -> float:
     return float(np.median(np.maximum(angles[:, 0], angles.mean(axis=1))))
 
 
+@dataclass
+class _Track:
+    """One segment: its task (kept while a seam may need it refined again), its first
+    refined frame (warm-up included) and first kept frame, and once refined, its rotations,
+    world roots and the refiner's costs from its first refined frame on."""
+
+    task: tuple | None
+    begin: int
+    start: int
+    rotations: np.ndarray | None = None
+    world: np.ndarray | None = None
+    costs: np.ndarray | None = None
+
+    @property
+    def kept(self) -> slice:
+        """Its own frames among the refined ones."""
+        return slice(self.start - self.begin, None)
+
+
 class ParallelRefinement:
     """Frames of a take given batch by batch (:meth:`add`) and refined in ``workers``
     processes while more frames come; :meth:`finish` waits for them and returns the whole
@@ -189,11 +209,8 @@ class ParallelRefinement:
         self.rotations, self.world, self.starts = [], [], []
         self.windows = {}  # frame index → its row of silhouettes, while a segment may still need it
         self.cut = 0  # where the next segment starts
-        self.pending = {}  # segment → (its first kept frame, its first refined frame, its end, the async result)
-        self.refined = {}  # segment → (first kept frame, refined rotations, refined world)
-        # segment → (its task, its first refined frame, its refined rotations, world and costs
-        # from that frame): kept until its seams with both neighbours are settled
-        self.tracks = {}
+        self.pending = {}  # segment → its async result
+        self.tracks = {}  # segment → its _Track
         self.seam = 0  # the next seam to settle: between this segment and the next
         self.seam_jobs = {}  # seam → [the two re-refinements' async results]
         self.seams = []  # each seam whose tracks disagreed: where, by how much, which pair was kept
@@ -257,9 +274,10 @@ class ParallelRefinement:
             self._drain(block=True)
         rotations = np.array(self.rotations, dtype=float)
         world = np.array(self.world, dtype=float).reshape(-1, 3)
-        for first, rot, wor in self.refined.values():
-            rotations[first : first + len(rot)] = rot
-            world[first : first + len(rot)] = wor
+        for track in self.tracks.values():
+            rot, wor = track.rotations[track.kept], track.world[track.kept]
+            rotations[track.start : track.start + len(rot)] = rot
+            world[track.start : track.start + len(rot)] = wor
         return rotations, world
 
     def _next_end(self) -> int:
@@ -286,8 +304,8 @@ class ParallelRefinement:
             result = _Refined(_refine_segment(task))
         else:
             result = self.pool.apply_async(_refine_segment, (task,))
-        self.pending[self.segments] = (start, begin, end, result)
-        self.tracks[self.segments] = [task, begin, None, None, None]
+        self.pending[self.segments] = result
+        self.tracks[self.segments] = _Track(task, begin, start)
         self.segments += 1
         self.cut = end
         for f in range(begin, max(begin, end - self.overlap)):
@@ -299,12 +317,11 @@ class ParallelRefinement:
         while True:
             while not self.reports.empty():
                 self._report(*self.reports.get())
-            finished = [s for s, (*_, result) in self.pending.items() if result.ready()]
+            finished = [s for s, result in self.pending.items() if result.ready()]
             for segment in finished:
-                start, begin, end, result = self.pending.pop(segment)
-                _, rotations, world, costs = result.get()  # a worker's error is raised here
-                self.refined[segment] = (start, rotations[start - begin :], world[start - begin :])
-                self.tracks[segment][2:] = [rotations, world, costs]
+                track = self.tracks[segment]
+                # a worker's error is raised here
+                _, track.rotations, track.world, track.costs = self.pending.pop(segment).get()
                 self._credit(segment, finished=True)
             settled = self._settle_seams()
             if finished or settled or not block or not (self.pending or self.seam_jobs):
@@ -321,80 +338,79 @@ class ParallelRefinement:
         settled = False
         while self.seam + 1 < self.segments:
             k = self.seam
-            first, second = self.tracks.get(k), self.tracks.get(k + 1)
-            if first[2] is None or second[2] is None:
+            first, second = self.tracks[k], self.tracks[k + 1]
+            if first.rotations is None or second.rotations is None:
                 return settled
-            shared = range(second[1], second[1] + min(self.overlap, self.refined[k + 1][0] - second[1]))
             if k not in self.seam_jobs:
-                at = slice(shared.start - first[1], shared.stop - first[1])
-                apart = pose_disagreement(first[2][at], second[2][: len(shared)]) if len(shared) else 0.0
+                shared = self._shared(k)
+                warm = second.rotations[: second.start - second.begin]
+                apart = pose_disagreement(first.rotations[shared], warm) if len(warm) else 0.0
                 if apart <= SEAM_DEG:
                     self._seam_done(k)
                     settled = True
                     continue
-                self.seams.append({"frame": int(self.refined[k + 1][0]), "disagreement_deg": round(apart, 1)})
-                self.seam_jobs[k] = self._carry_across(k, shared)
+                self.seams.append({"frame": int(second.start), "disagreement_deg": round(apart, 1)})
+                self.seam_jobs[k] = self._carry_across(k)
             jobs = self.seam_jobs[k]
             if not all(job.ready() for job in jobs):
                 return settled
-            self._choose_across(k, shared, [job.get() for job in jobs])
+            self._choose_across(k, [job.get() for job in jobs])
             del self.seam_jobs[k]
             self._seam_done(k)
             settled = True
         return settled
 
-    def _carry_across(self, k: int, shared: range) -> list:
+    def _shared(self, k: int) -> slice:
+        """Where segment ``k + 1``'s warm-up lies among segment ``k``'s refined frames."""
+        first, second = self.tracks[k], self.tracks[k + 1]
+        return slice(second.begin - first.begin, second.start - first.begin)
+
+    def _carry_across(self, k: int) -> list:
         """Refine segment ``k + 1`` again from segment ``k``'s answers to their shared frames,
         and segment ``k`` backwards from segment ``k + 1``'s."""
         first, second = self.tracks[k], self.tracks[k + 1]
-        later = list(second[0])
-        later[1], later[2] = later[1].copy(), later[2].copy()
-        at = slice(shared.start - first[1], shared.stop - first[1])
-        later[1][: len(shared)], later[2][: len(shared)] = first[2][at], first[3][at]
-        earlier = list(first[0])
-        earlier[1], earlier[2] = earlier[1].copy(), earlier[2].copy()
-        earlier[1][at], earlier[2][at] = second[2][: len(shared)], second[3][: len(shared)]
+        shared, warm = self._shared(k), slice(0, second.start - second.begin)
+        later, earlier = list(second.task), list(first.task)
+        for task in (later, earlier):
+            task[1], task[2] = task[1].copy(), task[2].copy()
+        later[1][warm], later[2][warm] = first.rotations[shared], first.world[shared]
+        earlier[1][shared], earlier[2][shared] = second.rotations[warm], second.world[warm]
         jobs = []
-        for name, task in zip([("seam", k, side) for side in SIDES], (later, _reversed_task(earlier))):
-            task = (name, *task[1:])
+        for side, task in zip(SIDES, (later, _reversed_task(earlier))):
+            task = (("seam", k, side), *task[1:])
             if self.pool is None:
                 jobs.append(_Refined(_refine_segment(task)))
             else:
                 jobs.append(self.pool.apply_async(_refine_segment, (task,)))
         return jobs
 
-    def _choose_across(self, k: int, shared: range, results) -> None:
+    def _choose_across(self, k: int, results) -> None:
         """Keep, of segments ``k`` and ``k + 1`` as they were and each carried from the
         other, the pair whose summed costs over their kept frames are least."""
         first, second = self.tracks[k], self.tracks[k + 1]
-        (_, later_rot, later_world, later_cost), (_, back_rot, back_world, back_cost) = results
-        back_rot, back_world, back_cost = back_rot[::-1], back_world[::-1], back_cost[::-1]
-        kept_first = slice(self.refined[k][0] - first[1], None)
-        start_second = self.refined[k + 1][0] - second[1]
+        (_, *later), (_, *back) = results
+        back = [a[::-1] for a in back]
 
-        def total(first_cost, second_cost):
-            return float(np.nansum(first_cost[kept_first]) + np.nansum(second_cost[start_second:]))
+        def total(first_costs, second_costs):
+            return float(np.nansum(first_costs[first.kept]) + np.nansum(second_costs[second.kept]))
 
         choices = [
-            (total(first[4], second[4]), None),
-            (total(first[4], later_cost), "later"),
-            (total(back_cost, second[4]), "earlier"),
+            (total(first.costs, second.costs), None),
+            (total(first.costs, later[2]), "later"),
+            (total(back[2], second.costs), "earlier"),
         ]
         best = min(choices, key=lambda c: c[0])[1]
         self.seams[-1].update(
             kept=best or "both as refined", costs={n or "both as refined": round(c, 3) for c, n in choices}
         )
         if best == "later":
-            second[2:] = [later_rot, later_world, later_cost]
-            self.refined[k + 1] = (self.refined[k + 1][0], later_rot[start_second:], later_world[start_second:])
+            second.rotations, second.world, second.costs = later
         elif best == "earlier":
-            first[2:] = [back_rot, back_world, back_cost]
-            start = self.refined[k][0]
-            self.refined[k] = (start, back_rot[start - first[1] :], back_world[start - first[1] :])
+            first.rotations, first.world, first.costs = back
 
     def _seam_done(self, k: int) -> None:
         # segment k's seams are both settled now: its silhouettes are needed no more
-        self.tracks[k][0] = None
+        self.tracks[k].task = None
         self.seam = k + 1
 
     def _report(self, segment, pid: int) -> None:
@@ -409,7 +425,7 @@ class ParallelRefinement:
 
     def _check_workers(self) -> None:
         """Raise if a segment's worker died before finishing it (a pool would wait forever)."""
-        jobs = [(s, result) for s, (*_, result) in self.pending.items()]
+        jobs = list(self.pending.items())
         jobs += [(("seam", k, side), job) for k, pair in self.seam_jobs.items() for side, job in zip(SIDES, pair)]
         for segment, result in jobs:
             pid = self.worker.get(segment)
