@@ -187,6 +187,12 @@ class SilhouetteRefiner:
     limit_margin_deg : the ASF limits are widened by this much on both sides, because
         performers leave the template's limits; much wider margins let poorly seen bones
         (clavicles, feet, a hinge bending backwards) run off. Default 20°.
+    spine_twist_margin_deg : the margin instead for the spine's twist, the turn of each
+        segment between the root and a limb about its own bone (CMU: lowerback, upperback
+        and thorax about their vertical). Silhouettes barely see it, and it adds up along
+        the spine: with the general margin three segments reach ±150°, enough to face the
+        upper body backwards over legs that face forwards, a pose that fits silhouettes
+        about as well. The template's ±30° each already allow ±90°. Default 0°.
     part_candidates : limb configurations (farthest-point samples of the ``poses`` given to
         :meth:`fit`, e.g. the training poses) tried for each limb of the estimate before the
         local solve, keeping whichever lowers the data cost: a limb that retrieval put on
@@ -247,6 +253,7 @@ class SilhouetteRefiner:
         step_deg: float = 0.5,
         saturation: float = 10.0,
         limit_margin_deg: float = 20.0,
+        spine_twist_margin_deg: float = 0.0,
         part_candidates: int = 200,
         search_orientation: bool = False,
         hold_spread_deg: float = 0.5,
@@ -270,6 +277,7 @@ class SilhouetteRefiner:
         self.step_deg = step_deg
         self.saturation = saturation
         self.limit_margin_deg = limit_margin_deg
+        self.spine_twist_margin_deg = spine_twist_margin_deg
         self.part_candidates = part_candidates
         self.search_orientation = search_orientation
         self.hold_spread_deg = hold_spread_deg
@@ -356,6 +364,7 @@ class SilhouetteRefiner:
         layout = []
         for i, d in enumerate(skeleton.root.order):
             layout.append(("root", i, "t" if d in TRANSLATION_DOFS else "r", (-np.inf, np.inf)))
+        twists = spine_twists(skeleton)
         for name in self.bones:
             if name not in skeleton.bones:
                 continue
@@ -363,7 +372,8 @@ class SilhouetteRefiner:
             for i, d in enumerate(bone.dofs):
                 if d in ROTATION_DOFS:
                     lim = bone.limits[i] if i < len(bone.limits) else (-np.inf, np.inf)
-                    pad = np.radians(self.limit_margin_deg)
+                    margin = self.spine_twist_margin_deg if (name, i) in twists else self.limit_margin_deg
+                    pad = np.radians(margin)
                     layout.append((name, i, "r", (float(lim[0]) - pad, float(lim[1]) + pad)))
         return layout
 
@@ -956,6 +966,33 @@ def _cube_turns() -> np.ndarray:
 
 _TURNS = _cube_turns()
 _BALL_MIDDLE_DEG = 15.0
+_TWIST_AXIS_DEG = 30.0  # a channel is a bone's twist when its axis is this close to the bone
+
+
+def spine_twists(skeleton: Skeleton) -> set[tuple[str, int]]:
+    """(bone, DOF index) of the spine's twist channels: for each segment on the way from
+    the root to where a limb hangs (:func:`pipeline.motion.body_parts`), the rotation DOF
+    whose axis, in the segment's own frame, lies within ``_TWIST_AXIS_DEG`` of its bone."""
+    parents = skeleton.parents
+    spine: set[str] = set()
+    for part, bones in body_parts(skeleton).items():
+        if part == TRUNK or not bones:
+            continue
+        name = parents.get(bones[0], "root")
+        while name != "root" and name in skeleton.bones:
+            spine.add(name)
+            name = parents.get(name, "root")
+    out = set()
+    for name in spine:
+        bone = skeleton.bones[name]
+        local = axis_matrix(skeleton, name).T @ np.asarray(bone.direction, dtype=float)
+        local /= max(np.linalg.norm(local), 1e-12)
+        for i, d in enumerate(bone.dofs):
+            if d in ROTATION_DOFS and abs(local["xyz".index(d[1])]) >= np.cos(np.radians(_TWIST_AXIS_DEG)):
+                out.add((name, i))
+    return out
+
+
 _HOLD_MIN_POSES = 10  # fewer poses say too little of which channels a performer never moves
 _IMPLS = ("fast", "legacy")
 _REMAP_WIDTH = 1024

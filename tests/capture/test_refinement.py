@@ -442,6 +442,40 @@ def test_channels_the_training_poses_never_move_are_held(actor):
         assert not np.allclose(refined.channels["lclavicle"][0], pool.channels["lclavicle"][0], atol=1e-3)
 
 
+def test_the_spine_twists_only_as_far_as_the_template_allows(actor):
+    """The turn of lowerback, upperback and thorax about their own bones adds up along the
+    spine, and silhouettes barely see it: those channels keep the ASF's limits, every other
+    keeps the widened ones. A segment whose frame is turned so that its bone lies along
+    its local z has rz as its twist."""
+    import copy
+
+    from pipeline.capture.refine_frame import spine_twists
+
+    skel = actor.skeleton
+    twists = spine_twists(skel)
+    named = {(b, skel.bones[b].dofs[i]) for b, i in twists}
+    assert named == {("lowerback", "ry"), ("upperback", "ry"), ("thorax", "ry")}
+    bounds = {(s, i): b for s, i, _, b in SilhouetteRefiner(part_candidates=0).fit(actor).layout_}
+    margin = np.radians(20.0)
+    for (bone, i), (lo, hi) in bounds.items():
+        if bone == "root":
+            continue
+        limit = skel.bones[bone].limits[i]
+        pad = 0.0 if (bone, i) in twists else margin
+        assert np.allclose((lo, hi), (limit[0] - pad, limit[1] + pad)), (bone, i)
+    loose_refiner = SilhouetteRefiner(part_candidates=0, spine_twist_margin_deg=20.0).fit(actor)
+    loose = {(s, i): b for s, i, _, b in loose_refiner.layout_}
+    ry = skel.bones["thorax"].dofs.index("ry")
+    assert np.allclose(loose[("thorax", ry)], np.array(skel.bones["thorax"].limits[ry]) + [-margin, margin])
+
+    turned = copy.deepcopy(skel)
+    up = np.asarray(turned.bones["lowerback"].direction, dtype=float)
+    assert up[1] > 0.9  # the frame below turns local z onto +y
+    turned.bones["lowerback"].axis = np.radians([-90.0, 0.0, 0.0])
+    found = {turned.bones[b].dofs[i] for b, i in spine_twists(turned) if b == "lowerback"}
+    assert found == {"rz"}
+
+
 def test_a_ball_joint_is_solved_beyond_its_euler_limits(actor):
     """The left arm raised sideways and up: (165°, 0°, 135°) in lhumerus's rx ry rz, outside
     CMU's limits box widened by 20° whichever of the two Euler triples names the rotation.
