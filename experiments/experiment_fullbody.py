@@ -443,6 +443,13 @@ def main(argv=None) -> int:
         help="channels the training poses hold within this spread are not refined (0: off)",
     )
     parser.add_argument(
+        "--spine-twist-margin",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="widen the spine's twist limits by this much (the other channels: 20°)",
+    )
+    parser.add_argument(
         "--no-ball-joints",
         dest="ball_joints",
         action="store_false",
@@ -511,6 +518,7 @@ def main(argv=None) -> int:
         "heading_window": args.heading_window,
         "hold_spread_deg": args.hold_spread,
         "ball_joints": args.ball_joints,
+        "spine_twist_margin_deg": args.spine_twist_margin,
         "tumble_ratio": args.tumble_ratio,
         "tumble_deg": args.tumble_deg,
         "tumble_typical": args.tumble_typical,
