@@ -22,7 +22,7 @@ from experiments.experiment_common import machine_line  # noqa: E402
 from experiments.segmentation_scenes import make_take  # noqa: E402
 from pipeline.capture.segmentation import BackgroundSegmenter  # noqa: E402
 
-SETTINGS = {"default": {}, "before (colour shadows, no grouping)": {"shadow_texture": False, "group_size": 0.0}}
+SETTINGS = {"default": {}, "before (GrabCut's result alone, no matted cleaned mask)": {"matte": False}}
 
 
 def main():

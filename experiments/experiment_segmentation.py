@@ -17,7 +17,8 @@ Methods:
   plate dimmed by a smooth ratio (it keeps the plate's texture), and pieces of the mask a few
   pixels apart are sized together; ``_colourshadow``: without the texture test;
   ``_nogroup``: without the grouping; ``_noshadow``: without shadow suppression;
-  ``_norefine``: without the GrabCut refinement (the cleaned difference);
+  ``_norefine``: without the GrabCut refinement (the cleaned difference); ``_nomatte``:
+  GrabCut's result alone, not joined by the cleaned mask with its boundary matted;
 - ``plate+hull``: then cut to the multi-view visual hull (pipeline.capture.visual_hull);
 - ``take_median``: no plate, per-pixel median over frames spread across the take (+ the
   same refinement; the same suffixes as ``plate``); ``take_consensus``: the colour most of
@@ -132,7 +133,7 @@ def with_hull(take, masks, **options):
 
 def variant_options(method, variants):
     """BackgroundSegmenter options of a method name's suffixes (``plate_noshadow``...)."""
-    unknown = set(variants) - {"colourshadow", "nogroup", "noshadow", "norefine"}
+    unknown = set(variants) - {"colourshadow", "nogroup", "noshadow", "norefine", "nomatte"}
     if unknown:
         raise SystemExit(f"unknown method {method}")
     return {
@@ -140,6 +141,7 @@ def variant_options(method, variants):
         "shadow_texture": "colourshadow" not in variants,
         "group_size": 0.0 if "nogroup" in variants else BackgroundSegmenter().group_size,
         "refine": None if "norefine" in variants else "grabcut",
+        "matte": "nomatte" not in variants,
     }
 
 

@@ -173,6 +173,11 @@ class BackgroundSegmenter:
         seed_erode: float = 0.008,
         refine_band: float = 0.012,
         refine_iterations: int = 3,
+        matte: bool = True,
+        matte_erode: float = 0.004,
+        matte_band: float = 0.006,
+        matte_window: float = 0.02,
+        matte_contrast: float = 3.0,
     ):
         if refine not in REFINEMENTS:
             raise PipelineError(f"unknown edge refinement {refine!r}; choose grabcut or none")
@@ -202,6 +207,11 @@ class BackgroundSegmenter:
         self.seed_erode = seed_erode
         self.refine_band = refine_band
         self.refine_iterations = refine_iterations
+        self.matte = matte
+        self.matte_erode = matte_erode
+        self.matte_band = matte_band
+        self.matte_window = matte_window
+        self.matte_contrast = matte_contrast
 
     # --- fitting ------------------------------------------------------------------------
 
@@ -425,6 +435,12 @@ class BackgroundSegmenter:
         still stand out) and whose others are the frame's blue and green, and its graph cut
         snaps the boundary to the edges of both. The cleaned mask's halo (JPEG ringing,
         closing) and its misses on colour-close background are what it corrects.
+
+        GrabCut's colour models also take dark clothes over a dark ground for background
+        and cut whole limbs away; with ``matte`` the result is joined by the cleaned mask
+        with its boundary decided pixel by pixel (:meth:`matte_edges`), which keeps such a
+        limb and still drops the halo; a piece of the cleaned mask that is not chained to
+        GrabCut's person by gaps under ``group_size`` stays dropped.
         """
         if not mask.any():
             return mask
@@ -460,7 +476,63 @@ class BackgroundSegmenter:
             return fallback
         out = np.zeros_like(mask)
         out[y0:y1, x0:x1] = np.where((sub == cv2.GC_FGD) | (sub == cv2.GC_PR_FGD), 255, 0).astype(np.uint8)
+        if self.matte:
+            # what GrabCut dropped as a whole (a blob apart from the person) stays dropped;
+            # pieces chained to the person by gaps under the cleanup's grouping size are his
+            joined = ((out > 0) | (self.matte_edges(camera, image, mask) > 0)).astype(np.uint8)
+            kernel = _odd_kernel(self.group_size, height) if self.group_size else None
+            grouping = cv2.dilate(joined, kernel) if kernel is not None else joined
+            count, pieces = cv2.connectedComponents(grouping, connectivity=8)
+            held = np.unique(pieces[out > 0])
+            out = (np.isin(pieces, held[held > 0]) & (joined > 0)).astype(np.uint8)
         return self.clean(out > 0)
+
+    def matte_edges(self, camera: str, image, mask) -> np.ndarray:
+        """The cleaned mask with each pixel near its boundary decided as a mixture.
+
+        A boundary pixel sees part person, part background: I ≈ αF + (1 − α)B, with B the
+        background there and F the person's colour nearby (the mean of the frame over the
+        mask's interior, eroded by ``matte_erode`` × the image height, under a Gaussian of
+        ``matte_window`` × the height). Within ``matte_band`` × the height inside the
+        boundary, a pixel stays foreground only if the least-squares α = (I − B)·(F − B) /
+        |F − B|² exceeds one half; nothing is added (beside the feet, a cast shadow of the
+        clothes' own hue would pass). Where F is too close to B (within ``matte_contrast`` times the
+        difference's noise σ) or there is no interior near, α says nothing and the mask is
+        kept. Unlike GrabCut's colour models, this compares a pixel with the person beside
+        it and the background behind it, so dark trousers over a dark floor of another
+        shade stay; the halo (a pixel mostly background) goes.
+        """
+        m = np.asarray(mask) > 0
+        if not m.any():
+            return mask
+        bg, img = self._prepared(camera, image)
+        height = m.shape[0]
+        erode = max(1, int(round(self.matte_erode * height)))
+        band = max(1, int(round(self.matte_band * height)))
+        interior = cv2.erode(m.astype(np.uint8), np.ones((2 * erode + 1, 2 * erode + 1), np.uint8))
+        inner_band = cv2.erode(m.astype(np.uint8), np.ones((2 * band + 1, 2 * band + 1), np.uint8))
+        zone = m & (inner_band == 0)
+        ys, xs = np.nonzero(zone)
+        if not len(ys):
+            return mask
+        # only the box around the boundary zone, plus the Gaussian's reach, is needed
+        scale = max(1.0, self.matte_window * height)
+        reach = int(math.ceil(4.0 * scale)) + 1
+        y0, y1 = max(0, ys.min() - reach), min(height, ys.max() + 1 + reach)
+        x0, x1 = max(0, xs.min() - reach), min(m.shape[1], xs.max() + 1 + reach)
+        inner = interior[y0:y1, x0:x1].astype(np.float32)
+        frame, back = img[y0:y1, x0:x1], bg.image[y0:y1, x0:x1]
+        weight = cv2.GaussianBlur(inner, (0, 0), scale)
+        person = cv2.GaussianBlur(frame * inner[..., None], (0, 0), scale) / np.maximum(weight, 1e-6)[..., None]
+        contrast = person - back
+        contrast2 = np.einsum("hwc,hwc->hw", contrast, contrast)
+        alpha = np.einsum("hwc,hwc->hw", frame - back, contrast) / np.maximum(contrast2, 1e-6)
+        sigma = bg.sigma(self.noise_floor, self.edge_shake)[y0:y1, x0:x1]
+        decided = zone[y0:y1, x0:x1] & (weight > 0.05) & (contrast2 > np.square(self.matte_contrast * sigma))
+        out = m.copy()
+        box = out[y0:y1, x0:x1]
+        box[decided] = alpha[decided] > 0.5
+        return out.astype(np.uint8) * 255
 
     def clean(self, foreground) -> np.ndarray:
         """Morphology, connected components and hole filling; uint8 mask 0/255."""

@@ -401,6 +401,35 @@ def test_grabcut_refinement_beats_the_plain_difference_on_colour_close_clothes(s
     assert a >= 0.95 and a > b + 0.01, (a, b)
 
 
+@pytest.mark.parametrize("seed", [50, 60])
+def test_dark_trousers_over_a_dark_ground_are_kept_where_grabcut_cuts_them(seed):
+    # A dark grey ground strewn with bright discs (coins), a light shirt, trousers a navy a
+    # few grey levels from the ground; sensor noise and JPEG on frame and plate. GrabCut's
+    # colour models put the trousers with the ground; the cleaned mask, its boundary
+    # matted, keeps them.
+    rng = np.random.default_rng(seed)
+    ground = grain(seed, (50.0, 50.0, 50.0))
+    for _ in range(14):
+        centre = (int(rng.integers(0, W)), int(rng.integers(0, H)))
+        cv2.circle(ground, centre, int(rng.integers(30, 55)), (190.0, 190.0, 190.0), -1)
+    truth = person_mask(300, 100)
+    legs = truth.copy()
+    legs[:270] = False
+    frame = ground.copy()
+    frame[truth & ~legs] = grain(seed + 1, (150.0, 90.0, 60.0))[truth & ~legs]
+    frame[legs] = grain(seed + 2, (62.0, 40.0, 44.0))[legs]
+    frame = _jpeg(frame + rng.normal(0, 4, frame.shape))
+    plate = {"cam": _jpeg(ground + rng.normal(0, 4, ground.shape))}
+
+    matted = BackgroundSegmenter().fit_plates(plate).segment("cam", frame)[0] > 0
+    grabcut = BackgroundSegmenter(matte=False).fit_plates(plate).segment("cam", frame)[0] > 0
+    plain = BackgroundSegmenter(refine=None).fit_plates(plate).segment("cam", frame)[0] > 0
+    assert iou(matted, truth) >= 0.93 and matted[legs].mean() >= 0.88
+    assert grabcut[legs].mean() < matted[legs].mean() - 0.05
+    # and the halo still goes: better than the cleaned difference alone
+    assert iou(matted, truth) > iou(plain, truth) + 0.01
+
+
 def test_background_from_the_whole_take_and_multi_view_stream(tmp_path, capsys):
     from pipeline.capture.footage import open_image_folders
     from pipeline.capture.segmentation import silhouette_stream
