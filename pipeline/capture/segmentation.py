@@ -53,6 +53,7 @@ METHODS = ("median", "consensus", "mog2")
 REFINEMENTS = (None, "grabcut")
 
 _CHI2_3_MEDIAN = 2.366  # median of a χ² variable with 3 degrees of freedom
+_GRABCUT_SEED = 0x5EED  # any fixed value: a frame segments the same whatever came before it
 
 # MOG2's labels in its output mask.
 _MOG2_SHADOW = 127
@@ -470,6 +471,10 @@ class BackgroundSegmenter:
         guide = np.ascontiguousarray(np.clip(guide[y0:y1, x0:x1], 0, 255).astype(np.uint8))
         sub = np.ascontiguousarray(labels[y0:y1, x0:x1])
         models = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        # GrabCut starts its colour models by k-means from OpenCV's random generator, whose
+        # state is the calling thread's and moves on with every call: unseeded, a frame's
+        # mask would depend on which frames that thread segmented before it.
+        cv2.setRNGSeed(_GRABCUT_SEED)
         try:
             cv2.grabCut(guide, sub, None, models[0], models[1], self.refine_iterations, cv2.GC_INIT_WITH_MASK)
         except cv2.error:  # a degenerate seed set (one colour only): keep the cleaned mask
@@ -683,8 +688,7 @@ def silhouette_stream(
 
     ``ahead`` > 0 decodes the footage in a thread of its own and segments each camera in
     another, up to ``ahead`` frames ahead of the caller (OpenCV and numpy release the GIL,
-    so they run beside the caller's work); the masks and flags are the same as without
-    (GrabCut's aside: its random start follows the state of the thread it runs in).
+    so they run beside the caller's work); the masks and flags are the same as without.
     """
     if footage.is_mask:
         checker = segmenter or BackgroundSegmenter()

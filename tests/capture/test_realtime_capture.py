@@ -122,12 +122,10 @@ def test_the_threaded_stream_gives_the_unthreaded_masks_and_flags(footage):
     root, data = footage
     names = data.camera_names
     plain_footage = _footage(root)
-    # without GrabCut, whose random start follows the state of the thread it runs in
-    plain = list(silhouette_stream(plain_footage, _plates(root, names), segmenter=BackgroundSegmenter(refine=None)))
+    # GrabCut included: its random start is seeded per call, not left to the thread's state
+    plain = list(silhouette_stream(plain_footage, _plates(root, names), segmenter=BackgroundSegmenter()))
     threaded_footage = _footage(root)
-    threaded = list(
-        silhouette_stream(threaded_footage, _plates(root, names), segmenter=BackgroundSegmenter(refine=None), ahead=3)
-    )
+    threaded = list(silhouette_stream(threaded_footage, _plates(root, names), segmenter=BackgroundSegmenter(), ahead=3))
     assert [f for f, _ in threaded] == [f for f, _ in plain] and len(plain) == data.n_frames
     for (_, a), (_, b) in zip(plain, threaded):
         assert all(np.array_equal(a[n], b[n]) for n in names)

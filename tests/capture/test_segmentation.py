@@ -430,6 +430,30 @@ def test_dark_trousers_over_a_dark_ground_are_kept_where_grabcut_cuts_them(seed)
     assert iou(matted, truth) > iou(plain, truth) + 0.01
 
 
+def test_a_frame_segments_the_same_whatever_was_segmented_before_it():
+    # GrabCut's k-means start draws on OpenCV's generator, whose state moves on with every
+    # call; a mask must not depend on the frames before it (nor on a caller's own draws).
+    rng = np.random.default_rng(7)
+    ground = grain(7, (50.0, 50.0, 50.0))
+    for _ in range(14):
+        centre = (int(rng.integers(0, W)), int(rng.integers(0, H)))
+        cv2.circle(ground, centre, int(rng.integers(30, 55)), (190.0, 190.0, 190.0), -1)
+    plate = {"cam": _jpeg(ground + rng.normal(0, 4, ground.shape))}
+    frames = []
+    for x in (80, 100, 120):
+        truth = person_mask(300, x)
+        frame = ground.copy()
+        frame[truth] = grain(x, (62.0, 40.0, 44.0))[truth]
+        frames.append(_jpeg(frame + rng.normal(0, 4, frame.shape)))
+    first = BackgroundSegmenter().fit_plates(plate).segment("cam", frames[2])[0]
+    seg = BackgroundSegmenter().fit_plates(plate)
+    for frame in frames:
+        seg.segment("cam", frame)
+    cv2.setRNGSeed(12345)
+    cv2.randu(np.zeros((8, 8)), 0, 1)
+    assert np.array_equal(seg.segment("cam", frames[2])[0], first)
+
+
 def test_background_from_the_whole_take_and_multi_view_stream(tmp_path, capsys):
     from pipeline.capture.footage import open_image_folders
     from pipeline.capture.segmentation import silhouette_stream
