@@ -439,8 +439,9 @@ class BackgroundSegmenter:
 
         GrabCut's colour models also take dark clothes over a dark ground for background
         and cut whole limbs away; with ``matte`` the result is joined by the cleaned mask
-        with its boundary decided pixel by pixel (:meth:`matte_edges`), which keeps such a
-        limb and still drops the halo; a piece of the cleaned mask that is not chained to
+        with its boundary and the pixels GrabCut removed decided pixel by pixel
+        (:meth:`matte_edges`), which keeps such a limb and still drops the halo and the
+        gaps between the limbs that the cleanup's closing filled; a piece of the cleaned mask that is not chained to
         GrabCut's person by gaps under ``group_size`` stays dropped.
         """
         if not mask.any():
@@ -484,7 +485,11 @@ class BackgroundSegmenter:
         if self.matte:
             # what GrabCut dropped as a whole (a blob apart from the person) stays dropped;
             # pieces chained to the person by gaps under the cleanup's grouping size are his
-            joined = ((out > 0) | (self.matte_edges(camera, image, mask) > 0)).astype(np.uint8)
+            # every pixel GrabCut removed is decided too, not only the boundary band: the
+            # cleanup's closing fills the gap between an arm and the trunk, which GrabCut
+            # opens again and an undecided interior would close
+            matted = self.matte_edges(camera, image, mask, also=out == 0) > 0
+            joined = ((out > 0) | matted).astype(np.uint8)
             kernel = _odd_kernel(self.group_size, height) if self.group_size else None
             grouping = cv2.dilate(joined, kernel) if kernel is not None else joined
             count, pieces = cv2.connectedComponents(grouping, connectivity=8)
@@ -492,8 +497,9 @@ class BackgroundSegmenter:
             out = (np.isin(pieces, held[held > 0]) & (joined > 0)).astype(np.uint8)
         return self.clean(out > 0)
 
-    def matte_edges(self, camera: str, image, mask) -> np.ndarray:
-        """The cleaned mask with each pixel near its boundary decided as a mixture.
+    def matte_edges(self, camera: str, image, mask, also=None) -> np.ndarray:
+        """The cleaned mask with each pixel near its boundary (and each pixel of ``also``,
+        a bool image) decided as a mixture.
 
         A boundary pixel sees part person, part background: I ≈ αF + (1 − α)B, with B the
         background there and F the person's colour nearby (the mean of the frame over the
@@ -517,6 +523,8 @@ class BackgroundSegmenter:
         interior = cv2.erode(m.astype(np.uint8), np.ones((2 * erode + 1, 2 * erode + 1), np.uint8))
         inner_band = cv2.erode(m.astype(np.uint8), np.ones((2 * band + 1, 2 * band + 1), np.uint8))
         zone = m & (inner_band == 0)
+        if also is not None:
+            zone |= m & np.asarray(also, bool)
         ys, xs = np.nonzero(zone)
         if not len(ys):
             return mask

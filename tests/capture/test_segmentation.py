@@ -430,6 +430,30 @@ def test_dark_trousers_over_a_dark_ground_are_kept_where_grabcut_cuts_them(seed)
     assert iou(matted, truth) > iou(plain, truth) + 0.01
 
 
+def test_the_matte_decides_the_pixels_grabcut_removed_not_only_the_boundary():
+    # The cleanup's closing fills the gap between an arm and the trunk; GrabCut opens it
+    # again. Joining the matted mask back must not close it: the pixels GrabCut removed
+    # are decided as mixtures wherever they lie, and the person's own pixels among them stay.
+    rng = np.random.default_rng(5)
+    ground = grain(5, (120.0, 140.0, 110.0))
+    person = np.zeros((H, W), bool)
+    person[100:400, 250:400] = True
+    gap = np.zeros((H, W), bool)
+    gap[150:350, 318:322] = True  # deep inside the mask, far beyond its boundary band
+    frame = ground.copy()
+    frame[person & ~gap] = grain(6, (60.0, 70.0, 160.0))[person & ~gap]
+    frame = _jpeg(frame + rng.normal(0, 4, frame.shape))
+    seg = BackgroundSegmenter().fit_plates({"cam": _jpeg(ground + rng.normal(0, 4, ground.shape))})
+    mask = person.astype(np.uint8) * 255  # the cleaned mask, the gap closed
+    removed = gap.copy()
+    removed[200:300, 280:300] = True  # GrabCut also took some of the person: those stay
+    alone = seg.matte_edges("cam", frame, mask) > 0
+    decided = seg.matte_edges("cam", frame, mask, also=removed) > 0
+    assert alone[gap].all()  # beyond the band nothing is decided
+    assert decided[gap].mean() < 0.1 and decided[200:300, 280:300].mean() > 0.95
+    assert np.array_equal(decided[~removed], alone[~removed])
+
+
 def test_a_frame_segments_the_same_whatever_was_segmented_before_it():
     # GrabCut's k-means start draws on OpenCV's generator, whose state moves on with every
     # call; a mask must not depend on the frames before it (nor on a caller's own draws).
