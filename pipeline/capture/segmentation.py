@@ -441,8 +441,9 @@ class BackgroundSegmenter:
         and cut whole limbs away; with ``matte`` the result is joined by the cleaned mask
         with its boundary and the pixels GrabCut removed decided pixel by pixel
         (:meth:`matte_edges`), which keeps such a limb and still drops the halo and the
-        gaps between the limbs that the cleanup's closing filled; a piece of the cleaned mask that is not chained to
-        GrabCut's person by gaps under ``group_size`` stays dropped.
+        gaps between the limbs that the cleanup's closing filled; a piece of the cleaned
+        mask that is not chained to GrabCut's person by gaps under ``group_size`` stays
+        dropped.
         """
         if not mask.any():
             return mask
@@ -483,13 +484,13 @@ class BackgroundSegmenter:
         out = np.zeros_like(mask)
         out[y0:y1, x0:x1] = np.where((sub == cv2.GC_FGD) | (sub == cv2.GC_PR_FGD), 255, 0).astype(np.uint8)
         if self.matte:
-            # what GrabCut dropped as a whole (a blob apart from the person) stays dropped;
-            # pieces chained to the person by gaps under the cleanup's grouping size are his
             # every pixel GrabCut removed is decided too, not only the boundary band: the
             # cleanup's closing fills the gap between an arm and the trunk, which GrabCut
             # opens again and an undecided interior would close
-            matted = self.matte_edges(camera, image, mask, also=out == 0) > 0
+            matted = self._matte(bg, img, mask, also=out == 0) > 0
             joined = ((out > 0) | matted).astype(np.uint8)
+            # what GrabCut dropped as a whole (a blob apart from the person) stays dropped;
+            # pieces chained to the person by gaps under the cleanup's grouping size are his
             kernel = _odd_kernel(self.group_size, height) if self.group_size else None
             grouping = cv2.dilate(joined, kernel) if kernel is not None else joined
             count, pieces = cv2.connectedComponents(grouping, connectivity=8)
@@ -513,10 +514,15 @@ class BackgroundSegmenter:
         it and the background behind it, so dark trousers over a dark floor of another
         shade stay; the halo (a pixel mostly background) goes.
         """
+        if not (np.asarray(mask) > 0).any():
+            return mask
+        return self._matte(*self._prepared(camera, image), mask, also)
+
+    def _matte(self, bg: _CameraBackground, img, mask, also=None) -> np.ndarray:
+        """:meth:`matte_edges` on an image already :meth:`_prepared` against ``bg``."""
         m = np.asarray(mask) > 0
         if not m.any():
             return mask
-        bg, img = self._prepared(camera, image)
         height = m.shape[0]
         erode = max(1, int(round(self.matte_erode * height)))
         band = max(1, int(round(self.matte_band * height)))

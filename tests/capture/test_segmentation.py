@@ -401,6 +401,15 @@ def test_grabcut_refinement_beats_the_plain_difference_on_colour_close_clothes(s
     assert a >= 0.95 and a > b + 0.01, (a, b)
 
 
+def _coins(seed, rng):
+    """A dark grey ground strewn with bright discs, drawn from ``rng``."""
+    ground = grain(seed, (50.0, 50.0, 50.0))
+    for _ in range(14):
+        centre = (int(rng.integers(0, W)), int(rng.integers(0, H)))
+        cv2.circle(ground, centre, int(rng.integers(30, 55)), (190.0, 190.0, 190.0), -1)
+    return ground
+
+
 @pytest.mark.parametrize("seed", [50, 60])
 def test_dark_trousers_over_a_dark_ground_are_kept_where_grabcut_cuts_them(seed):
     # A dark grey ground strewn with bright discs (coins), a light shirt, trousers a navy a
@@ -408,10 +417,7 @@ def test_dark_trousers_over_a_dark_ground_are_kept_where_grabcut_cuts_them(seed)
     # colour models put the trousers with the ground; the cleaned mask, its boundary
     # matted, keeps them.
     rng = np.random.default_rng(seed)
-    ground = grain(seed, (50.0, 50.0, 50.0))
-    for _ in range(14):
-        centre = (int(rng.integers(0, W)), int(rng.integers(0, H)))
-        cv2.circle(ground, centre, int(rng.integers(30, 55)), (190.0, 190.0, 190.0), -1)
+    ground = _coins(seed, rng)
     truth = person_mask(300, 100)
     legs = truth.copy()
     legs[:270] = False
@@ -458,10 +464,7 @@ def test_a_frame_segments_the_same_whatever_was_segmented_before_it():
     # GrabCut's k-means start draws on OpenCV's generator, whose state moves on with every
     # call; a mask must not depend on the frames before it (nor on a caller's own draws).
     rng = np.random.default_rng(7)
-    ground = grain(7, (50.0, 50.0, 50.0))
-    for _ in range(14):
-        centre = (int(rng.integers(0, W)), int(rng.integers(0, H)))
-        cv2.circle(ground, centre, int(rng.integers(30, 55)), (190.0, 190.0, 190.0), -1)
+    ground = _coins(7, rng)
     plate = {"cam": _jpeg(ground + rng.normal(0, 4, ground.shape))}
     frames = []
     for x in (80, 100, 120):
