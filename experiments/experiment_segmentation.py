@@ -19,6 +19,7 @@ Methods:
   ``_nogroup``: without the grouping; ``_noshadow``: without shadow suppression;
   ``_norefine``: without the GrabCut refinement (the cleaned difference); ``_nomatte``:
   GrabCut's result alone, not joined by the cleaned mask with its boundary matted;
+  ``_nogrow``: the difference not grown by hysteresis from the cleaned mask;
 - ``plate+hull``: then cut to the multi-view visual hull (pipeline.capture.visual_hull);
 - ``take_median``: no plate, per-pixel median over frames spread across the take (+ the
   same refinement; the same suffixes as ``plate``); ``take_consensus``: the colour most of
@@ -133,7 +134,7 @@ def with_hull(take, masks, **options):
 
 def variant_options(method, variants):
     """BackgroundSegmenter options of a method name's suffixes (``plate_noshadow``...)."""
-    unknown = set(variants) - {"colourshadow", "nogroup", "noshadow", "norefine", "nomatte"}
+    unknown = set(variants) - {"colourshadow", "nogroup", "noshadow", "norefine", "nomatte", "nogrow"}
     if unknown:
         raise SystemExit(f"unknown method {method}")
     return {
@@ -142,6 +143,7 @@ def variant_options(method, variants):
         "group_size": 0.0 if "nogroup" in variants else BackgroundSegmenter().group_size,
         "refine": None if "norefine" in variants else "grabcut",
         "matte": "nomatte" not in variants,
+        "grow_threshold": None if "nogrow" in variants else BackgroundSegmenter().grow_threshold,
     }
 
 

@@ -22,6 +22,13 @@ plate dimmed by a smoothly varying ratio (``shadow_texture``, see
 :meth:`BackgroundSegmenter.shadow_residual`): a cast shadow keeps the plate's texture, a
 cloth replaces it.
 
+Against a clean plate the difference is then grown by hysteresis (``grow_threshold``,
+:meth:`BackgroundSegmenter.grown`): pixels whose smoothed score passes a lower threshold
+and that are connected to the person join him, so dark trousers a few grey levels from a
+dark floor stay one leg rather than a few specks; a background learned from the take is
+not grown into (it is wrong where the performer stood longest), nor is a mask whose
+boundary is not refined after (the growth takes the halo too).
+
 Cleanup: morphological opening (speckle) then closing (cracks), with sizes given as
 fractions of the image height so the behaviour does not depend on the resolution; keep
 the largest connected component plus any other at least ``keep_fraction`` of its size
@@ -110,8 +117,9 @@ def image_noise(image) -> float:
 class _CameraBackground:
     """Background image, noise level and (for MOG2) the mixture model of one camera."""
 
-    def __init__(self, image, noise, mog2=None):
+    def __init__(self, image, noise, mog2=None, plate: bool = False):
         self.image = _as_float(image)
+        self.plate = plate  # an image of the empty scene, not learned from the take
         # σ of a difference image−background: per pixel when learned from frames, else
         # from the plate's own high-frequency content (two noisy images: × √2).
         self.noise = noise if noise is not None else math.sqrt(2.0) * image_noise(self.image)
@@ -179,6 +187,7 @@ class BackgroundSegmenter:
         matte_band: float = 0.006,
         matte_window: float = 0.02,
         matte_contrast: float = 3.0,
+        grow_threshold: float | None = 0.7,
     ):
         if refine not in REFINEMENTS:
             raise PipelineError(f"unknown edge refinement {refine!r}; choose grabcut or none")
@@ -213,6 +222,7 @@ class BackgroundSegmenter:
         self.matte_band = matte_band
         self.matte_window = matte_window
         self.matte_contrast = matte_contrast
+        self.grow_threshold = grow_threshold
 
     # --- fitting ------------------------------------------------------------------------
 
@@ -220,7 +230,7 @@ class BackgroundSegmenter:
         """Clean plates {camera: BGR image}; the noise level is estimated from each plate."""
         if not plates:
             raise PipelineError("no background plates given")
-        self.backgrounds_ = {cam: _CameraBackground(img, None) for cam, img in plates.items()}
+        self.backgrounds_ = {cam: _CameraBackground(img, None, plate=True) for cam, img in plates.items()}
         return self
 
     def fit_frames(self, frames, n_frames: int) -> BackgroundSegmenter:
@@ -441,9 +451,11 @@ class BackgroundSegmenter:
         and cut whole limbs away; with ``matte`` the result is joined by the cleaned mask
         with its boundary and the pixels GrabCut removed decided pixel by pixel
         (:meth:`matte_edges`), which keeps such a limb and still drops the halo and the
-        gaps between the limbs that the cleanup's closing filled; a piece of the cleaned
-        mask that is not chained to GrabCut's person by gaps under ``group_size`` stays
-        dropped.
+        gaps between the limbs that the cleanup's closing filled; the pixels GrabCut added
+        beyond the cleaned mask are decided the same way, against the person's colour
+        inside it (its colour models add a dark gap between an arm and the trunk to dark
+        clothes beside it); a piece of the cleaned mask that is not chained to GrabCut's
+        person by gaps under ``group_size`` stays dropped.
         """
         if not mask.any():
             return mask
@@ -488,7 +500,15 @@ class BackgroundSegmenter:
             # cleanup's closing fills the gap between an arm and the trunk, which GrabCut
             # opens again and an undecided interior would close
             matted = self._matte(bg, img, mask, also=out == 0) > 0
-            joined = ((out > 0) | matted).astype(np.uint8)
+            # and so is every pixel GrabCut added beyond the cleaned mask, against the
+            # person's colour inside that mask: its colour models take a dark gap between an
+            # arm and the trunk for the dark clothes beside it
+            kept = out > 0
+            added = kept & (mask == 0)
+            if added.any():
+                judged = self._matte(bg, img, (mask > 0) | added, also=added, person=mask) > 0
+                kept &= ~added | judged
+            joined = (kept | matted).astype(np.uint8)
             # what GrabCut dropped as a whole (a blob apart from the person) stays dropped;
             # pieces chained to the person by gaps under the cleanup's grouping size are his
             kernel = _odd_kernel(self.group_size, height) if self.group_size else None
@@ -518,15 +538,17 @@ class BackgroundSegmenter:
             return mask
         return self._matte(*self._prepared(camera, image), mask, also)
 
-    def _matte(self, bg: _CameraBackground, img, mask, also=None) -> np.ndarray:
-        """:meth:`matte_edges` on an image already :meth:`_prepared` against ``bg``."""
+    def _matte(self, bg: _CameraBackground, img, mask, also=None, person=None) -> np.ndarray:
+        """:meth:`matte_edges` on an image already :meth:`_prepared` against ``bg``; the
+        person's colour F comes from the interior of ``person`` (a mask, default ``mask``)."""
         m = np.asarray(mask) > 0
         if not m.any():
             return mask
         height = m.shape[0]
         erode = max(1, int(round(self.matte_erode * height)))
         band = max(1, int(round(self.matte_band * height)))
-        interior = cv2.erode(m.astype(np.uint8), np.ones((2 * erode + 1, 2 * erode + 1), np.uint8))
+        inside = m if person is None else np.asarray(person) > 0
+        interior = cv2.erode(inside.astype(np.uint8), np.ones((2 * erode + 1, 2 * erode + 1), np.uint8))
         inner_band = cv2.erode(m.astype(np.uint8), np.ones((2 * band + 1, 2 * band + 1), np.uint8))
         zone = m & (inner_band == 0)
         if also is not None:
@@ -552,6 +574,27 @@ class BackgroundSegmenter:
         box = out[y0:y1, x0:x1]
         box[decided] = alpha[decided] > 0.5
         return out.astype(np.uint8) * 255
+
+    def grown(self, foreground, z, shadow) -> np.ndarray:
+        """``foreground`` (bool) grown by hysteresis: the pixels whose score, smoothed over a
+        pixel, exceeds ``grow_threshold`` × the threshold (squared) and that are connected to
+        the cleaned foreground, shadow-like pixels excepted.
+
+        Dark trousers over a dark ground differ from it by little more than the noise: per
+        pixel most of such a leg scores under the threshold, but it is one piece of weak
+        difference joined to the person, which background noise is not. Only against a
+        clean plate: a background learned from the take is wrong where the performer stood
+        longest, and the growth follows those errors into the room. And only with the
+        boundary refinement after it: the growth also takes the halo around the person
+        (JPEG ringing, blur, resampling), which the refinement trims.
+        """
+        smooth = cv2.GaussianBlur(z.astype(np.float32), (0, 0), 1.0)
+        weak = (smooth > np.square(self.grow_threshold * self.threshold)) & ~shadow
+        if not weak.any():
+            return foreground
+        count, pieces = cv2.connectedComponents((weak | foreground).astype(np.uint8), connectivity=8)
+        held = np.unique(pieces[self.clean(foreground) > 0])
+        return foreground | (np.isin(pieces, held[held > 0]) & weak)
 
     def clean(self, foreground) -> np.ndarray:
         """Morphology, connected components and hole filling; uint8 mask 0/255."""
@@ -612,7 +655,10 @@ class BackgroundSegmenter:
             mask = self.clean(self.foreground(camera, image))
             return mask, self.flags(mask)
         z, shadow = self.score_and_shadow(camera, image)
-        mask = self.clean((z > self.threshold**2) & ~shadow)
+        foreground = (z > self.threshold**2) & ~shadow
+        if self.grow_threshold is not None and bg.plate and self.refine == "grabcut":
+            foreground = self.grown(foreground, z, shadow)
+        mask = self.clean(foreground)
         if self.refine == "grabcut":
             mask = self.refine_edges(camera, image, mask, z, shadow)
         return mask, self.flags(mask)

@@ -427,9 +427,10 @@ def test_dark_trousers_over_a_dark_ground_are_kept_where_grabcut_cuts_them(seed)
     frame = _jpeg(frame + rng.normal(0, 4, frame.shape))
     plate = {"cam": _jpeg(ground + rng.normal(0, 4, ground.shape))}
 
-    matted = BackgroundSegmenter().fit_plates(plate).segment("cam", frame)[0] > 0
-    grabcut = BackgroundSegmenter(matte=False).fit_plates(plate).segment("cam", frame)[0] > 0
-    plain = BackgroundSegmenter(refine=None).fit_plates(plate).segment("cam", frame)[0] > 0
+    # without the growth from the plate, which would hand GrabCut the legs as well
+    matted = BackgroundSegmenter(grow_threshold=None).fit_plates(plate).segment("cam", frame)[0] > 0
+    grabcut = BackgroundSegmenter(matte=False, grow_threshold=None).fit_plates(plate).segment("cam", frame)[0] > 0
+    plain = BackgroundSegmenter(refine=None, grow_threshold=None).fit_plates(plate).segment("cam", frame)[0] > 0
     assert iou(matted, truth) >= 0.93 and matted[legs].mean() >= 0.88
     assert grabcut[legs].mean() < matted[legs].mean() - 0.05
     # and the halo still goes: better than the cleaned difference alone
@@ -458,6 +459,87 @@ def test_the_matte_decides_the_pixels_grabcut_removed_not_only_the_boundary():
     assert alone[gap].all()  # beyond the band nothing is decided
     assert decided[gap].mean() < 0.1 and decided[200:300, 280:300].mean() > 0.95
     assert np.array_equal(decided[~removed], alone[~removed])
+
+
+@pytest.mark.parametrize("seed", [5, 6, 7])
+def test_a_gap_grabcut_adds_between_an_arm_and_the_trunk_stays_open(seed):
+    # Dark clothes over a dark ground, an arm 8 px beside the trunk: GrabCut's colour
+    # models take the ground in the gap for the clothes beside it and add it. Its additions
+    # beyond the cleaned mask are decided as mixtures against the person's colour there.
+    rng = np.random.default_rng(seed)
+    ground = _coins(seed, rng)
+    person = np.zeros((H, W), bool)
+    person[100:400, 250:330] = True  # the trunk
+    person[110:330, 338:360] = True  # an arm
+    person[100:112, 330:360] = True  # the shoulder joining them
+    gap = np.zeros((H, W), bool)
+    gap[112:330, 330:338] = True
+    frame = ground.copy()
+    frame[person] = grain(seed + 1, (70.0, 45.0, 40.0))[person]
+    frame = _jpeg(frame + rng.normal(0, 4, frame.shape))
+    plate = {"cam": _jpeg(ground + rng.normal(0, 4, ground.shape))}
+    decided = BackgroundSegmenter().fit_plates(plate).segment("cam", frame)[0] > 0
+    grabcut = BackgroundSegmenter(matte=False).fit_plates(plate).segment("cam", frame)[0] > 0
+    assert grabcut[gap].mean() > 0.9  # the trap is real
+    assert decided[gap].mean() < 0.5
+    assert iou(decided, person) > iou(grabcut, person) + 0.02
+
+
+def _dark_legs_frame(seed, rng, ground, truth):
+    """A frame of ``truth`` over ``ground`` in a light shirt and dark trousers a few grey
+    levels from the coins' ground (rows from 270 down), with noise and JPEG; and the legs."""
+    legs = truth.copy()
+    legs[:270] = False
+    frame = ground.copy()
+    frame[truth & ~legs] = grain(seed + 1, (150.0, 90.0, 60.0))[truth & ~legs]
+    frame[legs] = grain(seed + 2, (58.0, 44.0, 48.0))[legs]
+    return legs, _jpeg(frame + rng.normal(0, 4, frame.shape))
+
+
+@pytest.mark.parametrize("seed", [50, 60, 70])
+def test_legs_within_the_noise_of_the_plate_are_grown_from_the_person(seed):
+    # Trousers 4-8 grey levels from the ground, under noise σ = 4 and JPEG: most of a leg
+    # scores under the threshold pixel by pixel, but it is one piece of weak difference
+    # joined to the person. Hysteresis from the cleaned mask keeps it; the noise around
+    # (weak differences not joined to the person) stays out.
+    rng = np.random.default_rng(seed)
+    truth = person_mask(300, 100)
+    ground = _coins(seed, rng)
+    legs, frame = _dark_legs_frame(seed, rng, ground, truth)
+    plate = {"cam": _jpeg(ground + rng.normal(0, 4, ground.shape))}
+    grown = BackgroundSegmenter().fit_plates(plate).segment("cam", frame)[0] > 0
+    strict = BackgroundSegmenter(grow_threshold=None).fit_plates(plate).segment("cam", frame)[0] > 0
+    assert iou(grown, truth) >= 0.92 and grown[legs].mean() >= 0.83
+    assert strict[legs].mean() < grown[legs].mean() - 0.1
+    assert (grown & ~truth).sum() < 0.05 * truth.sum()
+
+
+@pytest.mark.parametrize("case", ["learned background", "no refinement"])
+def test_the_growth_is_used_only_against_a_plate_and_before_the_refinement(case):
+    # A learned background is wrong where the performer stood longest, and a mask whose
+    # boundary is not refined keeps the halo the growth takes: in neither is it grown.
+    rng = np.random.default_rng(80)
+    ground = _coins(80, rng)
+    truth = person_mask(330, 110)
+    options = {"refine": None} if case == "no refinement" else {}
+    frames = []
+    for i in range(12):
+        noisy = _jpeg(ground + rng.normal(0, 4, ground.shape))
+        mask = person_mask(80 + 40 * i, 100)
+        noisy[mask] = _jpeg(grain(81, (58.0, 44.0, 48.0)) + rng.normal(0, 4, ground.shape))[mask]
+        frames.append((i, {"cam": noisy}))
+    _, frame = _dark_legs_frame(80, rng, ground, truth)
+    plate = {"cam": _jpeg(ground + rng.normal(0, 4, ground.shape))}
+    masks = []
+    for grow in (0.7, None):
+        seg = BackgroundSegmenter(grow_threshold=grow, **options)
+        if case == "learned background":
+            seg.fit_frames(iter(frames), n_frames=12)
+        else:
+            seg.fit_plates(plate)
+        masks.append(seg.segment("cam", frame)[0])
+    assert np.array_equal(masks[0], masks[1])
+    assert iou(masks[0], truth) > 0.5  # a real segmentation, not two empty masks
 
 
 def test_a_frame_segments_the_same_whatever_was_segmented_before_it():
