@@ -1,9 +1,9 @@
-"""Time per image of plate segmentation: the default against the previous default, same frames.
+"""Time per image of plate segmentation: the default against the same without its later parts, same frames.
 
     .venv/bin/python bench/bench_segmentation.py [--takes A B C] [--frames N] [--repeats R]
 
 Takes from experiments/segmentation_scenes.py (272x480, rendered and cached on first use).
-The two settings run interleaved frame by frame, so a change of machine load hits both;
+The settings run interleaved frame by frame, so a change of machine load hits them all;
 CPU time (of this process) and wall time per image, the median over the repeats.
 """
 
@@ -22,7 +22,11 @@ from experiments.experiment_common import machine_line  # noqa: E402
 from experiments.segmentation_scenes import make_take  # noqa: E402
 from pipeline.capture.segmentation import BackgroundSegmenter  # noqa: E402
 
-SETTINGS = {"default": {}, "before (GrabCut's result alone, no matted cleaned mask)": {"matte": False}}
+SETTINGS = {
+    "default": {},
+    "without the growth from the plate": {"grow_threshold": None},
+    "GrabCut's result alone (no matted cleaned mask, no growth)": {"matte": False, "grow_threshold": None},
+}
 
 
 def main():

@@ -414,6 +414,34 @@ def test_limb_search_puts_back_a_limb_the_local_solve_cannot_reach(actor):
     assert cost(searched) < 0.5 * cost(x)
 
 
+def test_the_tracked_answer_s_limbs_are_searched_as_the_estimate_s_are(actor):
+    """Tracking: the frame before's answer carries the left arm and right leg into another
+    configuration, and the estimate is turned a quarter round about the vertical, so that
+    the answer is the start that wins. Its limbs are searched too, and put back; unsearched
+    they stay in the wrong basin."""
+    cameras, truth, offset, masks = _scene(actor)
+    skel, walk = load_motion(WALK)
+    frames = [f for f in range(0, walk.n_frames, 3) if abs(f - 60) > 12]
+    pool = actor.motion_for(walk.select(frames), skel)
+    previous = truth.select([0])
+    previous.channels["lhumerus"][0, 0] -= np.radians(80)
+    previous.channels["lradius"][0, 0] = np.radians(100)
+    previous.channels["rfemur"][0, 0] -= np.radians(60)
+    previous.channels["rtibia"][0, 0] = np.radians(90)
+    estimate = truth.select([0])
+    estimate.channels["root"][0, actor.skeleton.root.order.index("ry")] += np.radians(90)
+    bones = ["lhumerus", "lradius", "rfemur", "rtibia"]
+    errors, starts = {}, {}
+    for searched in (True, False):
+        refiner = SilhouetteRefiner(max_nfev=15, part_candidates=60, search_previous=searched).fit(actor, pool)
+        refined, info = refiner.refine(estimate, cameras, masks, offset=offset, previous=previous)
+        errors[searched] = evaluate_motions(actor.skeleton, truth, refined, bones=bones)["bone_axis_deg"]
+        starts[searched] = info["start"]
+    assert starts[True] == 1  # the tracked answer won
+    assert errors[True] < 10.0, errors
+    assert errors[False] > 2 * errors[True], errors
+
+
 def test_channels_the_training_poses_never_move_are_held(actor):
     """CMU's clavicles read 0 in every frame. Fitted with such poses, the refiner leaves those
     channels out of the solve and sets them to the poses' value, whatever the estimate
