@@ -73,6 +73,10 @@ def main():
     full = load_calibration(CALIB)
     factor = full[0].height / wide_test.image_sizes[0][1]
     cut_row = int(round((np.median(tops) + args.keep * (np.median(bottoms) - np.median(tops))) * factor))
+    # a whole number of rendered rows, so the cut camera's masks are an exact scale of its
+    # calibrated size: the capture refuses masks it would have to stretch to place
+    step = int(round(1.0 / args.scale))
+    cut_row -= cut_row % step
     cut_fraction = float(np.mean(np.array(bottoms) * factor >= cut_row))
     log(f"camera {cam0}: rows from {cut_row} cut off; the body crosses it in {100 * cut_fraction:.0f}% of frames")
     cut_calib = root / "cut_rig.toml"
