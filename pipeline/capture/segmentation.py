@@ -576,9 +576,10 @@ class BackgroundSegmenter:
         return out.astype(np.uint8) * 255
 
     def grown(self, foreground, z, shadow) -> np.ndarray:
-        """``foreground`` (bool) grown by hysteresis: the pixels whose score, smoothed over a
-        pixel, exceeds ``grow_threshold`` × the threshold (squared) and that are connected to
-        the cleaned foreground, shadow-like pixels excepted.
+        """``foreground`` (bool) grown by hysteresis: the pixels whose score, smoothed by a
+        Gaussian of one pixel (the noise is per pixel, whatever the resolution), exceeds
+        (``grow_threshold`` × the threshold)² and that are connected to the cleaned
+        foreground, shadow-like pixels excepted.
 
         Dark trousers over a dark ground differ from it by little more than the noise: per
         pixel most of such a leg scores under the threshold, but it is one piece of weak
@@ -592,7 +593,7 @@ class BackgroundSegmenter:
         weak = (smooth > np.square(self.grow_threshold * self.threshold)) & ~shadow
         if not weak.any():
             return foreground
-        count, pieces = cv2.connectedComponents((weak | foreground).astype(np.uint8), connectivity=8)
+        _, pieces = cv2.connectedComponents((weak | foreground).astype(np.uint8), connectivity=8)
         held = np.unique(pieces[self.clean(foreground) > 0])
         return foreground | (np.isin(pieces, held[held > 0]) & weak)
 

@@ -375,13 +375,12 @@ def test_farthest_point_sampling_keeps_the_rare_configurations():
     assert len(_farthest_points(values[:3], 10)) == 3
 
 
-def test_limb_search_puts_back_a_limb_the_local_solve_cannot_reach(actor):
-    """The left arm and right leg of the estimate are far off (another configuration, not a
-    small error): the local solve alone stays in that basin; searching each limb over the
-    configurations of other walk frames (frame 60's neighbourhood left out) finds it."""
-    from pipeline.capture.refine_frame import _View
+LIMBS_ELSEWHERE = ["lhumerus", "lradius", "rfemur", "rtibia"]
 
-    cameras, truth, offset, masks = _scene(actor)
+
+def _limbs_elsewhere(actor, truth):
+    """Candidate poses (walk frames away from frame 60's neighbourhood) and ``truth`` with
+    the left arm and right leg in another configuration, not a small error."""
     skel, walk = load_motion(WALK)
     frames = [f for f in range(0, walk.n_frames, 3) if abs(f - 60) > 12]
     pool = actor.motion_for(walk.select(frames), skel)
@@ -390,7 +389,18 @@ def test_limb_search_puts_back_a_limb_the_local_solve_cannot_reach(actor):
     bad.channels["lradius"][0, 0] = np.radians(100)
     bad.channels["rfemur"][0, 0] -= np.radians(60)
     bad.channels["rtibia"][0, 0] = np.radians(90)
-    bones = ["lhumerus", "lradius", "rfemur", "rtibia"]
+    return pool, bad
+
+
+def test_limb_search_puts_back_a_limb_the_local_solve_cannot_reach(actor):
+    """The left arm and right leg of the estimate are far off (another configuration, not a
+    small error): the local solve alone stays in that basin; searching each limb over the
+    configurations of other walk frames (frame 60's neighbourhood left out) finds it."""
+    from pipeline.capture.refine_frame import _View
+
+    cameras, truth, offset, masks = _scene(actor)
+    pool, bad = _limbs_elsewhere(actor, truth)
+    bones = LIMBS_ELSEWHERE
     before = evaluate_motions(actor.skeleton, truth, bad, bones=bones)["bone_axis_deg"]
     errors = {}
     for k in (0, 60):
@@ -420,17 +430,10 @@ def test_the_tracked_answer_s_limbs_are_searched_as_the_estimate_s_are(actor):
     the answer is the start that wins. Its limbs are searched too, and put back; unsearched
     they stay in the wrong basin."""
     cameras, truth, offset, masks = _scene(actor)
-    skel, walk = load_motion(WALK)
-    frames = [f for f in range(0, walk.n_frames, 3) if abs(f - 60) > 12]
-    pool = actor.motion_for(walk.select(frames), skel)
-    previous = truth.select([0])
-    previous.channels["lhumerus"][0, 0] -= np.radians(80)
-    previous.channels["lradius"][0, 0] = np.radians(100)
-    previous.channels["rfemur"][0, 0] -= np.radians(60)
-    previous.channels["rtibia"][0, 0] = np.radians(90)
+    pool, previous = _limbs_elsewhere(actor, truth)
     estimate = truth.select([0])
     estimate.channels["root"][0, actor.skeleton.root.order.index("ry")] += np.radians(90)
-    bones = ["lhumerus", "lradius", "rfemur", "rtibia"]
+    bones = LIMBS_ELSEWHERE
     errors, starts = {}, {}
     for searched in (True, False):
         refiner = SilhouetteRefiner(max_nfev=15, part_candidates=60, search_previous=searched).fit(actor, pool)
