@@ -419,12 +419,7 @@ def test_dark_trousers_over_a_dark_ground_are_kept_where_grabcut_cuts_them(seed)
     rng = np.random.default_rng(seed)
     ground = _coins(seed, rng)
     truth = person_mask(300, 100)
-    legs = truth.copy()
-    legs[:270] = False
-    frame = ground.copy()
-    frame[truth & ~legs] = grain(seed + 1, (150.0, 90.0, 60.0))[truth & ~legs]
-    frame[legs] = grain(seed + 2, (62.0, 40.0, 44.0))[legs]
-    frame = _jpeg(frame + rng.normal(0, 4, frame.shape))
+    legs, frame = _dark_legs_frame(seed, rng, ground, truth, trousers=(62.0, 40.0, 44.0))
     plate = {"cam": _jpeg(ground + rng.normal(0, 4, ground.shape))}
 
     # without the growth from the plate, which would hand GrabCut the legs as well
@@ -485,14 +480,14 @@ def test_a_gap_grabcut_adds_between_an_arm_and_the_trunk_stays_open(seed):
     assert iou(decided, person) > iou(grabcut, person) + 0.02
 
 
-def _dark_legs_frame(seed, rng, ground, truth):
+def _dark_legs_frame(seed, rng, ground, truth, trousers=(58.0, 44.0, 48.0)):
     """A frame of ``truth`` over ``ground`` in a light shirt and dark trousers a few grey
     levels from the coins' ground (rows from 270 down), with noise and JPEG; and the legs."""
     legs = truth.copy()
     legs[:270] = False
     frame = ground.copy()
     frame[truth & ~legs] = grain(seed + 1, (150.0, 90.0, 60.0))[truth & ~legs]
-    frame[legs] = grain(seed + 2, (58.0, 44.0, 48.0))[legs]
+    frame[legs] = grain(seed + 2, trousers)[legs]
     return legs, _jpeg(frame + rng.normal(0, 4, frame.shape))
 
 
